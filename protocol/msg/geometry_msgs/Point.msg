@@ -1,0 +1,3 @@
+float64 x  # (meters)
+float64 y  # (meters)
+float64 z  # (meters)

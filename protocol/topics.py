@@ -1,0 +1,81 @@
+"""The topic table: every key expression of the rig, its type, publisher, default rate and frame.
+
+This table is the contract between services (docs/protocol.md is generated from it and checked
+by a test). Rates are defaults; the config can change them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class Topic:
+    key: str
+    type: str  # ROS 2 type name, pkg/msg/Type
+    publisher: str  # service (or "*" for any, "supervisor" for the rig itself)
+    rate_hz: float  # default rate; 0 = on event
+    frame: str
+    description: str
+    internal: bool = False  # runtime plumbing, not part of the service contract
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("rig/clock", "rosgraph_msgs/msg/Clock", "supervisor", 100, "-",
+          "Sim time published by the lockstep clock master (lockstep only)."),
+    Topic("rig/vehicle/odom", "nav_msgs/msg/Odometry", "vehicle-plant", 120, "world_ned -> body_frd",
+          "Ground-truth pose of the centre of mass (= camera centre) and velocity in world NED; "
+          "angular velocity in body FRD."),
+    Topic("rig/vehicle/imu", "sensor_msgs/msg/Imu", "vehicle-plant", 240, "body_frd",
+          "Gyro and accelerometer with white noise and constant bias; orientation from the attitude "
+          "estimate (truth in simulation)."),
+    Topic("rig/vehicle/contact", "rig_msgs/msg/Contact", "vehicle-plant", 0, "world_ned",
+          "Landing-gear contact with the deck (touchdown, lift-off) with the relative velocity at contact."),
+    Topic("rig/deck/odom", "nav_msgs/msg/Odometry", "moving-deck", 120, "world_ned -> deck_frd",
+          "Deck surface pose and velocity in world NED; pose.position.z is the deck height z_G (eq 22)."),
+    Topic("rig/deck/info", "rig_msgs/msg/DeckInfo", "moving-deck", 1, "world_ned",
+          "Bounds of the deck motion (|z_G''|max for the gain condition eq 26)."),
+    Topic("rig/camera/image", "sensor_msgs/msg/Image", "camera-renderer", 30, "camera_optical",
+          "Downward camera image, mono8, stamped at exposure time."),
+    Topic("rig/camera/info", "sensor_msgs/msg/CameraInfo", "camera-renderer", 30, "camera_optical",
+          "Camera intrinsics, one per image, same stamp."),
+    Topic("rig/flow", "rig_msgs/msg/OpticalFlow", "flow-estimator", 30, "world_ned",
+          "Inertial average optical flow w of eq 6 (w = (v - v_deck)/h), stamped at the newer frame."),
+    Topic("rig/control/thrust", "rig_msgs/msg/ThrustCommand", "controller", 15, "world_ned",
+          "Thrust vector u of eq 5 with its magnitude and attitude set-point (yaw held)."),
+    Topic("rig/controller/status", "rig_msgs/msg/ControllerStatus", "controller", 15, "world_ned",
+          "Phase, set-points, integral state, gain condition eq 26, position estimate eq 34."),
+    Topic("rig/ground/command", "rig_msgs/msg/GroundCommand", "ground-station", 0, "-",
+          "Operator commands (hover, land, abort, resume, set, link)."),
+    Topic("rig/ground/command_result", "rig_msgs/msg/CommandResult", "*", 0, "-",
+          "Answer to each operator command by the service that handled it."),
+    Topic("rig/events", "rig_msgs/msg/Event", "*", 0, "-",
+          "Lifecycle events and alarms: phase changes, touchdown, restarts, warnings."),
+    Topic("rig/links", "rig_msgs/msg/LinkState", "*", 1, "-",
+          "Link shaping in force (latency, jitter, drop, rate) and its counters."),
+    Topic("rig/lockstep/step/*", "rig_msgs/msg/LockstepStep", "supervisor", 0, "-",
+          "Lockstep: the clock master lets services act at a sim time.", internal=True),
+    Topic("rig/lockstep/ack/*", "rig_msgs/msg/LockstepAck", "*", 0, "-",
+          "Lockstep: a service finished a step.", internal=True),
+)
+
+BY_KEY: dict[str, Topic] = {t.key: t for t in TOPICS}
+
+
+def topic(key: str) -> Topic:
+    try:
+        return BY_KEY[key]
+    except KeyError:
+        raise KeyError(f"unknown topic {key!r}; known: {', '.join(sorted(BY_KEY))}") from None
+
+
+def topic_for(key: str) -> Topic:
+    """The table entry of a concrete key (entries may end in a one-chunk wildcard `*`)."""
+    entry = BY_KEY.get(key)
+    if entry is not None:
+        return entry
+    head, _, _ = key.rpartition("/")
+    entry = BY_KEY.get(head + "/*")
+    if entry is not None:
+        return entry
+    return topic(key)

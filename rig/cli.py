@@ -1,0 +1,226 @@
+"""`rig`: run, command and inspect the optical-flow landing rig."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rig.config import ConfigError, load
+
+
+def add_config_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("config", nargs="?", help="TOML config (default: the embedded default scenario)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key; VALUE is a TOML value (repeatable)")
+
+
+def resolve_config(args: argparse.Namespace, extra: list[str] | None = None) -> dict[str, Any]:
+    sets = list(extra or []) + list(args.sets)
+    return load(args.config, sets)
+
+
+def default_out(tag: str) -> Path:
+    return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{tag}"
+
+
+def _link_sets(items: list[str], field: str) -> list[str]:
+    out = []
+    for item in items:
+        topic, sep, value = item.rpartition("=")
+        if not sep or not topic:
+            raise ConfigError(f"expected TOPIC=VALUE, got {item!r}")
+        subscriber = "*"
+        if "@" in topic:
+            topic, subscriber = topic.split("@", 1)
+        float(value)
+        out.append((topic, subscriber, field, value))
+    return out  # type: ignore[return-value]
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from rig.logs import setup_logging
+    from rig.supervisor import Supervisor
+
+    setup_logging("supervisor")
+    try:
+        cfg = resolve_config(args)
+        if args.duration is not None:
+            cfg["run"]["duration"] = float(args.duration)
+        if args.clock:
+            cfg["run"]["clock"] = args.clock
+        if args.seed is not None:
+            cfg["run"]["seed"] = int(args.seed)
+        for name in filter(None, (args.without or "").split(",")):
+            if name not in cfg["services"]:
+                raise ConfigError(f"--without: unknown service {name!r}; known: {', '.join(cfg['services'])}")
+            cfg["services"][name]["enabled"] = False
+        links: dict[tuple[str, str], dict[str, Any]] = {}
+        for topic, sub, field, value in _link_sets(args.latency, "latency_ms") + _link_sets(args.rate, "rate_hz"):
+            links.setdefault((topic, sub), {"topic": topic, "subscriber": sub})[field] = float(value)
+        if links:
+            from rig.config import set_key
+
+            set_key(cfg, "links", cfg["links"] + list(links.values()))
+        from rig.config import validate
+
+        validate(cfg)
+    except (ConfigError, ValueError) as exc:
+        print(f"rig up: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out or cfg["run"]["out"] or default_out("up"))
+    sup = Supervisor(cfg, out, in_process=args.in_process)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        sup.stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    code = sup.run()
+    summary = json.loads((out / "summary.json").read_text())
+    print(format_summary(summary))
+    print(f"recording: {out / 'rig.mcap'}\nsummary:   {out / 'summary.json'}")
+    return code
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = []
+    run = summary.get("run", {})
+    lines.append(f"run: {'ok' if run.get('ok') else 'FAILED'} ({run.get('clock')}, stop: {run.get('stop_reason')})")
+    for err in run.get("errors", []):
+        lines.append(f"  error: {err}")
+    if "real_time_factor" in run:
+        lines.append(f"  sim {run['sim_end_s']:.2f} s in {run['wall_s']:.2f} s wall "
+                     f"(x{run['real_time_factor']:.1f} real time)")
+    td = summary.get("touchdown")
+    if td:
+        lines.append(f"touchdown at {td['time_s']:.2f} s: relative vertical speed {td['vertical_speed']:.3f} m/s, "
+                     f"lateral {td['lateral_speed']:.3f} m/s")
+    elif "touchdown" in summary:
+        lines.append("touchdown: none")
+    gc = summary.get("gain_condition")
+    if gc:
+        lines.append(f"gain condition eq 26: k = {gc['k']:.3g}, k_min = {gc['k_min']:.3g}, margin {gc['margin']:.3g}")
+    lr = summary.get("landing")
+    if lr and lr.get("decay_rate") is not None:
+        lines.append(f"landing decay rate of h: {lr['decay_rate']:.4f} 1/s (alpha = {lr['alpha_predicted']:.4f})")
+    pe = summary.get("position_estimate")
+    if pe:
+        lines.append(f"eq 34 estimate: max error {pe['max_error_m']:.4f} m")
+    return "\n".join(lines)
+
+
+def cmd_experiment(args: argparse.Namespace, rest: list[str]) -> int:
+    from rig.experiments import run_experiment
+
+    return run_experiment(args.name, rest)
+
+
+def cmd_cmd(args: argparse.Namespace) -> int:
+    from rig.tools import send_command
+
+    cfg = resolve_config(args)
+    return send_command(cfg, args.command, args.args, timeout=args.timeout)
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from rig.tools import echo
+
+    cfg = resolve_config(args)
+    return echo(cfg, args.topic, count=args.count, timeout=args.timeout)
+
+
+def cmd_docs(args: argparse.Namespace) -> int:
+    from rig.docs import write_docs
+
+    for path in write_docs(Path(args.root)):
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_mcap(args: argparse.Namespace) -> int:
+    from rig.mcap_tools import recover
+
+    if args.action == "recover":
+        n = recover(Path(args.input), Path(args.output))
+        print(f"recovered {n} messages into {args.output}")
+        return 0
+    return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rig", description=__doc__)
+    sub = ap.add_subparsers(dest="verb", required=True)
+
+    up = sub.add_parser("up", help="start the whole rig from one config and run the scenario")
+    add_config_args(up)
+    up.add_argument("--out", help="output folder (default: a new folder under runs/)")
+    up.add_argument("--duration", type=float, help="run length in seconds (run.duration)")
+    up.add_argument("--clock", choices=("lockstep", "realtime"), help="run.clock")
+    up.add_argument("--seed", type=int, help="run.seed")
+    up.add_argument("--without", metavar="SERVICE,...", help="leave services out (a hardware adapter "
+                    "or another process provides their topics)")
+    up.add_argument("--in-process", action="store_true", help="all services in one process over an "
+                    "in-memory bus (tests, performance baseline)")
+    up.add_argument("--latency", action="append", default=[], metavar="TOPIC[@SUB]=MS",
+                    help="inject latency on a topic (repeatable)")
+    up.add_argument("--rate", action="append", default=[], metavar="TOPIC[@SUB]=HZ",
+                    help="rate-limit a topic, decimating (repeatable)")
+    up.set_defaults(func=cmd_up)
+
+    ex = sub.add_parser("experiment", help="run a named experiment (fig1, hover, ...); "
+                        "`rig experiment NAME --help` for its options", add_help=False)
+    ex.add_argument("name")
+    ex.set_defaults(func=None)
+
+    c = sub.add_parser("cmd", help="send an operator command: hover, land, abort, resume, "
+                       "set KEY=VALUE, link TOPIC KEY=VALUE")
+    add_config_args(c)
+    c.add_argument("command", choices=("hover", "land", "abort", "resume", "set", "link"))
+    c.add_argument("args", nargs="*")
+    c.add_argument("--timeout", type=float, default=3.0)
+    c.set_defaults(func=cmd_cmd)
+
+    e = sub.add_parser("echo", help="print decoded messages of a topic")
+    e.add_argument("topic")
+    add_config_args(e)
+    e.add_argument("--count", type=int, default=0, help="stop after N messages (0 = never)")
+    e.add_argument("--timeout", type=float, default=0.0, help="stop after S seconds (0 = never)")
+    e.set_defaults(func=cmd_echo)
+
+    d = sub.add_parser("docs", help="regenerate docs/protocol.md and docs/config.md")
+    d.add_argument("--root", default=".")
+    d.set_defaults(func=cmd_docs)
+
+    mc = sub.add_parser("mcap", help="MCAP tools: recover a truncated recording")
+    mc.add_argument("action", choices=("recover",))
+    mc.add_argument("input")
+    mc.add_argument("output")
+    mc.set_defaults(func=cmd_mcap)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = build_parser()
+    if argv[:1] == ["experiment"]:
+        if len(argv) < 2 or argv[1].startswith("-"):
+            from rig.experiments import EXPERIMENTS
+
+            print("usage: rig experiment NAME [options]\nexperiments: " + ", ".join(EXPERIMENTS))
+            return 2
+        return cmd_experiment(argparse.Namespace(name=argv[1]), argv[2:])
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"rig {args.verb}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,241 @@
+"""Every configuration key of the rig: type, default, bounds and documentation.
+
+docs/config.md is generated from this table (and a test checks it is current).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller",
+            "ground-station", "recorder")
+
+
+@dataclass(frozen=True)
+class Key:
+    type: str  # float, int, str, bool, vec3, floats, strs, table, tables
+    default: Any
+    doc: str
+    choices: tuple[str, ...] = ()
+    min: float | None = None
+    max: float | None = None
+    schema: dict[str, Any] = field(default_factory=dict)  # for table / tables
+
+
+def F(default: float, doc: str, min: float | None = None, max: float | None = None) -> Key:
+    return Key("float", default, doc, min=min, max=max)
+
+
+def I(default: int, doc: str, min: float | None = None, max: float | None = None) -> Key:  # noqa: E743
+    return Key("int", default, doc, min=min, max=max)
+
+
+def S(default: str, doc: str, choices: tuple[str, ...] = ()) -> Key:
+    return Key("str", default, doc, choices=choices)
+
+
+def B(default: bool, doc: str) -> Key:
+    return Key("bool", default, doc)
+
+
+def V(default: tuple[float, float, float], doc: str) -> Key:
+    return Key("vec3", list(default), doc)
+
+
+TONE = {
+    "amplitude": F(0.0, "Amplitude a_i (m).", min=0.0),
+    "frequency_hz": F(0.0, "Frequency f_i (Hz); omega_i = 2 pi f_i in eq 22.", min=0.0),
+    "phase": F(0.0, "Phase phi_i (rad); the paper's Fig 1 sine is phase = -pi/2."),
+    "start": F(0.0, "Time the term switches on (s).", min=0.0),
+    "stop": F(math.inf, "Time the term switches off (s); inf = never.", min=0.0),
+    "ramp": F(0.0, "Smooth (quintic smoothstep) taper at start and stop (s), keeps z_G C2 as the paper assumes.",
+              min=0.0),
+}
+LATERAL_TONE = {
+    "axis": S("x", "World axis of the lateral motion.", ("x", "y")),
+    **TONE,
+    "velocity": F(0.0, "Constant-velocity segment (m/s) inside [start, stop) with ramps, instead of a "
+                  "sinusoid (amplitude and frequency are then ignored)."),
+}
+
+LINK = {
+    "topic": S("", "Key expression of the shaped topic (exact key)."),
+    "subscriber": S("*", "Service whose subscription is shaped; * = every subscriber."),
+    "latency_ms": F(0.0, "Added delay (ms), exact in sim time in lockstep.", min=0.0),
+    "jitter_ms": F(0.0, "Uniform jitter half-width (ms); the delay is clipped at 0.", min=0.0),
+    "drop": F(0.0, "Drop probability (0..1).", min=0.0, max=1.0),
+    "rate_hz": F(0.0, "Rate limit (Hz), 0 = none.", min=0.0),
+    "rate_mode": S("decimate", "decimate: pass a message only if 1/rate has elapsed since the last one; "
+                   "hold: sample-and-hold at the instants k/rate.", ("decimate", "hold")),
+}
+
+SERVICE = {
+    "enabled": B(True, "Start this service. `rig up --without NAME` sets it false."),
+    "restart": S("on-failure", "Restart policy when the process dies.", ("never", "on-failure", "always")),
+    "max_restarts": I(3, "Restarts allowed before the run fails.", min=0),
+}
+
+SCHEMA: dict[str, Any] = {
+    "run": {
+        "duration": F(60.0, "Run length (s of sim time in lockstep, wall time in real time); the run "
+                      "also ends scenario.stop_after_touchdown s after touchdown.", min=0.0),
+        "seed": I(1, "Seed of every random source (noise, jitter, drops, textures).", min=0),
+        "clock": S("lockstep", "lockstep: simulated clock, deterministic, faster than real time; "
+                   "realtime: wall clock (needed with hardware).", ("lockstep", "realtime")),
+        "out": S("", "Output folder; empty = a new folder under runs/."),
+        "startup_timeout": F(20.0, "Seconds to wait for every service to come up.", min=0.1),
+        "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
+    },
+    "zenoh": {
+        "endpoint": S("tcp/127.0.0.1:7447", "Endpoint of the rig: the supervisor listens here, services "
+                      "and tools (rig cmd, rig top, adapters) connect here."),
+        "mode": S("peer", "Zenoh mode of the services.", ("peer", "client")),
+        "config": S("", "Path to a Zenoh JSON5 config for deployments (deploy/); overrides mode, "
+                    "endpoint listening and connecting are still set from zenoh.endpoint."),
+        "listen": B(True, "The supervisor listens on zenoh.endpoint (false when a router provides it)."),
+    },
+    "lockstep": {
+        "order": Key("strs", ["moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator",
+                              "controller"],
+                     "Causal order of services within one sim instant (producers first)."),
+        "ack_timeout": F(30.0, "Seconds the clock master waits for a step acknowledgement.", min=0.1),
+        "clock_hz": F(100.0, "Rate at which rig/clock is published (sim Hz).", min=0.0),
+    },
+    "services": {name: Key("table", None, f"Process settings of {name}.", schema=SERVICE)
+                 for name in SERVICES},
+    "links": Key("tables", [], "Link shaping: one table per shaped topic (and optionally subscriber).",
+                 schema=LINK),
+    "vehicle": {
+        "model": S("rigid", "rigid: eqs 1-4 with an inner attitude loop; translational: eq 5 alone.",
+                   ("rigid", "translational")),
+        "mass": F(0.85, "Mass m (kg); the paper's X4-flyer is 0.85 kg.", min=1e-3),
+        "gravity": F(9.81, "Gravity g (m/s^2).", min=0.0),
+        "inertia": V((0.0082, 0.0082, 0.0149), "Diagonal inertia (kg m^2)."),
+        "step_hz": F(960.0, "Fixed internal integration rate (Hz), >= 500; a multiple of the publication "
+                     "rates keeps every event on the integration grid.", min=500.0),
+        "odom_rate_hz": F(120.0, "Rate of rig/vehicle/odom (Hz).", min=1.0),
+        "imu_rate_hz": F(240.0, "Rate of rig/vehicle/imu (Hz).", min=1.0),
+        "initial_position": V((0.0, 0.0, -2.0), "Initial position (m, world NED; z = -2 is 2 m up)."),
+        "initial_velocity": V((0.0, 0.0, 0.0), "Initial velocity (m/s, world NED)."),
+        "initial_yaw": F(0.0, "Initial yaw (rad)."),
+        "disturbance": V((0.0, 0.0, 0.0), "Constant disturbance Delta (N, world NED) of eq 2."),
+        "disturbance_drift": V((0.0, 0.0, 0.0), "Linear drift of Delta (N/s)."),
+        "gust_std": F(0.0, "Gust standard deviation (N) per axis.", min=0.0),
+        "gust_tau": F(1.0, "Gust correlation time (s).", min=1e-3),
+        "thrust_min": F(0.0, "Minimum thrust (N).", min=0.0),
+        "thrust_max": F(20.0, "Maximum thrust (N).", min=0.0),
+        "max_tilt_deg": F(35.0, "Maximum tilt of the thrust direction (deg).", min=0.0, max=89.0),
+        "attitude_wn": F(25.0, "Natural frequency of the inner attitude loop (rad/s).", min=0.1),
+        "attitude_zeta": F(0.9, "Damping of the inner attitude loop.", min=0.0),
+        "gear_height": F(0.05, "Landing-gear height below the camera centre (m): touchdown at h = this.",
+                         min=0.0),
+        "command_timeout": F(0.5, "Seconds the plant holds the last thrust command; after that it levels "
+                             "and descends at 95% of hover thrust (the flight controller's own failsafe); "
+                             "0 = hold forever.", min=0.0),
+        "imu": {
+            "gyro_noise": F(0.0, "Gyro white noise std per sample (rad/s).", min=0.0),
+            "accel_noise": F(0.0, "Accelerometer white noise std per sample (m/s^2).", min=0.0),
+            "gyro_bias": V((0.0, 0.0, 0.0), "Constant gyro bias (rad/s, body FRD)."),
+            "accel_bias": V((0.0, 0.0, 0.0), "Constant accelerometer bias (m/s^2, body FRD)."),
+        },
+    },
+    "deck": {
+        "z0": F(0.0, "Mean deck height (m, world NED z)."),
+        "rate_hz": F(120.0, "Rate of rig/deck/odom (Hz).", min=1.0),
+        "vertical": Key("tables", [{"amplitude": 0.1, "frequency_hz": 0.3, "phase": -math.pi / 2}],
+                        "Vertical motion terms of eq 22: z_G = z0 + sum a_i cos(2 pi f_i t + phi_i).",
+                        schema=TONE),
+        "lateral": Key("tables", [], "Lateral motion terms (same form, along axis x or y).",
+                       schema=LATERAL_TONE),
+    },
+    "camera": {
+        "width": I(320, "Image width (px).", min=16),
+        "height": I(240, "Image height (px).", min=16),
+        "fov_deg": F(30.0, "Horizontal field of view (deg); the paper's aperture is 30 deg.", min=1.0,
+                     max=170.0),
+        "rate_hz": F(30.0, "Frame rate (Hz).", min=0.1),
+        "blur_sigma": F(1.0, "Defocus blur, Gaussian sigma (px).", min=0.0),
+        "noise_std": F(1.0, "Sensor noise std (grey levels).", min=0.0),
+        "texture": S("", "Texture image file (tiled); empty = seeded random-contrast board."),
+        "texture_scale": F(0.002, "Metres per texture pixel for a texture file.", min=1e-6),
+    },
+    "flow": {
+        "mode": S("oracle", "oracle: w from ground truth plus noise (eqs 7, 23); vision: Lucas-Kanade on "
+                  "rendered or real images.", ("oracle", "vision")),
+        "noise": F(0.0, "Oracle: white noise std added to each component of w (1/s).", min=0.0),
+        "rate_hz": F(30.0, "Oracle: publication rate (Hz), the camera rate by default.", min=0.1),
+        "n_points": I(210, "Vision: number of tracked points.", min=8),
+        "aperture_deg": F(30.0, "Vision: aperture cone around the optical axis (deg).", min=1.0),
+    },
+    "controller": {
+        "rate_hz": F(15.0, "Outer-loop rate (Hz); the experiment ran at 15 Hz.", min=0.1),
+        "autostart": B(True, "Enter hover at the first step with healthy flow, without an operator command."),
+        "yaw": F(0.0, "Yaw held (rad)."),
+        "hover": {
+            "kp": F(3.0, "k_P of eq 8 (N s).", min=1e-6),
+            "ki": F(1.5, "k_I of eq 8 (N); Theorem 3.1: d_inf = d0 exp(-Delta_z / k_I).", min=1e-6),
+            "integral_bound": F(3.0, "Anti-windup bound on |k_I * integral| per axis (N).", min=1e-6),
+        },
+        "landing": {
+            "k": F(6.0, "Gain k of eq 25 (1/s); the paper's simulation uses 10.", min=1e-6),
+            "omega_star": F(0.3, "Set-point omega* of eq 25 (1/s); the simulation used 0.5, the experiment 0.1.",
+                            min=1e-6),
+            "disturbance_bound": F(0.5, "|Delta_z|max (N) assumed in the gain condition eq 26.", min=0.0),
+            "final_height": F(0.25, "Estimated height (gamma h0, eq 35) below which the vertical law hands "
+                              "over to an open-loop slow descent (m); 0 = never (pure eq 25).", min=0.0),
+            "final_descent_fraction": F(0.03, "Final approach thrust u_z = m g (1 - this).", min=0.0,
+                                        max=0.99),
+        },
+        "limits": {
+            "max_thrust": F(18.0, "Maximum |u| (N).", min=1e-3),
+            "min_thrust_z": F(1.0, "Minimum u_z (N).", min=0.0),
+            "max_tilt_deg": F(30.0, "Maximum tilt of u from the vertical (deg).", min=0.1, max=89.0),
+        },
+        "failsafe": {
+            "stale_periods": I(5, "Flow silent for more than this many controller periods triggers failsafe.",
+                               min=1),
+            "min_quality": F(0.2, "Flow quality below this triggers failsafe.", min=0.0, max=1.0),
+            "behaviour": S("descend", "descend: u_z = m g (1 - descent_fraction), lateral command held; "
+                           "hold: hold the last command; climb: u_z = m g (1 + climb_fraction).",
+                           ("descend", "hold", "climb")),
+            "descent_fraction": F(0.05, "Failsafe descend thrust fraction.", min=0.0, max=0.99),
+            "climb_fraction": F(0.05, "Failsafe climb thrust fraction.", min=0.0, max=0.99),
+            "auto_resume": B(False, "Return from failsafe to hover by itself once the flow is healthy."),
+        },
+        "abort": {
+            "omega": F(0.5, "Abort climbs away with eq 25 at set-point -omega (1/s).", min=1e-6),
+            "duration": F(2.0, "Climb-away duration before holding in hover (s).", min=1e-6),
+        },
+        "oscillation": {
+            "enabled": B(False, "Self-induced oscillation detector (de Croon 2016): covariance of thrust "
+                         "and divergence over a sliding window."),
+            "window": F(1.0, "Detector window (s).", min=1e-3),
+            "threshold": F(0.5, "|cov(u_z, w_z)| (N/s) that counts as oscillation.", min=1e-9),
+            "trigger_final": B(False, "Enter the final approach when an oscillation is detected."),
+        },
+        "position": {
+            "h0": F(0.0, "Initial height h0 for eq 34 (m); 0 = from the config (deck.z0 and the deck "
+                    "motion at t = 0 minus vehicle.initial_position).", min=0.0),
+        },
+    },
+    "scenario": {
+        "land_at": F(5.0, "Time the landing phase starts (s); 0 = at once.", min=0.0),
+        "stop_after_touchdown": F(1.0, "End the run this long after touchdown (s); negative = never."),
+        "fit_heights": Key("floats", [0.3, 0.8], "Heights [low, high] (m) between which summary.json fits "
+                           "the decay rate of h during landing (eq 29 predicts alpha there when "
+                           "alpha h / k is small)."),
+    },
+    "recorder": {
+        "chunk_seconds": F(0.5, "Upper bound on the time a chunk stays open (s): a SIGKILL loses at "
+                           "most this much.", min=0.01),
+        "chunk_bytes": I(4_000_000, "Upper bound on the uncompressed size of a chunk.", min=1024),
+        "exclude": Key("strs", ["rig/lockstep/**"], "Key expressions not recorded."),
+        "compression": S("zstd", "Chunk compression.", ("zstd", "lz4", "none")),
+    },
+    "ground": {
+        "viewer": S("none", "spawn: open a Rerun viewer; serve: gRPC + web viewer on loopback; "
+                    "none: only write DIR/ground.rrd.", ("spawn", "serve", "none")),
+    },
+}

@@ -1,0 +1,45 @@
+"""`rig experiment NAME`: named experiments that run the rig and analyse its recording."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+EXPERIMENTS: dict[str, str] = {
+    "fig1": "rig.experiments.fig1",
+    "hover": "rig.experiments.hover",
+}
+
+
+def common_args(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key of the experiment (repeatable)")
+    ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--in-process", action="store_true",
+                    help="run the services in one process (faster; same results in lockstep)")
+
+
+def run_rig(cfg: dict[str, Any], out: Path, in_process: bool) -> dict[str, Any]:
+    from rig.logs import setup_logging
+    from rig.supervisor import Supervisor
+
+    setup_logging("experiment")
+    sup = Supervisor(cfg, out, in_process=in_process)
+    code = sup.run()
+    summary = json.loads((out / "summary.json").read_text())
+    if code != 0:
+        raise SystemExit(f"rig run failed: {summary.get('run', {}).get('errors')}")
+    return summary
+
+
+def run_experiment(name: str, argv: list[str]) -> int:
+    if name not in EXPERIMENTS:
+        print(f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(EXPERIMENTS[name])
+    return int(module.main(argv) or 0)

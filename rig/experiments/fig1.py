@@ -1,0 +1,96 @@
+"""fig1: the paper's simulation of vertical landing with controller (25) (Section V, Fig 1).
+
+m = 0.85 kg, k = 10, Delta_z = -0.9 N, z_G = 0.1 sin(2 pi 0.3 t), omega* = 0.5 1/s, translational
+model (eq 27), oracle flow. Eq 29 predicts that h decays exponentially at
+alpha = omega* + Delta_z / (m k) (the deck term averages out), and that w_z stays positive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
+from rig.experiments import common_args, run_rig
+from rig.experiments.common import deck_period, experiment_config, pyplot, whole_periods, write_json
+
+BASE = [
+    "vehicle.model=translational", "vehicle.mass=0.85", "vehicle.disturbance=[0.0, 0.0, -0.9]",
+    "vehicle.initial_position=[0.0, 0.0, -10.0]", "vehicle.gear_height=0.001",
+    "vehicle.odom_rate_hz=240", "vehicle.imu_rate_hz=240",
+    f"deck.vertical=[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]", "deck.rate_hz=240",
+    "flow.mode=oracle", "flow.rate_hz=240", "flow.noise=0.0",
+    "controller.rate_hz=240", "controller.landing.k=10", "controller.landing.omega_star=0.5",
+    "controller.landing.disturbance_bound=0.9", "controller.landing.final_height=0.0",
+    "scenario.land_at=0", "scenario.stop_after_touchdown=0.5", "run.duration=40",
+]
+FIT_HEIGHTS = (0.3, 0.005)  # (m) window of the decay fit: low enough that hddot/k is negligible
+
+
+def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    rec = out / "rig.mcap"
+    vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
+    flow = messages(rec, "rig/flow")
+    h = height_series(vehicle, deck)
+    t, hv = h.t, h.values[:, 0]
+    lc = cfg["controller"]["landing"]
+    alpha = lc["omega_star"] + cfg["vehicle"]["disturbance"][2] / (cfg["vehicle"]["mass"] * lc["k"])
+    sel = (hv <= FIT_HEIGHTS[0]) & (hv >= FIT_HEIGHTS[1])
+    ts = t[sel]
+    keep = whole_periods(ts, deck_period(cfg))
+    rate = fit_decay_rate(ts[keep], hv[sel][keep])
+    tf = np.array([stamp_s(f) for f in flow])
+    wz = np.array([f.w.z for f in flow])
+    after = tf > 0.5
+    summary = {
+        "alpha_predicted": alpha, "decay_rate_measured": rate,
+        "decay_rate_error": (rate - alpha) / alpha,
+        "fit_window_s": [float(ts[keep][0]), float(ts[keep][-1])] if keep.any() else None,
+        "fit_heights_m": list(FIT_HEIGHTS),
+        "min_wz_after_0_5s": float(wz[after].min()) if after.any() else None,
+        "h0": float(hv[0]), "samples": len(t),
+    }
+    plot(out / "fig1.png", t, hv, tf, wz, float(hv[0]), lc["omega_star"], alpha)
+    return summary
+
+
+def plot(path: Path, t: np.ndarray, h: np.ndarray, tf: np.ndarray, wz: np.ndarray, h0: float,
+         omega: float, alpha: float) -> None:
+    plt = pyplot()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    a1.plot(t, h, label="h = z_G - z")
+    a1.plot(t, h0 * np.exp(-omega * t), "r--", label=f"desired h0 exp(-omega* t), omega* = {omega}")
+    a1.plot(t, h0 * np.exp(-alpha * t), "k:", label=f"eq 29: h0 exp(-alpha t), alpha = {alpha:.3f}")
+    a1.set_ylabel("height h (m)")
+    a1.legend(fontsize=8)
+    a1.set_title("Vertical landing with controller (25) (paper Fig 1)")
+    a2.plot(tf, wz, label="w_z")
+    a2.axhline(omega, color="r", ls="--", label="omega*")
+    a2.set_ylabel("w_z (1/s)")
+    a2.set_xlabel("time (s)")
+    a2.set_ylim(-0.1, max(1.0, omega * 2))
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="rig experiment fig1", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    common_args(ap)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    cfg = experiment_config(BASE, args.sets, args.clock)
+    run = run_rig(cfg, out, args.in_process)
+    result = analyse(out, cfg)
+    run["fig1"] = result
+    write_json(out / "summary.json", run)
+    print(f"fig1: decay rate {result['decay_rate_measured']:.4f} 1/s vs alpha {result['alpha_predicted']:.4f} "
+          f"({100 * result['decay_rate_error']:+.2f}%), min w_z after 0.5 s {result['min_wz_after_0_5s']:.4f}")
+    print(f"figure: {out / 'fig1.png'}")
+    return 0

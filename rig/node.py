@@ -1,0 +1,500 @@
+"""The node runtime: what a service sees of the rig.
+
+A service is plain logic plus a thin `setup(node)` that declares publishers, subscriptions and
+timers. The node runs every callback on one executor thread, in time order, and `node.now_ns()`
+is the time of the action being run: sim time in lockstep, Unix time in real time.
+
+Lockstep: the clock master (rig.lockstep) sends the node a step with the deliveries it must make
+and the sim time it may advance to; the node delivers them, fires its due timers, publishes, and
+acknowledges with what it published and its next timer. Real time: timers run on the wall clock
+(drift-free, aligned to multiples of their period) and incoming messages pass this node's link
+shapers before delivery.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+from protocol import codec
+from protocol import messages as m
+from protocol.stamps import to_time
+from protocol.topics import topic_for
+from rig import wire
+from rig.links import LinkTable, parse_link_args
+
+log = logging.getLogger("rig.node")
+
+STEP_KEY = "rig/lockstep/step/"
+ACK_KEY = "rig/lockstep/ack/"
+CONTROL_KEYS = ("rig/ground/command",)
+
+
+class StopNode(Exception):
+    """Raised inside the executor to end the node's run loop."""
+
+
+@dataclass(slots=True)
+class Timer:
+    period: Fraction  # ns
+    callback: Callable[[], None]
+    phase_ns: int
+    k: int = 0
+    next_ns: int = 0
+
+    def start_at(self, t_ns: int) -> None:
+        """First tick at or after t_ns on the grid phase + k * period."""
+        k = math.ceil(Fraction(t_ns - self.phase_ns) / self.period)
+        self.k = max(k, 0)
+        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
+
+    def advance(self) -> None:
+        self.k += 1
+        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
+
+
+@dataclass(slots=True)
+class Subscription:
+    key: str
+    cls: type
+    callback: Callable[[Any], None]
+    reactive: bool
+    validate: Callable[[Any], str | None] | None = None
+
+
+@dataclass
+class TopicStats:
+    received: int = 0
+    delivered: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    published: int = 0
+    last_log: float = 0.0
+
+
+class Publisher:
+    def __init__(self, node: Node, key: str) -> None:
+        self.node = node
+        self.key = key
+        self.seq = 0
+        self._src = node.name.encode()
+        self.msgtype = topic_for(key).type
+
+    def publish(self, msg: Any) -> None:
+        if msg.__msgtype__ != self.msgtype:
+            raise TypeError(f"{self.key} carries {self.msgtype}, not {msg.__msgtype__}")
+        self.publish_raw(codec.encode(msg))
+
+    def publish_raw(self, payload: bytes) -> None:
+        node = self.node
+        self.seq += 1
+        now = node.now_ns()
+        flags = wire.MANAGED if node.lockstep else 0
+        node.bus.put(self.key, payload, wire.pack(self._src, self.seq, now, flags))
+        node.stats_for(self.key).published += 1
+        if node.lockstep:
+            node._outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
+
+
+class Node:
+    def __init__(self, name: str, cfg: dict[str, Any], bus: Any, *, lockstep: bool) -> None:
+        self.name = name
+        self.cfg = cfg
+        self.bus = bus
+        self.lockstep = lockstep
+        self.seed = int(cfg["run"]["seed"])
+        self.log = logging.getLogger(f"rig.{name}")
+        self._now = 0 if lockstep else time.time_ns()
+        self._timers: list[Timer] = []
+        self._subs: dict[str, list[Subscription]] = {}
+        self._pubs: dict[str, Publisher] = {}
+        self._stats: dict[str, TopicStats] = {}
+        self._outbox: list[Any] = []
+        self._stop_request: str | None = None
+        self._command_handler: Callable[[str, dict[str, str]], tuple[bool, str] | None] | None = None
+        self._param_getter: Callable[[], dict[str, Any]] | None = None
+        self._running = False
+        self._started = False
+        self._shutdown_hooks: list[Callable[[], None]] = []
+        self.links = LinkTable(cfg["links"], self.seed)
+        # lockstep inbox: buffered messages by (topic, src, seq), plus unmanaged (external) ones
+        self._cv = threading.Condition()
+        self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
+        self._external: list[tuple[str, bytes, wire.Meta | None]] = []
+        self._steps: list[Any] = []
+        # real-time executor queue
+        self._heap: list[tuple[int, int, int, Any]] = []
+        self._order = itertools.count()
+        self._seen_commands: set[tuple[str, int]] = set()
+        self._events_pub: Publisher | None = None
+        self._results_pub: Publisher | None = None
+
+    # ---------------------------------------------------------------- service API
+    def now_ns(self) -> int:
+        return self._now
+
+    def now(self) -> float:
+        return self._now / 1e9
+
+    def stamp(self) -> m.Time:
+        return to_time(self._now)
+
+    def publisher(self, key: str) -> Publisher:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = Publisher(self, key)
+            self._pubs[key] = pub
+        return pub
+
+    def subscribe(self, key: str, callback: Callable[[Any], None], *, reactive: bool = False,
+                  validate: Callable[[Any], str | None] | None = None) -> None:
+        """Deliver decoded messages of `key` to `callback` on the executor thread.
+
+        reactive=True: the callback publishes at once (lockstep wakes the node at the delivery
+        time). Otherwise delivery may be batched into the node's next step, still in time order
+        and with now_ns() equal to the delivery time. `validate(msg)` returns a rejection reason
+        or None; rejected messages are counted and never reach the callback."""
+        if self._started:
+            raise RuntimeError("subscribe() must be called in setup()")
+        cls = m.message_class(topic_for(key).type)
+        self._subs.setdefault(key, []).append(Subscription(key, cls, callback, reactive, validate))
+
+    def timer(self, rate_hz: float, callback: Callable[[], None], *, phase_s: float = 0.0) -> Timer:
+        if not rate_hz > 0:
+            raise ValueError(f"timer rate must be > 0, got {rate_hz}")
+        period = Fraction(10**9) / Fraction(rate_hz).limit_denominator(1_000_000)
+        t = Timer(period, callback, round(phase_s * 1e9))
+        self._timers.append(t)
+        return t
+
+    def event(self, code: str, text: str = "", level: int = 20, **data: Any) -> None:
+        if self._events_pub is None:
+            self._events_pub = self.publisher("rig/events")
+        header = m.Header(stamp=self.stamp(), frame_id="")
+        kv = [m.KeyValue(key=k, value=str(v)) for k, v in data.items()]
+        self._events_pub.publish(m.Event(header=header, source=self.name, level=level, code=code,
+                                         text=text, data=kv))
+        self.log.log(level, "%s %s %s", code, text, " ".join(f"{k}={v}" for k, v in data.items()))
+
+    def on_command(self, handler: Callable[[str, dict[str, str]], tuple[bool, str] | None]) -> None:
+        """Operator commands (rig/ground/command) for this service. The handler returns
+        (accepted, message), or None when the command is not for this service."""
+        self._command_handler = handler
+
+    def on_params(self, getter: Callable[[], dict[str, Any]]) -> None:
+        self._param_getter = getter
+
+    def on_shutdown(self, hook: Callable[[], None]) -> None:
+        self._shutdown_hooks.append(hook)
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the rig to end the run (e.g. scenario complete)."""
+        if self._stop_request is None:
+            self._stop_request = reason
+            self.event("run.stop_requested", reason)
+
+    def stats_for(self, key: str) -> TopicStats:
+        st = self._stats.get(key)
+        if st is None:
+            st = TopicStats()
+            self._stats[key] = st
+        return st
+
+    def reject(self, key: str, reason: str, detail: str = "") -> None:
+        """Count a bad input and log it once per burst (at most once a second per topic)."""
+        st = self.stats_for(key)
+        st.rejected[reason] = st.rejected.get(reason, 0) + 1
+        wall = time.monotonic()
+        if wall - st.last_log > 1.0:
+            st.last_log = wall
+            self.log.warning("rejected %s on %s (%d so far): %s", reason, key,
+                             sum(st.rejected.values()), detail)
+
+    # ---------------------------------------------------------------- wiring
+    def start(self) -> None:
+        """Declare the transport side. Called once, after the service's setup()."""
+        self._started = True
+        keys = set(self._subs) | set(CONTROL_KEYS)
+        for key in sorted(keys):
+            self.bus.subscribe(key, self._on_data)
+        if self.lockstep:
+            self.bus.subscribe(STEP_KEY + self.name, self._on_step)
+        self.bus.queryable(f"rig/param/{self.name}", self._on_param_query)
+        self.bus.liveliness_token(f"rig/alive/{self.name}")
+        self._running = True
+
+    def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
+        meta = wire.unpack(att)
+        if meta is not None and meta.src == self.name:
+            return
+        if self.lockstep:
+            with self._cv:
+                if meta is not None and meta.managed:
+                    self._buffer[(key, meta.src, meta.seq)] = (payload, meta)
+                else:
+                    self._external.append((key, payload, meta))
+                self._cv.notify_all()
+            return
+        now = time.time_ns()
+        if key in CONTROL_KEYS and key not in self._subs:
+            self._push(now, ("control", key, payload, meta))
+            return
+        if meta is None:
+            self._push(now, ("data", key, payload, meta))
+            return
+        decision = self.links.shaper(key, self.name).offer(meta.seq, meta.pub_ns)
+        if decision.due is None:
+            return
+        self._push(max(decision.due, now), ("data", key, payload, meta))
+
+    def _on_step(self, key: str, payload: bytes, att: bytes | None) -> None:
+        try:
+            step = codec.decode(m.LockstepStep, payload)
+        except codec.DecodeError as exc:
+            self.log.error("bad lockstep step: %s", exc)
+            return
+        with self._cv:
+            self._steps.append(step)
+            self._cv.notify_all()
+
+    def _on_param_query(self, params: str, payload: bytes | None) -> bytes:
+        info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
+                "now_ns": self._now,
+                "params": self._param_getter() if self._param_getter else {},
+                "subscriptions": sorted(self._subs), "publications": sorted(self._pubs),
+                "stats": {k: {"received": s.received, "delivered": s.delivered,
+                              "published": s.published, "rejected": s.rejected}
+                          for k, s in self._stats.items()},
+                "links": self.links.statuses()}
+        return json.dumps(info).encode()
+
+    # ---------------------------------------------------------------- delivery
+    def _deliver(self, key: str, payload: bytes) -> None:
+        subs = self._subs.get(key)
+        st = self.stats_for(key)
+        st.received += 1
+        if not subs:
+            return
+        try:
+            msg = codec.decode(subs[0].cls, payload)
+        except codec.DecodeError as exc:
+            self.reject(key, "decode", str(exc))
+            return
+        for sub in subs:
+            if sub.validate is not None:
+                reason = sub.validate(msg)
+                if reason:
+                    self.reject(key, reason, repr(msg)[:200])
+                    continue
+            st.delivered += 1
+            sub.callback(msg)
+
+    def _control(self, key: str, payload: bytes) -> None:
+        try:
+            cmd = codec.decode(m.GroundCommand, payload)
+        except codec.DecodeError as exc:
+            self.reject(key, "decode", str(exc))
+            return
+        ident = (cmd.source, cmd.id)
+        if ident in self._seen_commands:
+            return  # senders repeat a command until it is answered
+        self._seen_commands.add(ident)
+        if cmd.command == "link":
+            self._apply_link_command(cmd)
+            return
+        if self._command_handler is None:
+            return
+        args: dict[str, str] = {}
+        for a in cmd.args:
+            k, _, v = a.partition("=")
+            args[k.strip()] = v.strip()
+        try:
+            result = self._command_handler(cmd.command, args)
+        except Exception as exc:  # a bad command must not take the service down
+            result = (False, f"{cmd.command} failed: {exc}")
+        if result is None:
+            return
+        accepted, message = result
+        if self._results_pub is None:
+            self._results_pub = self.publisher("rig/ground/command_result")
+        self._results_pub.publish(m.CommandResult(
+            header=m.Header(stamp=self.stamp()), id=cmd.id, source=self.name, accepted=accepted,
+            message=message))
+        self.event("command." + ("accepted" if accepted else "refused"), message,
+                   level=20 if accepted else 30, command=cmd.command, id=cmd.id)
+
+    def _apply_link_command(self, cmd: Any) -> None:
+        """Real time: each subscriber shapes its own links. (Lockstep: the master does.)"""
+        if self.lockstep or not cmd.args:
+            return
+        topic = cmd.args[0]
+        rest = cmd.args[1:]
+        sub = "*"
+        if rest and rest[0].startswith("subscriber="):
+            sub = rest[0].split("=", 1)[1]
+            rest = rest[1:]
+        try:
+            self.links.set(topic, sub, **parse_link_args(rest))
+        except ValueError as exc:
+            self.log.warning("link command refused: %s", exc)
+
+    # ---------------------------------------------------------------- lockstep loop
+    def _handle_step(self, step: Any) -> Any:
+        t = step.time_ns
+        externals: list[tuple[str, bytes, wire.Meta | None]] = []
+        with self._cv:
+            if self._external:
+                externals, self._external = self._external, []
+        first = step.step == 0
+        if first:
+            for tm in self._timers:
+                tm.start_at(0)
+        actions: list[tuple[int, int, int, Any]] = []
+        if not first:
+            for i, (key, payload, _meta) in enumerate(externals):
+                actions.append((t, 0, i, ("ext", key, payload)))
+            for i, d in enumerate(step.deliveries):
+                if d.target == self.name:
+                    actions.append((d.due_ns, 1, i, ("delivery", d)))
+            for i, tm in enumerate(self._timers):
+                while tm.next_ns <= t:
+                    actions.append((tm.next_ns, 2, i, ("timer", tm)))
+                    tm.advance()
+            actions.sort(key=lambda a: (a[0], a[1], a[2]))
+        self._outbox = []
+        for when, _kind, _i, action in actions:
+            self._now = max(self._now, when)
+            if action[0] == "delivery":
+                d = action[1]
+                payload = self._wait_buffered(d.topic, d.src, d.seq)
+                if d.topic in CONTROL_KEYS and d.topic not in self._subs:
+                    self._control(d.topic, payload)
+                else:
+                    self._deliver(d.topic, payload)
+                    if d.topic in CONTROL_KEYS:
+                        self._control(d.topic, payload)
+            elif action[0] == "timer":
+                action[1].callback()
+            else:
+                _, key, payload = action
+                if key in CONTROL_KEYS:
+                    self._control(key, payload)
+                if key in self._subs:
+                    self._deliver(key, payload)
+        self._now = max(self._now, t)
+        next_timer = min((tm.next_ns for tm in self._timers), default=-1)
+        subs = []
+        if first:
+            subs = [k + ("!" if any(s.reactive for s in v) else "") for k, v in sorted(self._subs.items())]
+            subs += [k for k in CONTROL_KEYS if k not in self._subs]
+        ack = m.LockstepAck(step=step.step, service=self.name, next_timer_ns=next_timer,
+                            published=self._outbox, subscriptions=subs,
+                            request_stop=self._stop_request is not None,
+                            stop_reason=self._stop_request or "")
+        self._outbox = []
+        return ack
+
+    def _wait_buffered(self, topic: str, src: str, seq: int, timeout: float = 30.0) -> bytes:
+        key = (topic, src, seq)
+        with self._cv:
+            deadline = time.monotonic() + timeout
+            while key not in self._buffer:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RuntimeError(f"{self.name}: message {topic} #{seq} from {src} never arrived")
+                self._cv.wait(left)
+            payload, _meta = self._buffer.pop(key)
+        return payload
+
+    def step_inline(self, step: Any) -> Any:
+        """In-process lockstep: the master calls the node directly."""
+        return self._handle_step(step)
+
+    def run_lockstep(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            with self._cv:
+                while not self._steps and not stop.is_set():
+                    self._cv.wait(0.2)
+                if stop.is_set():
+                    return
+                step = self._steps.pop(0)
+            ack = self._handle_step(step)
+            self.bus.put(ACK_KEY + self.name, codec.encode(ack))
+            if step.stop:
+                return
+
+    # ---------------------------------------------------------------- real-time loop
+    def _push(self, due: int, action: Any) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (due, 0, next(self._order), action))
+            self._cv.notify_all()
+
+    def run_realtime(self, stop: threading.Event, until_ns: int | None = None) -> None:
+        now = time.time_ns()
+        for tm in self._timers:
+            tm.start_at(now)
+            self._push_timer(tm)
+        while not stop.is_set():
+            with self._cv:
+                while True:
+                    if stop.is_set():
+                        return
+                    wait = 0.2
+                    if self._heap:
+                        wait = (self._heap[0][0] - time.time_ns()) / 1e9
+                        if wait <= 0:
+                            break
+                    if wait > 0.002:
+                        self._cv.wait(min(wait - 0.001, 0.2))
+                    else:
+                        break
+                if not self._heap:
+                    continue
+                due = self._heap[0][0]
+            # Spin the last stretch: condition waits overshoot by ~0.1 ms, spinning does not.
+            while time.time_ns() < due:
+                pass
+            with self._cv:
+                _due, _kind, _n, action = heapq.heappop(self._heap)
+            if until_ns is not None and due > until_ns:
+                return
+            self._now = max(self._now, due)
+            kind = action[0]
+            if kind == "timer":
+                tm = action[1]
+                tm.callback()
+                tm.advance()
+                self._push_timer(tm)
+            elif kind == "data":
+                self._deliver(action[1], action[2])
+                if action[1] in CONTROL_KEYS:
+                    self._control(action[1], action[2])
+            elif kind == "control":
+                self._control(action[1], action[2])
+            elif kind == "call":
+                action[1]()
+
+    def _push_timer(self, tm: Timer) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (tm.next_ns, 1, next(self._order), ("timer", tm)))
+            self._cv.notify_all()
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run fn on the executor thread (real time)."""
+        self._push(time.time_ns(), ("call", fn))
+
+    def close(self) -> None:
+        for hook in self._shutdown_hooks:
+            try:
+                hook()
+            except Exception:
+                self.log.exception("shutdown hook failed")
+        self._running = False

@@ -1,0 +1,56 @@
+"""Entry point of one service process: `python -m rig.runner SERVICE CONFIG.json`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from rig.config import loads_resolved
+from rig.logs import setup_logging
+from rig.node import Node
+from rig.services import setup_function
+from rig.transport import ZenohBus, zenoh_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="rig-service", description=__doc__)
+    ap.add_argument("service")
+    ap.add_argument("config", help="resolved config (JSON) written by the supervisor")
+    args = ap.parse_args(argv)
+    cfg = loads_resolved(Path(args.config).read_text())
+    setup_logging(args.service)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
+    setup = setup_function(args.service)
+    bus = ZenohBus(zenoh_config(cfg))
+    try:
+        node = Node(args.service, cfg, bus, lockstep=lockstep)
+        setup(node)
+        node.start()
+        logging.getLogger("rig").info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
+        try:
+            if lockstep:
+                node.run_lockstep(stop)
+            else:
+                node.run_realtime(stop)
+        finally:
+            node.close()
+    finally:
+        # Closing the session before the interpreter exits: a callback subscriber otherwise
+        # keeps the process alive.
+        bus.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""summary.json of a run, computed from the recording alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.analysis import fit_decay_rate, height_series, messages, relative_position, stamp_s
+from rig.experiments.common import deck_period, whole_periods
+
+
+def predicted_alpha(cfg: dict[str, Any]) -> float:
+    """Decay rate of h under eq 25 with a constant disturbance: alpha = omega* + Delta_z/(m k) (eq 29)."""
+    lc = cfg["controller"]["landing"]
+    m_, k = cfg["vehicle"]["mass"], lc["k"]
+    return lc["omega_star"] + cfg["vehicle"]["disturbance"][2] / (m_ * k) if k > 0 else float("nan")
+
+
+def landing_window(status: list[Any]) -> tuple[float, float] | None:
+    t0 = next((stamp_s(s) for s in status if s.phase == "landing"), None)
+    if t0 is None:
+        return None
+    t1 = next((stamp_s(s) for s in status if stamp_s(s) > t0 and s.phase != "landing"), None)
+    return t0, (t1 if t1 is not None else stamp_s(status[-1]))
+
+
+def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    if not mcap_path.exists():
+        return {"error": f"no recording at {mcap_path}"}
+    vehicle = messages(mcap_path, "rig/vehicle/odom")
+    deck = messages(mcap_path, "rig/deck/odom")
+    status = messages(mcap_path, "rig/controller/status")
+    contact = messages(mcap_path, "rig/vehicle/contact")
+    out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
+                                      "controller_status": len(status), "flow": len(messages(mcap_path, "rig/flow"))}}
+    touch = next((c for c in contact if c.in_contact), None)
+    out["touchdown"] = None
+    if touch is not None:
+        rv = touch.relative_velocity
+        out["touchdown"] = {"time_s": stamp_s(touch), "vertical_speed": rv.z,
+                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height}
+    if status:
+        last = status[-1]
+        landing = [s for s in status if s.phase == "landing"]
+        ref = landing[-1] if landing else last
+        out["gain_condition"] = {"k": ref.k, "k_min": ref.k_min, "margin": ref.gain_margin,
+                                 "holds": bool(ref.gain_margin > 1.0)}
+        out["phases"] = _phase_changes(status)
+        out["final_phase"] = last.phase
+    h = height_series(vehicle, deck)
+    win = landing_window(status) if status else None
+    if win is not None and len(h.t):
+        t0, t1 = win
+        lo, hi = cfg["scenario"]["fit_heights"]
+        hv = h.values[:, 0]
+        sel = (h.t >= t0) & (h.t <= t1) & (hv >= lo) & (hv <= hi)
+        ts = h.t[sel]
+        keep = whole_periods(ts, deck_period(cfg))
+        rate = fit_decay_rate(ts[keep], hv[sel][keep]) if keep.sum() > 3 else None
+        out["landing"] = {"start_s": t0, "end_s": t1, "decay_rate": rate,
+                          "alpha_predicted": predicted_alpha(cfg),
+                          "decay_rate_error": (rate - predicted_alpha(cfg)) / predicted_alpha(cfg)
+                          if rate is not None else None,
+                          "fit_heights_m": [lo, hi],
+                          "fit_window_s": [float(ts[keep][0]), float(ts[keep][-1])] if keep.any() else None}
+    if status and len(vehicle) and len(deck):
+        rel = relative_position(vehicle, deck)
+        ts = np.array([stamp_s(s) for s in status])
+        est = np.array([[s.position_estimate.x, s.position_estimate.y, s.position_estimate.z] for s in status])
+        truth = np.column_stack([np.interp(ts, rel.t, rel.values[:, i]) for i in range(3)])
+        active = np.array([s.phase in ("hover", "landing") for s in status])
+        if active.any():
+            err = np.linalg.norm(est[active] - truth[active], axis=1)
+            out["position_estimate"] = {"max_error_m": float(err.max()), "rms_error_m": float(np.sqrt((err**2).mean()))}
+    return out
+
+
+def _phase_changes(status: list[Any]) -> list[dict[str, Any]]:
+    changes = []
+    prev = None
+    for s in status:
+        if s.phase != prev:
+            changes.append({"t": stamp_s(s), "phase": s.phase, "alarm": s.alarm})
+            prev = s.phase
+    return changes

@@ -1,0 +1,340 @@
+"""The supervisor behind `rig up`: one config in, a whole rig running, a recording out.
+
+It listens on zenoh.endpoint, starts each service as its own OS process (or all in one process
+with --in-process), waits for their liveliness tokens, drives the lockstep clock or lets the
+real-time rig run, watches every OS process and its liveliness token, restarts by policy,
+and stops everything in order (controller first, recorder last) with SIGTERM, then SIGKILL
+after run.stop_timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocol import codec
+from protocol import messages as m
+from protocol.stamps import to_time
+from rig import wire
+from rig.config import dumps
+from rig.lockstep import InlineStepper, LockstepError, Master, ZenohStepper
+from rig.services import needed, setup_function
+
+log = logging.getLogger("rig.supervisor")
+
+# Stop order: the controller first (no more commands), the recorder last (it records the rest).
+STOP_ORDER = ("controller", "flow-estimator", "camera-renderer", "vehicle-plant", "moving-deck",
+              "ground-station", "recorder")
+
+
+class RunFailed(RuntimeError):
+    pass
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    restarts: int = 0
+    started: float = field(default_factory=time.monotonic)
+
+
+class Supervisor:
+    def __init__(self, cfg: dict[str, Any], out: Path, *, in_process: bool = False) -> None:
+        self.cfg = cfg
+        self.out = out
+        self.in_process = in_process
+        self.stop = threading.Event()
+        self.procs: dict[str, Proc] = {}
+        self.failed: list[str] = []
+        self.events_seq = 0
+        self.bus: Any = None
+        self.stop_reason = ""
+        self.result: Any = None
+        self.services = [s for s in ("recorder", "ground-station", *cfg["lockstep"]["order"])
+                         if needed(cfg, s)]
+        for name in cfg["services"]:
+            if name not in self.services and needed(cfg, name):
+                self.services.append(name)
+        self.lockstep = cfg["run"]["clock"] == "lockstep"
+        self.participants = [s for s in cfg["lockstep"]["order"] if s in self.services]
+        self._alive: set[str] = set()
+        self._alive_cv = threading.Condition()
+
+    # ------------------------------------------------------------------ events
+    def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
+        log.log(level, "%s: %s", code, text)
+        if self.bus is None:
+            return
+        self.events_seq += 1
+        stamp = t_ns if t_ns is not None else (0 if self.lockstep else time.time_ns())
+        ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
+                     text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
+        self.bus.put("rig/events", codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
+
+    # ------------------------------------------------------------------ processes
+    def _spawn(self, name: str) -> Proc:
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        log_path = logs / f"{name}.log"
+        fh = open(log_path, "ab")  # noqa: SIM115 - owned by the child
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        popen = subprocess.Popen(
+            [sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json")],
+            stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        fh.close()
+        return Proc(name, popen, log_path)
+
+    def _on_alive(self, sample_key: str, put: bool) -> None:
+        name = sample_key.rsplit("/", 1)[-1]
+        with self._alive_cv:
+            if put:
+                self._alive.add(name)
+            else:
+                self._alive.discard(name)
+            self._alive_cv.notify_all()
+
+    def _wait_alive(self, names: list[str], timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self._alive_cv:
+            while True:
+                missing = [n for n in names if n not in self._alive]
+                if not missing:
+                    return
+                for n in missing:
+                    p = self.procs.get(n)
+                    if p is not None and p.popen.poll() is not None:
+                        raise RunFailed(f"{n} exited with code {p.popen.returncode} at start-up; "
+                                        f"see {p.log_path}:\n{_tail(p.log_path)}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RunFailed(f"services not up after {timeout} s: {', '.join(missing)}")
+                self._alive_cv.wait(min(left, 0.05))
+
+    def process_alive(self, name: str) -> bool:
+        p = self.procs.get(name)
+        return p is None or p.popen.poll() is None
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> int:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.cfg["run"]["out"] = str(self.out)
+        (self.out / "config.resolved.json").write_text(dumps(self.cfg))
+        try:
+            if self.in_process:
+                self._run_in_process()
+            else:
+                self._run_processes()
+        except (RunFailed, LockstepError) as exc:
+            log.error("run failed: %s", exc)
+            self.failed.append(str(exc))
+        code = 1 if self.failed else 0
+        summary_path = self.out / "summary.json"
+        try:
+            from rig.summary import summarize
+
+            summary = summarize(self.out / "rig.mcap", self.cfg)
+        except Exception as exc:  # a broken recording must still leave a summary saying so
+            log.exception("summary failed")
+            summary = {"error": f"summary failed: {exc}"}
+            code = code or 1
+        summary["run"] = {"ok": not self.failed, "errors": self.failed, "stop_reason": self.stop_reason,
+                          "clock": self.cfg["run"]["clock"], "seed": self.cfg["run"]["seed"],
+                          "in_process": self.in_process, "out": str(self.out)}
+        if self.result is not None:
+            summary["run"].update({"sim_end_s": self.result.end_ns / 1e9, "steps": self.result.steps,
+                                   "wall_s": self.result.wall_s,
+                                   "real_time_factor": (self.result.end_ns / 1e9) / max(self.result.wall_s, 1e-9)})
+        summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        return code
+
+    def _run_processes(self) -> None:
+        from rig.transport import ZenohBus, zenoh_config
+
+        listen = bool(self.cfg["zenoh"]["listen"])
+        self.bus = ZenohBus(zenoh_config(self.cfg, listen=listen))
+        try:
+            self.bus.session.liveliness().declare_subscriber(
+                "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
+            for name in self.services:
+                self.procs[name] = self._spawn(name)
+            self._wait_alive(self.services, float(self.cfg["run"]["startup_timeout"]))
+            self.event("rig.up", f"services up: {', '.join(self.services)}")
+            if self.lockstep:
+                stepper = ZenohStepper(self.bus, float(self.cfg["lockstep"]["ack_timeout"]),
+                                       alive=self.process_alive)
+                master = Master(self.cfg, self.participants, stepper, self.bus)
+                watcher = threading.Thread(target=self._watch_lockstep, daemon=True)
+                watcher.start()
+                self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
+                self.stop_reason = self.result.stop_reason
+                self._flush_recorder(self.result.watermarks)
+            else:
+                self._run_realtime()
+        finally:
+            self._stop_all()
+            self.bus.close()
+
+    def _watch_lockstep(self) -> None:
+        # Lockstep cannot restart a service without losing determinism: a death fails the run.
+        while not self.stop.is_set():
+            for name, p in list(self.procs.items()):
+                if p.popen.poll() is not None and name not in self.participants:
+                    self._handle_exit(p)
+            time.sleep(0.05)
+
+    def _run_realtime(self) -> None:
+        stop_requested = threading.Event()
+
+        def on_event(key: str, payload: bytes, att: bytes | None) -> None:
+            try:
+                ev = codec.decode(m.Event, payload)
+            except codec.DecodeError:
+                return
+            if ev.code == "run.stop_requested":
+                self.stop_reason = ev.text or f"{ev.source} requested stop"
+                stop_requested.set()
+
+        self.bus.subscribe("rig/events", on_event)
+        deadline = time.monotonic() + float(self.cfg["run"]["duration"])
+        while not self.stop.is_set() and not stop_requested.is_set():
+            if time.monotonic() >= deadline:
+                self.stop_reason = "duration"
+                break
+            for p in list(self.procs.values()):
+                if p.popen.poll() is not None:
+                    self._handle_exit(p)
+            with self._alive_cv:
+                self._alive_cv.wait(0.02)
+        if self.stop.is_set():
+            self.stop_reason = "interrupted"
+
+    def _handle_exit(self, p: Proc) -> None:
+        policy = self.cfg["services"][p.name]["restart"]
+        code = p.popen.returncode
+        if self.stop.is_set():
+            return
+        restart = policy == "always" or (policy == "on-failure" and code != 0)
+        if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
+            t0 = time.monotonic()
+            self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
+                       service=p.name, code=code)
+            new = self._spawn(p.name)
+            new.restarts = p.restarts + 1
+            self.procs[p.name] = new
+            self.event("service.restarted", f"{p.name} restarted (restart {new.restarts})", level=30,
+                       service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1))
+            return
+        if policy == "never" and code == 0:
+            del self.procs[p.name]
+            return
+        self.failed.append(f"{p.name} exited with code {code} (restart policy {policy}, "
+                           f"{p.restarts} restarts); see {p.log_path}:\n{_tail(p.log_path)}")
+        self.event("service.failed", f"{p.name} exited with code {code}", level=40, service=p.name)
+        self.stop.set()
+
+    def _flush_recorder(self, watermarks: dict[tuple[str, str], int]) -> None:
+        if "recorder" not in self.services:
+            return
+        req = {"expect": [[t, s, q] for (t, s), q in sorted(watermarks.items())], "timeout": 20.0}
+        replies = self.bus.session.get("rig/recorder/flush", payload=json.dumps(req).encode(), timeout=25.0)
+        for r in replies:
+            if r.ok is not None:
+                ans = json.loads(r.ok.payload.to_bytes())
+                if not ans.get("ok"):
+                    self.failed.append(f"recorder missed messages: {ans.get('missing')[:5]}")
+                return
+        self.failed.append("recorder did not answer the flush request")
+
+    def _stop_all(self) -> None:
+        self.stop.set()
+        timeout = float(self.cfg["run"]["stop_timeout"])
+        for name in sorted(self.procs, key=lambda n: STOP_ORDER.index(n) if n in STOP_ORDER else 0):
+            p = self.procs[name]
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGTERM)
+                try:
+                    p.popen.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", name, timeout)
+                    p.popen.kill()
+                    p.popen.wait()
+            if p.popen.returncode not in (0, -signal.SIGTERM):
+                log.warning("%s exited with %s at shutdown", name, p.popen.returncode)
+
+    # ------------------------------------------------------------------ in-process
+    def _run_in_process(self) -> None:
+        from rig.node import Node
+        from rig.transport import MemoryBus, MemoryHub
+
+        hub = MemoryHub()
+        self.bus = MemoryBus(hub)
+        nodes: dict[str, Node] = {}
+        threads: list[threading.Thread] = []
+        node_stop = threading.Event()
+        try:
+            for name in self.services:
+                lock = self.lockstep and name in self.participants
+                node = Node(name, self.cfg, MemoryBus(hub), lockstep=lock)
+                setup_function(name)(node)
+                node.start()
+                nodes[name] = node
+            for name, node in nodes.items():
+                if not (self.lockstep and name in self.participants):
+                    th = threading.Thread(target=node.run_realtime, args=(node_stop,), daemon=True,
+                                          name=name)
+                    th.start()
+                    threads.append(th)
+            if self.lockstep:
+                master = Master(self.cfg, self.participants, InlineStepper(nodes), self.bus)
+                self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
+                self.stop_reason = self.result.stop_reason
+            else:
+                self._wait_in_process_realtime(nodes)
+        finally:
+            node_stop.set()
+            for th in threads:
+                th.join(5.0)
+            for name in sorted(nodes, key=lambda n: STOP_ORDER.index(n) if n in STOP_ORDER else 0):
+                nodes[name].close()
+
+    def _wait_in_process_realtime(self, nodes: dict[str, Any]) -> None:
+        stop_requested = threading.Event()
+
+        def on_event(key: str, payload: bytes, att: bytes | None) -> None:
+            ev = codec.decode(m.Event, payload)
+            if ev.code == "run.stop_requested":
+                self.stop_reason = ev.text
+                stop_requested.set()
+
+        self.bus.subscribe("rig/events", on_event)
+        deadline = time.monotonic() + float(self.cfg["run"]["duration"])
+        while not self.stop.is_set() and not stop_requested.is_set() and time.monotonic() < deadline:
+            stop_requested.wait(0.05)
+        self.stop_reason = self.stop_reason or ("interrupted" if self.stop.is_set() else "duration")
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+try:
+    import zenoh as _zenoh
+
+    _PUT = _zenoh.SampleKind.PUT
+except Exception:  # pragma: no cover
+    _PUT = None

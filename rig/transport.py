@@ -1,0 +1,168 @@
+"""Transports: a Zenoh session per process, or an in-memory bus for `rig up --in-process`.
+
+Both offer the same small surface (put, subscribe, liveliness token, queryable) so that the node
+runtime does not care which one carries its messages. Payloads are CDR bytes; the attachment
+carries the runtime's per-message header (see rig.wire).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fnmatch
+import json
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+DataCallback = Callable[[str, bytes, bytes | None], None]
+QueryHandler = Callable[[str, bytes | None], bytes]
+
+
+def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | None = None) -> zenoh.Config:
+    """The Zenoh config of one rig process: explicit endpoints, multicast scouting off.
+
+    listen=True: this process listens on zenoh.endpoint (the supervisor); otherwise it connects
+    there. A deployment config file (zenoh.config) is the base when given."""
+    zcfg = cfg["zenoh"]
+    path = zcfg.get("config") or ""
+    conf = zenoh.Config.from_file(path) if path else zenoh.Config()
+    ep = endpoint or zcfg["endpoint"]
+    if not path:
+        conf.insert_json5("mode", json.dumps("router" if listen else zcfg["mode"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        if not path and zcfg["mode"] == "peer":
+            # Peers listen on an ephemeral loopback port so that gossip can link them directly.
+            host = ep.split("/", 1)[1].rsplit(":", 1)[0] if "/" in ep else "127.0.0.1"
+            conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:0"]))
+        # Keep retrying the rig endpoint at start: services may come up before the supervisor listens.
+        conf.insert_json5("connect/timeout_ms", "-1")
+    return conf
+
+
+class ZenohBus:
+    def __init__(self, conf: zenoh.Config) -> None:
+        self.session = zenoh.open(conf)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keep: list[Any] = []
+        self._lock = threading.Lock()
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK,
+                        reliability=zenoh.Reliability.RELIABLE)
+                    self._pubs[key] = pub
+        pub.put(payload, attachment=attachment)
+
+    def subscribe(self, key_expr: str, callback: DataCallback) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            callback(str(sample.key_expr), sample.payload.to_bytes(),
+                     att.to_bytes() if att is not None else None)
+
+        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def liveliness_token(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def queryable(self, key: str, handler: QueryHandler) -> None:
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            try:
+                reply = handler(str(query.selector.parameters), payload)
+            except Exception as exc:  # the asker gets the reason, the service keeps running
+                reply = json.dumps({"ok": False, "error": str(exc)}).encode()
+            query.reply(query.key_expr, reply)
+
+        self._keep.append(self.session.declare_queryable(key, on_query))
+
+    def alive(self, key_expr: str, timeout: float = 1.0) -> list[str]:
+        replies = self.session.liveliness().get(key_expr, timeout=timeout)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+    def close(self) -> None:
+        for obj in self._keep:
+            with contextlib.suppress(Exception):
+                obj.undeclare()
+        self._keep.clear()
+        self.session.close()
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression match for the forms the rig uses: exact, `*` (one chunk), `**`."""
+    if pattern == key:
+        return True
+    if "*" not in pattern:
+        return False
+    p_parts, k_parts = pattern.split("/"), key.split("/")
+    return _match_parts(p_parts, k_parts)
+
+
+def _match_parts(p: list[str], k: list[str]) -> bool:
+    if not p:
+        return not k
+    if p[0] == "**":
+        return any(_match_parts(p[1:], k[i:]) for i in range(len(k) + 1))
+    if not k:
+        return False
+    return fnmatch.fnmatchcase(k[0], p[0]) and _match_parts(p[1:], k[1:])
+
+
+class MemoryHub:
+    """The shared medium of the in-process mode: every MemoryBus attached to one hub sees the
+    others' puts, synchronously, in the publisher's thread."""
+
+    def __init__(self) -> None:
+        self.subs: list[tuple[str, DataCallback]] = []
+        self.queryables: dict[str, QueryHandler] = {}
+        self.tokens: set[str] = set()
+        self.lock = threading.Lock()
+        self._cache: dict[str, list[DataCallback]] = {}
+
+    def targets(self, key: str) -> list[DataCallback]:
+        cbs = self._cache.get(key)
+        if cbs is None:
+            cbs = [cb for pat, cb in self.subs if key_matches(pat, key)]
+            self._cache[key] = cbs
+        return cbs
+
+
+class MemoryBus:
+    def __init__(self, hub: MemoryHub) -> None:
+        self.hub = hub
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        for cb in self.hub.targets(key):
+            cb(key, payload, attachment)
+
+    def subscribe(self, key_expr: str, callback: DataCallback) -> None:
+        with self.hub.lock:
+            self.hub.subs.append((key_expr, callback))
+            self.hub._cache.clear()
+
+    def liveliness_token(self, key: str) -> None:
+        self.hub.tokens.add(key)
+
+    def queryable(self, key: str, handler: QueryHandler) -> None:
+        self.hub.queryables[key] = handler
+
+    def alive(self, key_expr: str, timeout: float = 1.0) -> list[str]:
+        return [t for t in self.hub.tokens if key_matches(key_expr, t)]
+
+    def close(self) -> None:
+        pass
+
+
+def read_json_file(path: str | Path) -> Any:
+    return json.loads(Path(path).read_text())

@@ -1,0 +1,41 @@
+"""The runtime's per-message header, carried in the Zenoh attachment next to the CDR payload.
+
+Layout (little-endian): u64 seq, i64 publication time (ns; sim time in lockstep, Unix time in
+real time), u8 flags, then the publishing node's name in UTF-8. The CDR payload stays exactly
+what ROS 2 writes, so any ROS 2 / rmw_zenoh tool can read it.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+_HEAD = struct.Struct("<QqB")
+MANAGED = 1  # published by a lockstep participant: the clock master schedules its delivery
+
+
+@dataclass(frozen=True, slots=True)
+class Meta:
+    src: str
+    seq: int
+    pub_ns: int
+    flags: int = 0
+
+    @property
+    def managed(self) -> bool:
+        return bool(self.flags & MANAGED)
+
+
+def pack(src_utf8: bytes, seq: int, pub_ns: int, flags: int) -> bytes:
+    return _HEAD.pack(seq, pub_ns, flags) + src_utf8
+
+
+def unpack(att: bytes | None) -> Meta | None:
+    if att is None or len(att) < _HEAD.size:
+        return None
+    seq, pub_ns, flags = _HEAD.unpack_from(att)
+    try:
+        src = att[_HEAD.size:].decode()
+    except UnicodeDecodeError:
+        return None
+    return Meta(src, seq, pub_ns, flags)

@@ -1,0 +1,134 @@
+"""controller node: maps rig/flow, deck info, contact and operator commands to the Controller,
+and publishes the thrust command (eq 8 / eq 25) and the status at controller.rate_hz."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from protocol import frames
+from protocol import messages as m
+from protocol.stamps import to_ns, to_time
+from services.controller.controller import Controller, ControllerConfig
+
+
+def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:
+    """xi~0 = xi(0) - xi_G(0) from the configuration (the operator knows where it starts)."""
+    deck = cfg["deck"]
+    offset = {"x": 0.0, "y": 0.0, "z": deck["z0"]}
+    for axis, terms in (("z", deck["vertical"]), (None, deck["lateral"])):
+        for term in terms:
+            if term["start"] > 0.0 or term["ramp"] > 0.0 or term.get("velocity"):
+                continue
+            offset[axis or term["axis"]] += term["amplitude"] * math.cos(term["phase"])
+    p = cfg["vehicle"]["initial_position"]
+    return (p[0] - offset["x"], p[1] - offset["y"], p[2] - offset["z"])
+
+
+def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
+    c, v = cfg["controller"], cfg["vehicle"]
+    xi0 = initial_relative_position(cfg)
+    h0 = c["position"]["h0"] or -xi0[2]
+    land_at = cfg["scenario"]["land_at"]
+    return ControllerConfig(
+        mass=v["mass"], gravity=v["gravity"], kp=c["hover"]["kp"], ki=c["hover"]["ki"],
+        integral_bound=c["hover"]["integral_bound"], k=c["landing"]["k"],
+        omega_star=c["landing"]["omega_star"], disturbance_bound_z=c["landing"]["disturbance_bound"],
+        deck_accel_bound=0.0, max_thrust=c["limits"]["max_thrust"],
+        min_thrust_z=c["limits"]["min_thrust_z"], max_tilt=math.radians(c["limits"]["max_tilt_deg"]),
+        stale_periods=c["failsafe"]["stale_periods"], min_quality=c["failsafe"]["min_quality"],
+        failsafe_behaviour=c["failsafe"]["behaviour"], descent_fraction=c["failsafe"]["descent_fraction"],
+        climb_fraction=c["failsafe"]["climb_fraction"], auto_resume=c["failsafe"]["auto_resume"],
+        abort_omega=c["abort"]["omega"], abort_duration=c["abort"]["duration"],
+        final_height=c["landing"]["final_height"],
+        final_descent_fraction=c["landing"]["final_descent_fraction"],
+        final_on_oscillation=c["oscillation"]["trigger_final"],
+        rate_hz=c["rate_hz"], yaw=c["yaw"], h0=max(h0, 1e-6), xi0=xi0, autostart=c["autostart"],
+        land_at=land_at if land_at >= 0 else None,
+        oscillation_enabled=c["oscillation"]["enabled"], oscillation_window=c["oscillation"]["window"],
+        oscillation_threshold=c["oscillation"]["threshold"])
+
+
+def _v3(t: tuple[float, float, float]) -> m.Vector3:
+    return m.Vector3(x=t[0], y=t[1], z=t[2])
+
+
+def setup(node: Any) -> None:
+    cfg = node.cfg
+    ctl = Controller(controller_config(cfg))
+    thrust_pub = node.publisher("rig/control/thrust")
+    status_pub = node.publisher("rig/controller/status")
+    stop_after = cfg["scenario"]["stop_after_touchdown"]
+    period_ns = 1e9 / cfg["controller"]["rate_hz"]
+    state: dict[str, Any] = {"touchdown_ns": None}
+
+    def publish_events(events: Any) -> None:
+        for ev in events:
+            node.event(ev.code, ev.text, level=ev.level, **ev.data)
+
+    def check_flow(msg: Any) -> str | None:
+        w = msg.w
+        if not all(math.isfinite(x) for x in (w.x, w.y, w.z, msg.quality)):
+            return "non-finite"
+        if not 0.0 <= msg.quality <= 1.0:
+            return "out-of-range"
+        if to_ns(msg.header.stamp) > node.now_ns() + period_ns:
+            return "future-stamp"
+        return None
+
+    def on_flow(msg: Any) -> None:
+        ctl.on_flow(node.now(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
+                    to_ns(msg.header.stamp) / 1e9)
+
+    def on_deck_info(msg: Any) -> None:
+        ctl.set_deck_bound(msg.max_vertical_acceleration, node.now())
+        publish_events(ctl.pop_events())
+
+    def check_deck_info(msg: Any) -> str | None:
+        a = msg.max_vertical_acceleration
+        return None if math.isfinite(a) and a >= 0 else "out-of-range"
+
+    def on_contact(msg: Any) -> None:
+        if msg.in_contact:
+            ctl.on_contact(node.now())
+            publish_events(ctl.pop_events())
+
+    def on_command(name: str, args: dict[str, str]) -> tuple[bool, str] | None:
+        if name == "link":
+            return None
+        if name == "hover" and str(ctl.phase) == "idle":
+            name = "start"
+        result = ctl.command(name, args, node.now())
+        publish_events(ctl.pop_events())
+        return result
+
+    def step() -> None:
+        out = ctl.step(node.now())
+        st = out.status
+        header = m.Header(stamp=node.stamp(), frame_id=frames.WORLD)
+        input_stamp = to_time(round(out.input_stamp * 1e9)) if out.input_stamp is not None else m.Time()
+        q = out.attitude
+        thrust_pub.publish(m.ThrustCommand(
+            header=header, input_stamp=input_stamp, u=_v3(out.u), thrust=out.thrust,
+            attitude=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]), yaw=out.yaw))
+        status_pub.publish(m.ControllerStatus(
+            header=header, input_stamp=input_stamp, phase=st.phase, alarm=st.alarm,
+            w_setpoint=_v3(st.w_setpoint), w_measured=_v3(st.w_measured), integral=_v3(st.integral),
+            u=_v3(st.u), position_estimate=_v3(st.position_estimate), gamma=st.gamma, kp=st.kp, ki=st.ki,
+            k=st.k, omega_star=st.omega_star, k_min=st.k_min, gain_margin=st.gain_margin,
+            flow_age=st.flow_age, oscillation_metric=st.oscillation_metric,
+            oscillation_detected=st.oscillation_detected))
+        publish_events(out.events)
+        if st.phase == "touchdown" and state["touchdown_ns"] is None:
+            state["touchdown_ns"] = node.now_ns()
+        td = state["touchdown_ns"]
+        if td is not None and stop_after >= 0 and node.now_ns() - td >= stop_after * 1e9:
+            node.request_stop("touchdown")
+
+    node.subscribe("rig/flow", on_flow, validate=check_flow)
+    node.subscribe("rig/deck/info", on_deck_info, validate=check_deck_info)
+    node.subscribe("rig/vehicle/contact", on_contact)
+    node.on_command(on_command)
+    node.timer(cfg["controller"]["rate_hz"], step)
+    node.on_params(lambda: {"phase": str(ctl.phase), **ctl.gains,
+                            "k_min": ctl.gain_condition.k_min, "margin": ctl.gain_condition.margin})

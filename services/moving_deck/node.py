@@ -1,0 +1,46 @@
+"""moving-deck node: publishes the deck pose (eq 22 plus lateral motion) and its bounds."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from protocol import frames
+from protocol import messages as m
+from services.moving_deck.motion import DeckMotion
+
+
+def motion_from_config(deck: dict[str, Any]) -> DeckMotion:
+    lateral = []
+    for term in deck["lateral"]:
+        keys = ("velocity", "start", "stop", "ramp") if term.get("velocity") else \
+            ("amplitude", "frequency_hz", "phase", "start", "stop", "ramp")
+        lateral.append({"axis": term["axis"], **{k: term[k] for k in keys}})
+    vertical = [{k: t[k] for k in ("amplitude", "frequency_hz", "phase", "start", "stop", "ramp")}
+                for t in deck["vertical"]]
+    return DeckMotion.from_config({"z0": deck["z0"], "vertical": vertical, "lateral": lateral})
+
+
+def setup(node: Any) -> None:
+    deck = node.cfg["deck"]
+    motion = motion_from_config(deck)
+    bounds = motion.bounds()
+    odom_pub = node.publisher("rig/deck/odom")
+    info_pub = node.publisher("rig/deck/info")
+
+    def publish_odom() -> None:
+        st = motion.state(node.now())
+        p, v = st.position, st.velocity
+        odom_pub.publish(m.Odometry(
+            header=m.Header(stamp=node.stamp(), frame_id=frames.WORLD), child_frame_id=frames.DECK,
+            pose=m.PoseWithCovariance(pose=m.Pose(position=m.Point(x=p[0], y=p[1], z=p[2]))),
+            twist=m.TwistWithCovariance(twist=m.Twist(linear=m.Vector3(x=v[0], y=v[1], z=v[2])))))
+
+    def publish_info() -> None:
+        info_pub.publish(m.DeckInfo(header=m.Header(stamp=node.stamp(), frame_id=frames.WORLD),
+                                    max_vertical_acceleration=bounds.max_acceleration,
+                                    max_vertical_velocity=bounds.max_velocity,
+                                    max_vertical_displacement=bounds.max_displacement))
+
+    node.timer(deck["rate_hz"], publish_odom)
+    node.timer(1.0, publish_info)
+    node.on_params(lambda: {"bounds": bounds._asdict()})

@@ -1,0 +1,57 @@
+"""Gyroscope and accelerometer: true value + constant bias + white noise per sample (body FRD).
+
+The accelerometer measures the specific force R^T (a - g e3) (Plant.specific_force_body), which is
+(0, 0, -g) when hovering level. The Fig 3 experiment had a bias in y; give it with accel_bias.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from typing import NamedTuple
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class ImuParams:
+    gyro_bias: Vec3 = (0.0, 0.0, 0.0)  # rad/s
+    accel_bias: Vec3 = (0.0, 0.0, 0.0)  # m/s^2
+    gyro_noise_std: Vec3 | float = (0.0, 0.0, 0.0)  # rad/s, per sample; a float = same on each axis
+    accel_noise_std: Vec3 | float = (0.0, 0.0, 0.0)  # m/s^2, per sample; a float = same on each axis
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("gyro_noise_std", "accel_noise_std"):
+            value = getattr(self, name)
+            if isinstance(value, int | float):
+                object.__setattr__(self, name, (float(value),) * 3)
+        if any(s < 0.0 for s in (*self.gyro_noise_std, *self.accel_noise_std)):
+            raise ValueError("noise std must be >= 0")
+
+
+class ImuSample(NamedTuple):
+    gyro: Vec3  # rad/s, body FRD
+    accel: Vec3  # m/s^2, body FRD
+
+
+class Imu:
+    """Noisy IMU. Each sample() draws six normals (gyro x y z, then accel x y z) from one seeded
+    stream, so the sequence is fixed by the seed and the number of samples taken."""
+
+    def __init__(self, params: ImuParams | None = None) -> None:
+        self.params = params or ImuParams()
+        self._rng = random.Random(self.params.seed)
+
+    def sample(self, omega_body: Vec3, specific_force_body: Vec3) -> ImuSample:
+        p = self.params
+        gauss = self._rng.gauss
+        gyro = tuple(
+            w + b + s * gauss(0.0, 1.0)
+            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise_std, strict=True)  # type: ignore[arg-type]
+        )
+        accel = tuple(
+            f + b + s * gauss(0.0, 1.0)
+            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise_std, strict=True)  # type: ignore[arg-type]
+        )
+        return ImuSample(gyro, accel)  # type: ignore[arg-type]

@@ -1,0 +1,179 @@
+"""vehicle-plant node: integrates the vehicle (eqs 1-5) and publishes truth, IMU and contact."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from protocol import frames
+from protocol import messages as m
+from protocol.stamps import to_ns, to_time
+from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
+from services.vehicle_plant.dynamics import Plant, PlantParams
+from services.vehicle_plant.imu import Imu, ImuParams
+
+FAILSAFE_THRUST_FRACTION = 0.95
+
+
+def plant_from_config(cfg: dict[str, Any]) -> Plant:
+    v = cfg["vehicle"]
+    params = PlantParams(
+        mass=v["mass"],
+        gravity=v["gravity"],
+        inertia=tuple(v["inertia"]),
+        step_hz=v["step_hz"],
+        model=v["model"],
+        thrust_min=v["thrust_min"],
+        thrust_max=v["thrust_max"],
+        max_tilt=math.radians(v["max_tilt_deg"]),
+        attitude_natural_freq=v["attitude_wn"],
+        attitude_damping=v["attitude_zeta"],
+        gear_height=v["gear_height"],
+    )
+    dist = Disturbance(
+        DisturbanceParams(
+            constant=tuple(v["disturbance"]),
+            drift=tuple(v["disturbance_drift"]),
+            gust_std=(v["gust_std"],) * 3,
+            gust_correlation_time=v["gust_tau"],
+            gust_sample_period=min(0.01, v["gust_tau"] / 5),
+            seed=cfg["run"]["seed"],
+        )
+    )
+    return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"])
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+def setup(node: Any) -> None:
+    cfg = node.cfg
+    v = cfg["vehicle"]
+    plant = plant_from_config(cfg)
+    imu_cfg = v["imu"]
+    imu = Imu(
+        ImuParams(
+            gyro_bias=tuple(imu_cfg["gyro_bias"]),
+            accel_bias=tuple(imu_cfg["accel_bias"]),
+            gyro_noise_std=(imu_cfg["gyro_noise"],) * 3,
+            accel_noise_std=(imu_cfg["accel_noise"],) * 3,
+            seed=cfg["run"]["seed"] + 7,
+        )
+    )
+    odom_pub = node.publisher("rig/vehicle/odom")
+    imu_pub = node.publisher("rig/vehicle/imu")
+    contact_pub = node.publisher("rig/vehicle/contact")
+    timeout = v["command_timeout"]
+    max_u = 10.0 * v["thrust_max"]
+    state = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
+
+    def advance() -> Any:
+        t = node.now()
+        last = state["last_cmd_ns"]
+        if (
+            timeout > 0
+            and last is not None
+            and not state["failsafe"]
+            and node.now_ns() - last > timeout * 1e9
+        ):
+            fail_t = last / 1e9 + timeout
+            plant.set_command(
+                (0.0, 0.0, FAILSAFE_THRUST_FRACTION * v["mass"] * v["gravity"]), plant.command.yaw, fail_t
+            )
+            state["failsafe"] = True
+            node.event(
+                "plant.command_timeout",
+                f"no thrust command for {timeout} s: levelling and descending slowly",
+                level=30,
+            )
+        st = plant.advance_to(t)
+        for ev in plant.pop_contact_events():
+            rv = ev.relative_velocity
+            contact_pub.publish(
+                m.Contact(
+                    header=m.Header(stamp=to_time(round(ev.time * 1e9)), frame_id=frames.WORLD),
+                    in_contact=ev.in_contact,
+                    height=ev.height,
+                    relative_velocity=m.Vector3(x=rv[0], y=rv[1], z=rv[2]),
+                )
+            )
+            node.event(
+                ev.kind,
+                f"{ev.kind} at t = {ev.time:.3f} s, relative velocity "
+                f"({rv[0]:.3f}, {rv[1]:.3f}, {rv[2]:.3f}) m/s",
+                vz=rv[2],
+            )
+        return st
+
+    def on_thrust(msg: Any) -> None:
+        st = advance()
+        del st
+        state["last_cmd_ns"] = node.now_ns()
+        state["failsafe"] = False
+        state["commands"] += 1
+        plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.now())
+
+    def check_thrust(msg: Any) -> str | None:
+        u = msg.u
+        if not _finite(u.x, u.y, u.z, msg.yaw):
+            return "non-finite"
+        if math.sqrt(u.x * u.x + u.y * u.y + u.z * u.z) > max_u:
+            return "out-of-range"
+        return None
+
+    def on_deck(msg: Any) -> None:
+        p, tw = msg.pose.pose.position, msg.twist.twist.linear
+        plant.set_deck(to_ns(msg.header.stamp) / 1e9, p.z, tw.z, p.x, p.y, tw.x, tw.y)
+
+    def check_deck(msg: Any) -> str | None:
+        p, tw = msg.pose.pose.position, msg.twist.twist.linear
+        return None if _finite(p.x, p.y, p.z, tw.x, tw.y, tw.z) else "non-finite"
+
+    def publish_odom() -> None:
+        st = advance()
+        p, vel, q, w = st.position, st.velocity, st.quaternion, st.omega
+        odom_pub.publish(
+            m.Odometry(
+                header=m.Header(stamp=node.stamp(), frame_id=frames.WORLD),
+                child_frame_id=frames.BODY,
+                pose=m.PoseWithCovariance(
+                    pose=m.Pose(
+                        position=m.Point(x=p[0], y=p[1], z=p[2]),
+                        orientation=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+                    )
+                ),
+                twist=m.TwistWithCovariance(
+                    twist=m.Twist(
+                        linear=m.Vector3(x=vel[0], y=vel[1], z=vel[2]),
+                        angular=m.Vector3(x=w[0], y=w[1], z=w[2]),
+                    )
+                ),
+            )
+        )
+
+    def publish_imu() -> None:
+        st = advance()
+        sample = imu.sample(st.omega, plant.specific_force_body())
+        q, g, a = st.quaternion, sample.gyro, sample.accel
+        imu_pub.publish(
+            m.Imu(
+                header=m.Header(stamp=node.stamp(), frame_id=frames.BODY),
+                orientation=m.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+                angular_velocity=m.Vector3(x=g[0], y=g[1], z=g[2]),
+                linear_acceleration=m.Vector3(x=a[0], y=a[1], z=a[2]),
+            )
+        )
+
+    node.subscribe("rig/control/thrust", on_thrust, validate=check_thrust)
+    node.subscribe("rig/deck/odom", on_deck, validate=check_deck)
+    node.timer(v["odom_rate_hz"], publish_odom)
+    node.timer(v["imu_rate_hz"], publish_imu)
+    node.on_params(
+        lambda: {
+            "model": v["model"],
+            "commands": state["commands"],
+            "in_contact": plant.in_contact,
+            "failsafe": state["failsafe"],
+        }
+    )

@@ -86,6 +86,8 @@ SCHEMA: dict[str, Any] = {
                    "realtime: wall clock (needed with hardware).", ("lockstep", "realtime")),
         "out": S("", "Output folder; empty = a new folder under runs/."),
         "startup_timeout": F(20.0, "Seconds to wait for every service to come up.", min=0.1),
+        "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
+                      "shared by every service; 0 in lockstep.", min=0),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
     },
     "zenoh": {
@@ -221,7 +223,7 @@ SCHEMA: dict[str, Any] = {
         },
     },
     "scenario": {
-        "land_at": F(5.0, "Time the landing phase starts (s); 0 = at once.", min=0.0),
+        "land_at": F(5.0, "Time the landing phase starts (s); 0 = at once; negative = never (hover only).",),
         "stop_after_touchdown": F(1.0, "End the run this long after touchdown (s); negative = never."),
         "fit_heights": Key("floats", [0.3, 0.8], "Heights [low, high] (m) between which summary.json fits "
                            "the decay rate of h during landing (eq 29 predicts alpha there when "

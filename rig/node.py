@@ -27,7 +27,7 @@ from typing import Any
 
 from protocol import codec
 from protocol import messages as m
-from protocol.stamps import to_time
+from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
 from rig.links import LinkTable, parse_link_args
@@ -113,6 +113,8 @@ class Node:
         self.seed = int(cfg["run"]["seed"])
         self.log = logging.getLogger(f"rig.{name}")
         self._now = 0 if lockstep else time.time_ns()
+        # Scenario time 0: sim time 0 in lockstep, the supervisor's start in real time.
+        self.epoch_ns = 0 if lockstep else int(cfg["run"].get("epoch_ns") or time.time_ns())
         self._timers: list[Timer] = []
         self._subs: dict[str, list[Subscription]] = {}
         self._pubs: dict[str, Publisher] = {}
@@ -144,6 +146,18 @@ class Node:
     def now(self) -> float:
         return self._now / 1e9
 
+    def elapsed(self) -> float:
+        """Scenario time (s): what the models integrate against (0 at the start of the run)."""
+        return (self._now - self.epoch_ns) / 1e9
+
+    def model_time(self, stamp: m.Time) -> float:
+        """A header stamp as scenario time (s)."""
+        return (to_ns(stamp) - self.epoch_ns) / 1e9
+
+    def stamp_at(self, model_time: float) -> m.Time:
+        """Scenario time (s) as a header stamp."""
+        return to_time(self.epoch_ns + round(model_time * 1e9))
+
     def stamp(self) -> m.Time:
         return to_time(self._now)
 
@@ -171,7 +185,7 @@ class Node:
         if not rate_hz > 0:
             raise ValueError(f"timer rate must be > 0, got {rate_hz}")
         period = Fraction(10**9) / Fraction(rate_hz).limit_denominator(1_000_000)
-        t = Timer(period, callback, round(phase_s * 1e9))
+        t = Timer(period, callback, self.epoch_ns + round(phase_s * 1e9))
         self._timers.append(t)
         return t
 

@@ -142,7 +142,12 @@ def setup(node: Any) -> None:
     """Recorder as a rig service: raw subscription to rig/**, flush/close through a queryable."""
     out = Path(node.cfg["run"]["out"])
     out.mkdir(parents=True, exist_ok=True)
-    rec = McapRecorder(out / "rig.mcap", node.cfg)
+    path = out / "rig.mcap"
+    k = 0
+    while path.exists():  # a restarted recorder never overwrites what its predecessor wrote
+        k += 1
+        path = out / f"rig.{k}.mcap"
+    rec = McapRecorder(path, node.cfg)
 
     def on_data(key: str, payload: bytes, att: bytes | None) -> None:
         rec.write(key, payload, att, time.time_ns())

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from rig.analysis import fit_decay_rate, height_series, messages, relative_position, stamp_s
-from rig.experiments.common import deck_period, whole_periods
 
 
 def predicted_alpha(cfg: dict[str, Any]) -> float:
@@ -34,13 +33,14 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     deck = messages(mcap_path, "rig/deck/odom")
     status = messages(mcap_path, "rig/controller/status")
     contact = messages(mcap_path, "rig/vehicle/contact")
+    epoch = cfg["run"].get("epoch_ns", 0) / 1e9  # report scenario time (0 at the start of the run)
     out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
                                       "controller_status": len(status), "flow": len(messages(mcap_path, "rig/flow"))}}
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
     if touch is not None:
         rv = touch.relative_velocity
-        out["touchdown"] = {"time_s": stamp_s(touch), "vertical_speed": rv.z,
+        out["touchdown"] = {"time_s": stamp_s(touch) - epoch, "vertical_speed": rv.z,
                             "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height}
     if status:
         last = status[-1]
@@ -48,7 +48,7 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
         ref = landing[-1] if landing else last
         out["gain_condition"] = {"k": ref.k, "k_min": ref.k_min, "margin": ref.gain_margin,
                                  "holds": bool(ref.gain_margin > 1.0)}
-        out["phases"] = _phase_changes(status)
+        out["phases"] = _phase_changes(status, epoch)
         out["final_phase"] = last.phase
     h = height_series(vehicle, deck)
     win = landing_window(status) if status else None
@@ -58,14 +58,13 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
         hv = h.values[:, 0]
         sel = (h.t >= t0) & (h.t <= t1) & (hv >= lo) & (hv <= hi)
         ts = h.t[sel]
-        keep = whole_periods(ts, deck_period(cfg))
-        rate = fit_decay_rate(ts[keep], hv[sel][keep]) if keep.sum() > 3 else None
-        out["landing"] = {"start_s": t0, "end_s": t1, "decay_rate": rate,
+        rate = fit_decay_rate(ts, hv[sel]) if sel.sum() > 3 else None
+        out["landing"] = {"start_s": t0 - epoch, "end_s": t1 - epoch, "decay_rate": rate,
                           "alpha_predicted": predicted_alpha(cfg),
                           "decay_rate_error": (rate - predicted_alpha(cfg)) / predicted_alpha(cfg)
                           if rate is not None else None,
                           "fit_heights_m": [lo, hi],
-                          "fit_window_s": [float(ts[keep][0]), float(ts[keep][-1])] if keep.any() else None}
+                          "fit_window_s": [float(ts[0]) - epoch, float(ts[-1]) - epoch] if sel.any() else None}
     if status and len(vehicle) and len(deck):
         rel = relative_position(vehicle, deck)
         ts = np.array([stamp_s(s) for s in status])
@@ -78,11 +77,11 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _phase_changes(status: list[Any]) -> list[dict[str, Any]]:
+def _phase_changes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
     changes = []
     prev = None
     for s in status:
         if s.phase != prev:
-            changes.append({"t": stamp_s(s), "phase": s.phase, "alarm": s.alarm})
+            changes.append({"t": stamp_s(s) - epoch, "phase": s.phase, "alarm": s.alarm})
             prev = s.phase
     return changes

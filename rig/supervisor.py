@@ -94,7 +94,14 @@ class Supervisor:
             [sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json")],
             stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         fh.close()
-        return Proc(name, popen, log_path)
+        proc = Proc(name, popen, log_path)
+        self.procs[name] = proc
+        self._write_pids()
+        return proc
+
+    def _write_pids(self) -> None:
+        pids = {name: p.popen.pid for name, p in self.procs.items()}
+        (self.out / "processes.json").write_text(json.dumps({"supervisor": os.getpid(), "services": pids}))
 
     def _on_alive(self, sample_key: str, put: bool) -> None:
         name = sample_key.rsplit("/", 1)[-1]
@@ -130,6 +137,7 @@ class Supervisor:
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
         self.cfg["run"]["out"] = str(self.out)
+        self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
         try:
             if self.in_process:
@@ -168,7 +176,7 @@ class Supervisor:
             self.bus.session.liveliness().declare_subscriber(
                 "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
             for name in self.services:
-                self.procs[name] = self._spawn(name)
+                self._spawn(name)
             self._wait_alive(self.services, float(self.cfg["run"]["startup_timeout"]))
             self.event("rig.up", f"services up: {', '.join(self.services)}")
             if self.lockstep:
@@ -229,10 +237,9 @@ class Supervisor:
         if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
             t0 = time.monotonic()
             self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
-                       service=p.name, code=code)
+                       service=p.name, exit_code=code)
             new = self._spawn(p.name)
             new.restarts = p.restarts + 1
-            self.procs[p.name] = new
             self.event("service.restarted", f"{p.name} restarted (restart {new.restarts})", level=30,
                        service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1))
             return
@@ -290,6 +297,7 @@ class Supervisor:
                 setup_function(name)(node)
                 node.start()
                 nodes[name] = node
+            self.event("rig.up", f"services up: {', '.join(self.services)}")
             for name, node in nodes.items():
                 if not (self.lockstep and name in self.participants):
                     th = threading.Thread(target=node.run_realtime, args=(node_stop,), daemon=True,

@@ -16,19 +16,23 @@ import numpy as np
 
 from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
 from rig.experiments import common_args, run_rig
-from rig.experiments.common import deck_period, experiment_config, pyplot, whole_periods, write_json
+from rig.experiments.common import experiment_config, pyplot, write_json
 
 BASE = [
     "vehicle.model=translational", "vehicle.mass=0.85", "vehicle.disturbance=[0.0, 0.0, -0.9]",
-    "vehicle.initial_position=[0.0, 0.0, -10.0]", "vehicle.gear_height=0.001",
-    "vehicle.odom_rate_hz=240", "vehicle.imu_rate_hz=240",
-    f"deck.vertical=[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]", "deck.rate_hz=240",
-    "flow.mode=oracle", "flow.rate_hz=240", "flow.noise=0.0",
-    "controller.rate_hz=240", "controller.landing.k=10", "controller.landing.omega_star=0.5",
+    "vehicle.initial_position=[0.0, 0.0, -10.0]", "vehicle.gear_height=0.02",
+    "vehicle.odom_rate_hz=480", "vehicle.imu_rate_hz=480",
+    f"deck.vertical=[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]", "deck.rate_hz=480",
+    "flow.mode=oracle", "flow.rate_hz=480", "flow.noise=0.0",
+    "controller.rate_hz=480", "controller.landing.k=10", "controller.landing.omega_star=0.5",
     "controller.landing.disturbance_bound=0.9", "controller.landing.final_height=0.0",
     "scenario.land_at=0", "scenario.stop_after_touchdown=0.5", "run.duration=40",
+    "scenario.fit_heights=[0.03, 0.3]",
 ]
-FIT_HEIGHTS = (0.3, 0.005)  # (m) window of the decay fit: low enough that hddot/k is negligible
+# (m) window of the decay fit: low enough that the hddot/k term of eq 29 is negligible (the local rate
+# is about alpha (1 + alpha h / k)), above the height where the 480 Hz loop's 2 ms delay destabilises
+# it (h* = 2 k tau / pi = 0.013 m, docs/theory.md) and above the 0.02 m touchdown height.
+FIT_HEIGHTS = (0.3, 0.03)
 
 
 def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
@@ -40,18 +44,25 @@ def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     lc = cfg["controller"]["landing"]
     alpha = lc["omega_star"] + cfg["vehicle"]["disturbance"][2] / (cfg["vehicle"]["mass"] * lc["k"])
     sel = (hv <= FIT_HEIGHTS[0]) & (hv >= FIT_HEIGHTS[1])
-    ts = t[sel]
-    keep = whole_periods(ts, deck_period(cfg))
-    rate = fit_decay_rate(ts[keep], hv[sel][keep])
+    rate = fit_decay_rate(t[sel], hv[sel])
+    # Eq 30-31: zeta = h exp(hdot / k) decays with alpha(t) exactly, at every height.
+    deck_t = np.array([stamp_s(d) for d in deck])
+    hdot = np.interp(t, deck_t, [d.twist.twist.linear.z for d in deck]) - \
+        np.array([o.twist.twist.linear.z for o in vehicle])
+    zeta_rate = fit_decay_rate(t[sel], hv[sel] * np.exp(hdot[sel] / lc["k"]))
+    contact = [c for c in messages(rec, "rig/vehicle/contact") if c.in_contact]
+    t_touch = stamp_s(contact[0]) if contact else float("inf")
     tf = np.array([stamp_s(f) for f in flow])
     wz = np.array([f.w.z for f in flow])
-    after = tf > 0.5
+    airborne = (tf > 0.5) & (tf < t_touch)
     summary = {
         "alpha_predicted": alpha, "decay_rate_measured": rate,
         "decay_rate_error": (rate - alpha) / alpha,
-        "fit_window_s": [float(ts[keep][0]), float(ts[keep][-1])] if keep.any() else None,
+        "zeta_decay_rate": zeta_rate,
+        "fit_window_s": [float(t[sel][0]), float(t[sel][-1])] if sel.any() else None,
         "fit_heights_m": list(FIT_HEIGHTS),
-        "min_wz_after_0_5s": float(wz[after].min()) if after.any() else None,
+        "min_wz_after_0_5s": float(wz[airborne].min()) if airborne.any() else None,
+        "touchdown_s": t_touch if contact else None,
         "h0": float(hv[0]), "samples": len(t),
     }
     plot(out / "fig1.png", t, hv, tf, wz, float(hv[0]), lc["omega_star"], alpha)

@@ -8,7 +8,7 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
-from protocol.stamps import to_ns, to_time
+from protocol.stamps import to_ns
 from services.controller.controller import Controller, ControllerConfig
 
 
@@ -77,11 +77,11 @@ def setup(node: Any) -> None:
         return None
 
     def on_flow(msg: Any) -> None:
-        ctl.on_flow(node.now(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
-                    to_ns(msg.header.stamp) / 1e9)
+        ctl.on_flow(node.elapsed(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
+                    node.model_time(msg.header.stamp))
 
     def on_deck_info(msg: Any) -> None:
-        ctl.set_deck_bound(msg.max_vertical_acceleration, node.now())
+        ctl.set_deck_bound(msg.max_vertical_acceleration, node.elapsed())
         publish_events(ctl.pop_events())
 
     def check_deck_info(msg: Any) -> str | None:
@@ -90,7 +90,7 @@ def setup(node: Any) -> None:
 
     def on_contact(msg: Any) -> None:
         if msg.in_contact:
-            ctl.on_contact(node.now())
+            ctl.on_contact(node.elapsed())
             publish_events(ctl.pop_events())
 
     def on_command(name: str, args: dict[str, str]) -> tuple[bool, str] | None:
@@ -98,15 +98,15 @@ def setup(node: Any) -> None:
             return None
         if name == "hover" and str(ctl.phase) == "idle":
             name = "start"
-        result = ctl.command(name, args, node.now())
+        result = ctl.command(name, args, node.elapsed())
         publish_events(ctl.pop_events())
         return result
 
     def step() -> None:
-        out = ctl.step(node.now())
+        out = ctl.step(node.elapsed())
         st = out.status
         header = m.Header(stamp=node.stamp(), frame_id=frames.WORLD)
-        input_stamp = to_time(round(out.input_stamp * 1e9)) if out.input_stamp is not None else m.Time()
+        input_stamp = node.stamp_at(out.input_stamp) if out.input_stamp is not None else m.Time()
         q = out.attitude
         thrust_pub.publish(m.ThrustCommand(
             header=header, input_stamp=input_stamp, u=_v3(out.u), thrust=out.thrust,

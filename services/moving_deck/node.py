@@ -28,7 +28,7 @@ def setup(node: Any) -> None:
     info_pub = node.publisher("rig/deck/info")
 
     def publish_odom() -> None:
-        st = motion.state(node.now())
+        st = motion.state(node.elapsed())
         p, v = st.position, st.velocity
         odom_pub.publish(m.Odometry(
             header=m.Header(stamp=node.stamp(), frame_id=frames.WORLD), child_frame_id=frames.DECK,

@@ -7,7 +7,6 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
-from protocol.stamps import to_ns, to_time
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams
@@ -15,7 +14,7 @@ from services.vehicle_plant.imu import Imu, ImuParams
 FAILSAFE_THRUST_FRACTION = 0.95
 
 
-def plant_from_config(cfg: dict[str, Any]) -> Plant:
+def plant_from_config(cfg: dict[str, Any], t0: float = 0.0) -> Plant:
     v = cfg["vehicle"]
     params = PlantParams(
         mass=v["mass"],
@@ -50,7 +49,7 @@ def _finite(*xs: float) -> bool:
 def setup(node: Any) -> None:
     cfg = node.cfg
     v = cfg["vehicle"]
-    plant = plant_from_config(cfg)
+    plant = plant_from_config(cfg, node.elapsed())
     imu_cfg = v["imu"]
     imu = Imu(
         ImuParams(
@@ -69,7 +68,7 @@ def setup(node: Any) -> None:
     state = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
 
     def advance() -> Any:
-        t = node.now()
+        t = node.elapsed()
         last = state["last_cmd_ns"]
         if (
             timeout > 0
@@ -77,7 +76,7 @@ def setup(node: Any) -> None:
             and not state["failsafe"]
             and node.now_ns() - last > timeout * 1e9
         ):
-            fail_t = last / 1e9 + timeout
+            fail_t = (last - node.epoch_ns) / 1e9 + timeout
             plant.set_command(
                 (0.0, 0.0, FAILSAFE_THRUST_FRACTION * v["mass"] * v["gravity"]), plant.command.yaw, fail_t
             )
@@ -92,7 +91,7 @@ def setup(node: Any) -> None:
             rv = ev.relative_velocity
             contact_pub.publish(
                 m.Contact(
-                    header=m.Header(stamp=to_time(round(ev.time * 1e9)), frame_id=frames.WORLD),
+                    header=m.Header(stamp=node.stamp_at(ev.time), frame_id=frames.WORLD),
                     in_contact=ev.in_contact,
                     height=ev.height,
                     relative_velocity=m.Vector3(x=rv[0], y=rv[1], z=rv[2]),
@@ -112,7 +111,7 @@ def setup(node: Any) -> None:
         state["last_cmd_ns"] = node.now_ns()
         state["failsafe"] = False
         state["commands"] += 1
-        plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.now())
+        plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.elapsed())
 
     def check_thrust(msg: Any) -> str | None:
         u = msg.u
@@ -124,7 +123,7 @@ def setup(node: Any) -> None:
 
     def on_deck(msg: Any) -> None:
         p, tw = msg.pose.pose.position, msg.twist.twist.linear
-        plant.set_deck(to_ns(msg.header.stamp) / 1e9, p.z, tw.z, p.x, p.y, tw.x, tw.y)
+        plant.set_deck(node.model_time(msg.header.stamp), p.z, tw.z, p.x, p.y, tw.x, tw.y)
 
     def check_deck(msg: Any) -> str | None:
         p, tw = msg.pose.pose.position, msg.twist.twist.linear

@@ -1,0 +1,138 @@
+"""Shared test helpers: free loopback ports and a `rig up` subprocess runner."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import socket
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def rig_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def rig_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "rig.cli", *args]
+
+
+def run_rig(out: Path, *args: str, timeout: float = 240.0) -> subprocess.CompletedProcess[str]:
+    """`rig up` as a real process on its own loopback endpoint; returns the finished process."""
+    cmd = rig_cmd("up", "--out", str(out), "--set", f'zenoh.endpoint="{endpoint()}"', *args)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=rig_env(), cwd=ROOT)
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def topic_digests(mcap: Path) -> dict[str, str]:
+    """sha256 over each topic's payloads in publication order (per publisher, by seq)."""
+    from rig.analysis import records
+
+    per: dict[str, list[tuple[int, int, bytes]]] = defaultdict(list)
+    for r in records(mcap):
+        per[r.topic].append((r.log_ns, r.seq, r.data))
+    out = {}
+    for topic, items in per.items():
+        h = hashlib.sha256()
+        for _t, _s, data in sorted(items, key=lambda x: (x[0], x[1], x[2])):
+            h.update(data)
+        out[topic] = h.hexdigest()
+    return out
+
+
+@pytest.fixture
+def rig_root() -> Path:
+    return ROOT
+
+
+class RigProcess:
+    """A `rig up` running in the background, with a Zenoh session on its endpoint for the test."""
+
+    def __init__(self, out: Path, *args: str) -> None:
+        import time
+
+        self.out = out
+        self.endpoint = endpoint()
+        self.proc = subprocess.Popen(rig_cmd("up", "--out", str(out), "--set", f'zenoh.endpoint="{self.endpoint}"',
+                                             *args), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=rig_env(), cwd=ROOT)
+        self.t0 = time.monotonic()
+        self._session = None
+
+    def session(self):
+        import zenoh
+
+        if self._session is None:
+            conf = zenoh.Config()
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", json.dumps([self.endpoint]))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("connect/timeout_ms", "-1")  # the rig may not listen yet
+            self._session = zenoh.open(conf)
+        return self._session
+
+    def pids(self) -> dict[str, int]:
+        path = self.out / "processes.json"
+        return json.loads(path.read_text())["services"] if path.exists() else {}
+
+    def wait_alive(self, names: list[str], timeout: float = 30.0) -> None:
+        import time
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, self.proc.stdout.read()
+            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1]
+                     for r in self.session().liveliness().get("rig/alive/*", timeout=1.0) if r.ok is not None}
+            if set(names) <= alive:
+                return
+        raise AssertionError(f"not alive after {timeout} s: {set(names) - alive}")
+
+    def close(self, sig: int = 2, timeout: float = 30.0) -> str:
+        import signal as _signal
+
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig or _signal.SIGINT)
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return out
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie still answers kill(0); it is gone for every purpose that matters here.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

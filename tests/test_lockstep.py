@@ -1,0 +1,74 @@
+"""Lockstep over real Zenoh sessions and real processes: determinism and exact latency."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from protocol.stamps import to_ns
+from rig.analysis import messages, stamp_s
+from tests.conftest import run_rig, summary, topic_digests
+
+# Sensor noise on, so that a wrong ordering or a missed input changes the bytes.
+NOISY = ["--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01", "--set", "vehicle.gust_std=0.05",
+         "--duration", "4", "--set", "scenario.land_at=2"]
+
+
+def test_same_config_and_seed_give_the_same_stream(tmp_path: Path) -> None:
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for out, seed in ((a, "7"), (b, "7"), (c, "8")):
+        proc = run_rig(out, *NOISY, "--seed", seed)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    da, db, dc = topic_digests(a / "rig.mcap"), topic_digests(b / "rig.mcap"), topic_digests(c / "rig.mcap")
+    for topic in ("rig/vehicle/odom", "rig/vehicle/imu", "rig/flow", "rig/control/thrust", "rig/controller/status"):
+        assert topic in da
+    assert da == db
+    # Another seed changes the noisy topics (the digests are not trivially equal).
+    assert da["rig/flow"] != dc["rig/flow"] and da["rig/vehicle/imu"] != dc["rig/vehicle/imu"]
+
+
+def test_in_process_mode_gives_the_same_stream_as_processes(tmp_path: Path) -> None:
+    a, b = tmp_path / "dist", tmp_path / "inproc"
+    assert run_rig(a, *NOISY).returncode == 0
+    proc = run_rig(b, *NOISY, "--in-process")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert topic_digests(a / "rig.mcap") == topic_digests(b / "rig.mcap")
+
+
+def test_latency_is_exact_in_sim_time(tmp_path: Path) -> None:
+    out = tmp_path / "lat"
+    latency = 0.050
+    proc = run_rig(out, "--duration", "3", "--latency", "rig/flow@controller=50", "--set", "scenario.land_at=-1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rec = out / "rig.mcap"
+    flow_stamps = np.array(sorted(stamp_s(f) for f in messages(rec, "rig/flow")))
+    status = messages(rec, "rig/controller/status")
+    checked = 0
+    for st in status:
+        t = stamp_s(st)
+        visible = flow_stamps[flow_stamps <= t - latency + 1e-9]
+        if len(visible) == 0:
+            assert st.input_stamp.sec == 0 and st.input_stamp.nanosec == 0
+            continue
+        # The newest flow sample stamped at or before t - L, and nothing newer, was used.
+        assert abs(stamp_s(st) - t) < 1e-12
+        assert abs((st.input_stamp.sec + st.input_stamp.nanosec * 1e-9) - visible[-1]) < 1e-9
+        checked += 1
+    assert checked > 30
+    # What was injected is in the recording.
+    links = messages(rec, "rig/links")
+    assert any(ls.topic == "rig/flow" and ls.subscriber == "controller" and ls.latency_ms == 50.0
+               for msg in links for ls in msg.links)
+    assert summary(out)["run"]["ok"]
+
+
+def test_rate_limit_decimates_exactly(tmp_path: Path) -> None:
+    out = tmp_path / "rate"
+    proc = run_rig(out, "--duration", "2", "--rate", "rig/flow@controller=10", "--set", "scenario.land_at=-1",
+                   "--in-process")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    used = sorted({to_ns(s.input_stamp) for s in messages(out / "rig.mcap", "rig/controller/status")} - {0})
+    gaps = np.diff(used) / 1e9
+    # 30 Hz flow decimated to 10 Hz: the controller only ever sees every third sample.
+    assert len(gaps) > 10 and np.allclose(gaps, 0.1, atol=1e-6)

@@ -1,0 +1,97 @@
+"""The supervisor with real processes in real time: restarts, Ctrl-C, recorder SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+from mcap.reader import make_reader
+
+from rig.analysis import messages, records
+from rig.mcap_tools import recover
+from tests.conftest import RigProcess, pid_alive, run_rig, summary
+
+HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "60"]
+SERVICES = ["recorder", "moving-deck", "vehicle-plant", "flow-estimator", "controller"]
+
+
+def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) -> None:
+    rig = RigProcess(tmp_path / "run", *HOVER)
+    try:
+        rig.wait_alive(SERVICES)
+        back = threading.Event()
+        gone = threading.Event()
+        times: dict[str, float] = {}
+
+        def on_token(sample) -> None:  # noqa: ANN001
+            if not str(sample.key_expr).endswith("/controller"):
+                return
+            if sample.kind == zenoh.SampleKind.DELETE:
+                times["gone"] = time.monotonic()
+                gone.set()
+            elif gone.is_set():
+                times["back"] = time.monotonic()
+                back.set()
+
+        sub = rig.session().liveliness().declare_subscriber("rig/alive/*", on_token)
+        old = rig.pids()["controller"]
+        t_kill = time.monotonic()
+        os.kill(old, signal.SIGKILL)
+        assert back.wait(5.0), "controller never came back"
+        restart_s = times["back"] - t_kill
+        assert restart_s < 1.0, f"restart took {restart_s:.3f} s"
+        assert rig.pids()["controller"] != old
+        sub.undeclare()
+    finally:
+        out = rig.close()
+    assert rig.proc.returncode == 0, out[-3000:]
+    events = [e.code for e in messages(tmp_path / "run" / "rig.mcap", "rig/events")]
+    assert "service.died" in events and "service.restarted" in events
+
+
+def test_ctrl_c_leaves_no_process_and_a_finalized_mcap(tmp_path: Path) -> None:
+    rig = RigProcess(tmp_path / "run", *HOVER)
+    rig.wait_alive(SERVICES)
+    pids = list(rig.pids().values())
+    t0 = time.monotonic()
+    rig.close(signal.SIGINT, timeout=10)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 5.0
+    assert not [p for p in pids if pid_alive(p)]
+    with open(tmp_path / "run" / "rig.mcap", "rb") as f:
+        summary_rec = make_reader(f).get_summary()
+    assert summary_rec is not None and summary_rec.statistics.message_count > 0
+
+
+def test_recorder_sigkill_loses_at_most_1s(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    rig = RigProcess(run, *HOVER, "--set", 'services.recorder.restart="never"')
+    try:
+        rig.wait_alive(SERVICES)
+        time.sleep(3.0)  # let the rig record for a while: the test is about what a kill loses
+        t_kill_ns = time.time_ns()
+        os.kill(rig.pids()["recorder"], signal.SIGKILL)
+        snapshot = tmp_path / "killed.mcap"
+        shutil.copy(run / "rig.mcap", snapshot)
+    finally:
+        rig.close()
+    recovered = tmp_path / "recovered.mcap"
+    n = recover(snapshot, recovered)
+    assert n > 100
+    last = max(r.log_ns for r in records(recovered))
+    lost_s = (t_kill_ns - last) / 1e9
+    assert lost_s <= 1.0, f"lost {lost_s:.3f} s"
+
+
+def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    proc = run_rig(out, "--clock", "realtime", "--duration", "40")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    s = summary(out)
+    assert s["run"]["stop_reason"] == "touchdown"
+    assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] < 0.6

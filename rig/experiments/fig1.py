@@ -35,7 +35,7 @@ BASE = [
 FIT_HEIGHTS = (0.3, 0.03)
 
 
-def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+def analyse(out: Path, cfg: dict[str, Any], fit_heights: tuple[float, float] = FIT_HEIGHTS) -> dict[str, Any]:
     rec = out / "rig.mcap"
     vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
     flow = messages(rec, "rig/flow")
@@ -43,7 +43,7 @@ def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     t, hv = h.t, h.values[:, 0]
     lc = cfg["controller"]["landing"]
     alpha = lc["omega_star"] + cfg["vehicle"]["disturbance"][2] / (cfg["vehicle"]["mass"] * lc["k"])
-    sel = (hv <= FIT_HEIGHTS[0]) & (hv >= FIT_HEIGHTS[1])
+    sel = (hv <= fit_heights[0]) & (hv >= fit_heights[1])
     rate = fit_decay_rate(t[sel], hv[sel])
     # Eq 30-31: zeta = h exp(hdot / k) decays with alpha(t) exactly, at every height.
     deck_t = np.array([stamp_s(d) for d in deck])
@@ -60,7 +60,7 @@ def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
         "decay_rate_error": (rate - alpha) / alpha,
         "zeta_decay_rate": zeta_rate,
         "fit_window_s": [float(t[sel][0]), float(t[sel][-1])] if sel.any() else None,
-        "fit_heights_m": list(FIT_HEIGHTS),
+        "fit_heights_m": list(fit_heights),
         "min_wz_after_0_5s": float(wz[airborne].min()) if airborne.any() else None,
         "touchdown_s": t_touch if contact else None,
         "h0": float(hv[0]), "samples": len(t),

@@ -6,9 +6,12 @@ Pipeline per frame pair (Section VI of the paper):
    older frame (grid.py);
 2. prediction of each point in the newer frame from the gyro rotation over the interval and the
    translational flow of the previous estimate (flow_model.predict), used as the initial guess of
-   pyramidal Lucas-Kanade (tracking.py), so flows of tens of pixels per frame track;
+   pyramidal Lucas-Kanade (tracking.py), so flows of tens of pixels per frame track; when the
+   predicted plane homography is more than a translation (rotation, scale change, tilt), the older
+   frame is first warped by it so that the LK windows match (VisionFlowEstimator._track);
 3. derotation of the tracked points with the gyro rotation (flow_model.derotate);
-4. robust least squares of the exact plane model (M1), (M2) for t = T / h (fit.py), rotated into
+4. robust least squares (MSAC, then least squares weighted by the texture strength of each window)
+   of the exact plane model (M1), (M2) for t = T / h (fit.py), rotated into
    the world with the attitude and converted to w by (D1), (D2) (flow_model.w_from_tau), so that
    w = (v - v_deck) / h with w_z = -hdot / h (eqs 7, 23);
 5. status OK / DEGRADED / FAILED from the number of inliers, the fit residual and image checks.
@@ -16,11 +19,13 @@ Pipeline per frame pair (Section VI of the paper):
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from .camera import CameraModel
@@ -45,20 +50,23 @@ class FlowStatus(enum.IntEnum):
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Tuning of :class:`VisionFlowEstimator` (defaults: 210 points, 30 deg, LK 21x21, 4 levels)."""
+    """Tuning of :class:`VisionFlowEstimator` (defaults: 210 points, 30 deg, LK 17x17, 4 levels)."""
 
     n_points: int = 210
     aperture_deg: float = 30.0  # full cone angle around the optical axis
     margin_px: float = 10.0  # grid points stay this far from the border (at least win_size // 2 + 1)
+    prewarp: bool = True  # track against the older frame warped by the predicted homography ...
+    eig_weight_cap: float | None = 2.0  # weight tracks by texture strength (capped); None: equal weights
+    prewarp_min_px: float = 1.0  # ... when it departs from a translation by more than this (pixels)
     lk: LKParams = field(default_factory=LKParams)
-    inlier_threshold_px: float = 0.75  # reprojection error bound of an inlier (pixels)
+    inlier_threshold_px: float = 0.5  # reprojection error bound of an inlier (pixels)
     n_hypotheses: int = 48  # MSAC minimal samples
     min_contrast: float = 3.0  # grey levels (image_contrast); below: blank / uniform image
     min_inliers: int = 20  # absolute floor of inliers for a valid fit
     failed_inlier_fraction: float = 0.3  # inliers / trackable points below this: FAILED
     degraded_inlier_fraction: float = 0.6  # below this: DEGRADED
-    failed_residual_px: float = 0.5  # inlier RMS reprojection error above this: FAILED
-    degraded_residual_px: float = 0.25  # above this: DEGRADED
+    failed_residual_px: float = 0.3  # inlier RMS reprojection error above this: FAILED
+    degraded_residual_px: float = 0.2  # above this: DEGRADED
     max_dt: float = 0.5  # s; longer gaps: no prediction from the previous estimate
     max_w: float = 20.0  # 1/s; larger |w| is taken as a failed fit
     gyro_max_gap: float = 0.05  # s; gyro samples sparser than this: fall back to attitudes
@@ -139,14 +147,19 @@ class VisionFlowEstimator:
     ) -> None:
         cfg = config or EstimatorConfig()
         if overrides:
-            cfg = EstimatorConfig(**{**cfg.__dict__, **overrides})
+            cfg = dataclasses.replace(cfg, **overrides)
         self.config = cfg
         self.camera = CameraModel.coerce(intrinsics, mounting)
         self.tracker = LKTracker(cfg.lk)
-        margin = max(cfg.margin_px, cfg.lk.win_size // 2 + 1.0)
-        self.grid = aperture_grid(self.camera, cfg.n_points, cfg.aperture_deg, margin)
+        self.grid = aperture_grid(
+            self.camera, cfg.n_points, cfg.aperture_deg, max(cfg.margin_px, cfg.lk.win_size // 2 + 1.0)
+        )
         self._x1 = self.camera.normalise(self.grid)
         self._f = 0.5 * (self.camera.fx + self.camera.fy)
+        self._k = self.camera.K
+        self._k_inv = np.linalg.inv(self._k)
+        self._centre = np.array([self.camera.cx, self.camera.cy, 1.0])
+        self._border = cfg.lk.win_size // 2 + 1.0  # LK windows must stay inside the image
         self._gyro = GyroBuffer()
         self._rng = np.random.default_rng(cfg.seed)
         self.reset()
@@ -220,18 +233,12 @@ class VisionFlowEstimator:
         t_prior = None
         if self._w_prior is not None and dt <= cfg.max_dt:
             t_prior = r_wc1.T @ tau_from_w(self._w_prior, dt)
-        x2_pred = predict(self._x1, s, np.zeros(3) if t_prior is None else t_prior, r21)
-        p2_pred = cam.to_pixels(x2_pred)
-
-        assert self._prev_img is not None
-        p2, ok, _ = self.tracker.track(self._prev_img, img, self.grid, p2_pred)
-        # A window reaching past the border sees OpenCV's replicated border: drop such tracks.
-        half = cfg.lk.win_size // 2 + 1.0
-        inside_pred = self._inside(p2_pred, half)
-        ok &= np.all(np.isfinite(p2), axis=1) & self._inside(p2, half)
+        t_pred = np.zeros(3) if t_prior is None else t_prior
+        p2_pred = cam.to_pixels(predict(self._x1, s, t_pred, r21))
+        p2, ok, min_eig = self._track(img, r21, t_pred, n_c1, p2_pred)
+        n_expected = max(int(self._inside(p2_pred, self._border).sum()), 1)
         n_grid = len(self.grid)
         n_tracked = int(ok.sum())
-        n_expected = max(int(inside_pred.sum()), 1)
 
         x2 = cam.normalise(p2)
         x2d = derotate(x2, r21)
@@ -252,11 +259,12 @@ class VisionFlowEstimator:
         fit = robust_fit(
             self._x1[idx], x2d[idx], s[idx], cfg.inlier_threshold_px / self._f, self._rng,
             t_prior=t_prior, n_hypotheses=cfg.n_hypotheses, min_inliers=min_inl,
+            weights=None if cfg.eig_weight_cap is None else self._weights(min_eig[idx]),
         )  # fmt: skip
         inliers = np.zeros(n_grid, bool)
         inliers[idx[fit.inliers]] = True
         if not fit.ok:
-            return fail("fit failed", inliers)
+            return fail("too few inliers" if fit.n_inliers < min_inl else "fit failed", inliers)
         residual_px = fit.rms * self._f
         frac = fit.n_inliers / n_expected
         tau_w = r_wc1 @ fit.t  # dr / h1 in the world
@@ -300,6 +308,52 @@ class VisionFlowEstimator:
         )
 
     # ------------------------------------------------------------------------------------------
+    def _track(
+        self, img: np.ndarray, r21: np.ndarray, t_pred: np.ndarray, n_c1: np.ndarray, p2_pred: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """LK from the older frame to ``img`` starting at the predictions; (p2, ok, min_eig)."""
+        cfg = self.config
+        cam = self.camera
+        assert self._prev_img is not None
+        prev, p_src = self._prev_img, self.grid
+        if cfg.prewarp:
+            # Predicted plane homography H = K R21 (I - t n^T) K^-1 (frame 1 -> frame 2 pixels).
+            hmg = self._k @ r21 @ (np.eye(3) - np.outer(t_pred, n_c1)) @ self._k_inv
+            hc = hmg @ self._centre
+            d = hc[:2] / hc[2] - self._centre[:2]  # translation at the image centre
+            x_w = self._apply_h(hmg, self.grid)
+            if float(np.max(np.abs(x_w - self.grid - d))) > cfg.prewarp_min_px:
+                # Track against the older frame warped by the prediction, so that each LK window
+                # sees the local geometry (rotation, scale, tilt) of the newer frame and only a
+                # small residual translation is measured. The centre translation is snapped to
+                # whole pixels: a pure translation stays an exact pixel copy (no interpolation
+                # phase bias; below prewarp_min_px no warp at all, for the same reason).
+                snap = np.eye(3)
+                snap[:2, 2] = np.round(d) - d
+                prev = cv2.warpPerspective(
+                    self._prev_img, snap @ hmg, (cam.width, cam.height),
+                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+                )  # fmt: skip
+                p_src = x_w + snap[:2, 2]
+        p2, ok, min_eig = self.tracker.track(prev, img, p_src, p2_pred)
+        # A window reaching past the border sees OpenCV's replicated border: drop such tracks.
+        ok &= np.all(np.isfinite(p2), axis=1) & self._inside(p2, self._border)
+        if p_src is not self.grid:
+            ok &= self._inside(p_src, self._border)
+        return p2, ok, min_eig
+
+    def _weights(self, eig: np.ndarray) -> np.ndarray:
+        """Track weights for the final least squares: texture strength (min eigenvalue of the LK
+        gradient matrix, inverse to the track variance) relative to the median, capped."""
+        assert self.config.eig_weight_cap is not None
+        m = float(np.median(eig))
+        return np.minimum(eig / max(m, 1e-12), self.config.eig_weight_cap)
+
+    @staticmethod
+    def _apply_h(hmg: np.ndarray, p: np.ndarray) -> np.ndarray:
+        q = np.column_stack([p, np.ones(len(p))]) @ hmg.T
+        return q[:, :2] / q[:, 2:3]
+
     def _inside(self, p: np.ndarray, margin: float) -> np.ndarray:
         cam = self.camera
         return (
@@ -316,7 +370,8 @@ class VisionFlowEstimator:
         if img.dtype != np.uint8:
             img = np.clip(img, 0, 255).astype(np.uint8)
         if img.shape != (self.camera.height, self.camera.width):
-            raise ValueError(f"image shape {img.shape} does not match the camera {self.camera.height, self.camera.width}")
+            expected = (self.camera.height, self.camera.width)
+            raise ValueError(f"image shape {img.shape} does not match the camera {expected}")
         return np.ascontiguousarray(img)
 
     def _store(self, img: np.ndarray, stamp: float, r_wb: np.ndarray, contrast: float) -> None:

@@ -1,0 +1,168 @@
+"""Camera renderer: determinism, pinhole geometry, textures, camera info."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.camera_renderer import Renderer, Texture, load_texture, random_board
+from services.camera_renderer.texture import build_pyramid
+from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
+from services.flow_estimator.camera import R_BODY_CAMERA_DEFAULT, CameraModel
+from services.flow_estimator.imu import quat_to_matrix
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    from protocol.frames import rotation_to_quaternion
+
+    r = euler_to_matrix(roll, pitch, yaw)
+    return rotation_to_quaternion(tuple(tuple(float(v) for v in row) for row in r))
+
+
+@pytest.fixture(scope="module")
+def small_board() -> Texture:
+    return random_board(seed=3, size_px=1024, metres_per_pixel=0.002, max_square_px=256)
+
+
+def test_render_deterministic_for_a_seed(small_board: Texture) -> None:
+    pose = ((0.2, -0.1, -1.2), _quat(0.05, -0.03, 0.4), (0.0, 0.0, 0.0))
+    a = Renderer(texture=small_board, seed=5).render(*pose, frame_index=7)
+    b = Renderer(texture=small_board, seed=5).render(*pose, frame_index=7)
+    assert a.dtype == np.uint8 and a.shape == (240, 320)
+    assert a.tobytes() == b.tobytes()
+    c = Renderer(texture=small_board, seed=6).render(*pose, frame_index=7)  # other noise seed
+    d = Renderer(texture=small_board, seed=5).render(*pose, frame_index=8)  # other frame
+    assert c.tobytes() != a.tobytes() and d.tobytes() != a.tobytes()
+    # Noise only: the same scene within a few grey levels.
+    assert np.abs(c.astype(int) - a.astype(int)).mean() < 2.0
+
+
+def test_default_board_deterministic_and_seed_dependent() -> None:
+    t1 = random_board(seed=1, size_px=512, max_square_px=128)
+    t2 = random_board(seed=1, size_px=512, max_square_px=128)
+    t3 = random_board(seed=2, size_px=512, max_square_px=128)
+    assert t1.levels[0].tobytes() == t2.levels[0].tobytes()
+    assert t1.levels[0].tobytes() != t3.levels[0].tobytes()
+    assert 25.0 < float(t1.levels[0].std()) < 60.0  # random contrast at every octave
+
+
+def _blob_texture() -> tuple[Texture, tuple[float, float]]:
+    """Grey texture (4 mm texels, period 1.024 m) with one Gaussian dot at texel (100, 60)."""
+    n = 256
+    jj, ii = np.meshgrid(np.arange(n), np.arange(n))
+    j0, i0 = 100.0, 60.0
+    img = 60.0 + 150.0 * np.exp(-((jj - j0) ** 2 + (ii - i0) ** 2) / (2 * 2.0**2))
+    tex = Texture(build_pyramid(img.astype(np.uint8)), 0.004, name="blob")
+    return tex, (j0 * 0.004, i0 * 0.004)  # deck coordinates (u along world x, v along world y)
+
+
+@pytest.mark.parametrize(
+    ("roll", "pitch", "yaw", "mounting"),
+    [
+        (0.0, 0.0, 0.0, None),
+        (0.12, -0.08, 0.7, None),
+        (-0.05, 0.15, -2.0, None),
+        (0.05, 0.05, 0.3, euler_to_matrix(0.0, 0.0, 0.5) @ R_BODY_CAMERA_DEFAULT),  # other mounting
+    ],
+)
+def test_texture_point_rendered_at_pinhole_projection(roll: float, pitch: float, yaw: float, mounting) -> None:
+    tex, (u, v) = _blob_texture()
+    r = Renderer(texture=tex, blur_sigma_px=0.0, noise_std=0.0, mounting=mounting)
+    deck = np.array([0.31, -0.22, 0.4])
+    point = deck + np.array([u, v, 0.0])
+    q = _quat(roll, pitch, yaw)
+    # Camera 1.1 m above the deck, placed so that the dot is near the image centre.
+    r_wc = quat_to_matrix(q) @ r.camera.r_body_camera
+    ray = r_wc @ np.array([0.05, -0.03, 1.0])
+    pos = point - ray * (1.1 / ray[2])
+    img = r.render(pos, q, deck, 0).astype(float)
+    expected = r.project_world(point[None], pos, q)[0]
+    w = np.clip(img - 60.0, 0.0, None)
+    w[w < 5.0] = 0.0
+    yy, xx = np.mgrid[: img.shape[0], : img.shape[1]]
+    centroid = np.array([(w * xx).sum() / w.sum(), (w * yy).sum() / w.sum()])
+    assert np.linalg.norm(centroid - expected) < 0.1, (centroid, expected)
+
+
+def test_image_up_is_body_forward(small_board: Texture) -> None:
+    """Moving forward (body x = north at zero yaw) shifts the scene down the image by f dx / h."""
+    r = Renderer(texture=small_board, blur_sigma_px=0.0, noise_std=0.0)
+    q = (0.0, 0.0, 0.0, 1.0)
+    h = 1.0
+    px = 5
+    dx = px * h / r.camera.fx
+    a = r.render((0.3, 0.2, -h), q, (0.0, 0.0, 0.0)).astype(int)
+    b = r.render((0.3 + dx, 0.2, -h), q, (0.0, 0.0, 0.0)).astype(int)
+    assert np.abs(a[:-px] - b[px:]).max() <= 1
+    # Moving right (body y = east) shifts it left.
+    c = r.render((0.3, 0.2 + dx, -h), q, (0.0, 0.0, 0.0)).astype(int)
+    assert np.abs(a[:, px:] - c[:, :-px]).max() <= 1
+
+
+def test_texture_moves_with_the_deck(small_board: Texture) -> None:
+    r = Renderer(texture=small_board, noise_std=0.0)
+    q = _quat(0.1, 0.05, 0.2)
+    a = r.render((0.3, 0.2, -1.0), q, (0.0, 0.0, 0.0))
+    b = r.render((1.3, -0.3, -0.5), q, (1.0, -0.5, 0.5))  # same relative pose
+    c = r.render((0.3 + 2.048, 0.2 - 4.096, -1.0), q, (0.0, 0.0, 0.0))  # whole periods away
+    assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
+    assert np.abs(a.astype(int) - c.astype(int)).max() <= 1
+
+
+def test_intrinsics_and_camera_info() -> None:
+    r = Renderer(texture=random_board(0, size_px=256, max_square_px=64))
+    cam = r.intrinsics()
+    assert cam.width == 320 and cam.height == 240
+    assert math.isclose(cam.fx, 160.0 / math.tan(math.radians(15.0)))
+    assert (cam.cx, cam.cy) == (159.5, 119.5)
+    info = r.camera_info()
+    assert info["d"] == [0.0] * 5 and info["r"] == np.eye(3).ravel().tolist()
+    assert info["k"] == cam.K.ravel().tolist() and len(info["p"]) == 12
+    back = CameraModel.from_camera_info(info)
+    assert np.allclose(back.K, cam.K) and (back.width, back.height) == (320, 240)
+
+
+def test_pyramid_and_level_choice(small_board: Texture) -> None:
+    lv = small_board.levels
+    assert [x.shape[0] for x in lv[:3]] == [1024, 512, 256]
+    assert small_board.period_m == pytest.approx((2.048, 2.048))
+    assert small_board.level_for(0.002) == pytest.approx(0.0)
+    assert small_board.level_for(0.006) == pytest.approx(math.log2(3.0))
+    assert small_board.level_for(1e-5) == 0.0 and small_board.level_for(10.0) == len(lv) - 1
+
+
+def test_load_texture_file_and_array() -> None:
+    tex = load_texture(ROOT / "bench" / "textures" / "gravel.png", 0.002)
+    assert tex.levels[0].shape == (512, 512) and tex.period_m == pytest.approx((1.024, 1.024))
+    arr = load_texture(np.zeros((100, 90, 3), np.uint8), 0.01)
+    assert arr.levels[0].shape == (96, 80)  # cropped to multiples of 16
+    with pytest.raises(FileNotFoundError):
+        load_texture(ROOT / "no_such_texture.png", 0.001)
+
+
+def test_pad_over_ground(small_board: Texture) -> None:
+    ground = load_texture(np.full((64, 64), 20, np.uint8), 0.01)
+    r = Renderer(texture=small_board, noise_std=0.0, blur_sigma_px=0.0, pad_size_m=0.3, ground_texture=ground)
+    img = r.render((0.0, 0.0, -1.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    # Footprint ~0.54 m x 0.40 m: the 0.3 m pad in the middle, the dark ground at the edges.
+    assert (img[:, :5] == 20).all() and (img[:, -5:] == 20).all()
+    assert img[100:140, 140:180].std() > 5.0
+
+
+def test_render_rejects_camera_below_deck(small_board: Texture) -> None:
+    with pytest.raises(ValueError):
+        Renderer(texture=small_board).render((0.0, 0.0, 0.5), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+
+
+def test_trajectory_truth_matches_definitions() -> None:
+    tr = Trajectory(h0=2.0, wz=0.4, v_xy=(0.3, -0.1))
+    w = tr.w_interval(0.0, 1.0 / 30)
+    assert w == pytest.approx([0.3 / tr.height(1 / 60) * 1.0, -0.1 / tr.height(1 / 60), 0.4], rel=1e-3)
+    assert tr.w_instant(0.5) == pytest.approx([0.3 / tr.height(0.5), -0.1 / tr.height(0.5), 0.4], rel=1e-6)
+    fr = list(tr.frames(3, imu_rate=400.0))
+    assert fr[0].w_true is None and len(fr[1].gyro) == 13

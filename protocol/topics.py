@@ -41,6 +41,9 @@ TOPICS: tuple[Topic, ...] = (
           "Camera intrinsics, one per image, same stamp."),
     Topic("rig/flow", "rig_msgs/msg/OpticalFlow", "flow-estimator", 30, "world_ned",
           "Inertial average optical flow w of eq 6 (w = (v - v_deck)/h), stamped at the newer frame."),
+    Topic("rig/flow/tracks", "rig_msgs/msg/FlowTracks", "flow-estimator", 30, "camera_optical",
+          "Vision: tracked points of the frame pair and their pixel displacement with the fit's inlier "
+          "flags, same stamp as rig/flow (display only: the ground station draws them on the image)."),
     Topic("rig/control/thrust", "rig_msgs/msg/ThrustCommand", "controller", 15, "world_ned",
           "Thrust vector u of eq 5 with its magnitude and attitude set-point (yaw held)."),
     Topic("rig/controller/status", "rig_msgs/msg/ControllerStatus", "controller", 15, "world_ned",

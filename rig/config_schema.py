@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller",
-            "ground-station", "recorder")
+            "ground-station", "recorder", "replay")
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ SCHEMA: dict[str, Any] = {
         "texture_scale": F(0.002, "Metres per texture pixel for a texture file.", min=1e-6),
     },
     "flow": {
-        "mode": S("oracle", "oracle: w from ground truth plus noise (eqs 7, 23); vision: Lucas-Kanade on "
+        "mode": S("vision", "oracle: w from ground truth plus noise (eqs 7, 23); vision: Lucas-Kanade on "
                   "rendered or real images.", ("oracle", "vision")),
         "noise": F(0.0, "Oracle: white noise std added to each component of w (1/s).", min=0.0),
         "rate_hz": F(30.0, "Oracle: publication rate (Hz), the camera rate by default.", min=0.1),
@@ -239,5 +239,21 @@ SCHEMA: dict[str, Any] = {
     "ground": {
         "viewer": S("none", "spawn: open a Rerun viewer; serve: gRPC + web viewer on loopback; "
                     "none: only write DIR/ground.rrd.", ("spawn", "serve", "none")),
+        "grpc_port": I(9876, "serve: port of the Rerun gRPC server (spawn: port of the spawned viewer).",
+                       min=1, max=65535),
+        "web_port": I(9090, "serve: port of the Rerun web viewer (http://127.0.0.1:PORT).", min=1, max=65535),
+        "image_rate_hz": F(10.0, "Camera images logged per second of sim time at most (subsampled).", min=0.1),
+        "pose_rate_hz": F(30.0, "Odometry (poses, h, deck height) logged per second of sim time at most.",
+                          min=0.1),
+    },
+    "replay": {
+        "file": S("", "MCAP recording the replay service re-publishes (set by `rig replay`); empty = no "
+                  "replay service."),
+        "topics": Key("strs", [], "Topics the replay service re-publishes (set by `rig replay`)."),
+        "skip_source": S("", "Messages of shared topics (rig/events, ...) whose source field names this "
+                         "service are not re-published (the service replaced by `rig replay --replace`)."),
+        "origin_ns": I(0, "Recorded time (ns) replayed at scenario time 0 (the recorded run.epoch_ns).", min=0),
+        "speed": F(1.0, "Real time: replay speed factor (lockstep replays at sim time, as fast as it goes).",
+                   min=1e-3),
     },
 }

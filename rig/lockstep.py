@@ -143,6 +143,7 @@ class Master:
         self.subscribers: dict[str, list[str]] = {}
         self.watermarks: dict[tuple[str, str], int] = {}
         self.step_no = 0
+        self._order = 0
         self._commands: list[Any] = []
         self._cmd_lock = threading.Lock()
         self._clock_seq = 0
@@ -295,7 +296,9 @@ class Master:
                 if decision.cancels is not None:
                     part.cancelled.add((p.topic, src, decision.cancels))
                 if decision.due is not None:
-                    heapq.heappush(part.pending, (decision.due, p.stamp_ns, p.topic, src, p.seq))
+                    # Same due time: delivered in publication order (a camera's info before its image).
+                    self._order += 1
+                    heapq.heappush(part.pending, (decision.due, self._order, p.topic, src, p.seq))
 
     def _finish(self, t: int) -> None:
         self._publish_links(t)

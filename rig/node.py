@@ -13,6 +13,7 @@ shapers before delivery.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import json
@@ -60,6 +61,30 @@ class Timer:
     def advance(self) -> None:
         self.k += 1
         self.next_ns = self.phase_ns + math.floor(self.k * self.period)
+
+
+SCHEDULE_DONE = 2**62  # next_ns of an exhausted ScheduleTimer: never due
+
+
+@dataclass(slots=True)
+class ScheduleTimer:
+    """Fires once at each of a sorted list of node-clock times (ns): replay of a recording."""
+
+    times: list[int]
+    callback: Callable[[], None]
+    k: int = 0
+    next_ns: int = SCHEDULE_DONE
+
+    def start_at(self, t_ns: int) -> None:
+        self.k = bisect.bisect_left(self.times, t_ns)
+        self._update()
+
+    def advance(self) -> None:
+        self.k += 1
+        self._update()
+
+    def _update(self) -> None:
+        self.next_ns = self.times[self.k] if self.k < len(self.times) else SCHEDULE_DONE
 
 
 @dataclass(slots=True)
@@ -187,6 +212,16 @@ class Node:
         period = Fraction(10**9) / Fraction(rate_hz).limit_denominator(1_000_000)
         t = Timer(period, callback, self.epoch_ns + round(phase_s * 1e9))
         self._timers.append(t)
+        return t
+
+    def schedule(self, times_ns: list[int], callback: Callable[[], None]) -> ScheduleTimer:
+        """A timer that fires once at each given node-clock time (ns, sorted, distinct; sim time in
+        lockstep, Unix time in real time); times before the node starts are skipped."""
+        times = list(times_ns)
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError("schedule times must be strictly increasing")
+        t = ScheduleTimer(times, callback)
+        self._timers.append(t)  # type: ignore[arg-type]
         return t
 
     def event(self, code: str, text: str = "", level: int = 20, **data: Any) -> None:

@@ -15,6 +15,7 @@ MODULES: dict[str, str] = {
     "controller": "services.controller.node",
     "ground-station": "services.ground_station.node",
     "recorder": "rig.recorder",
+    "replay": "rig.replay",
 }
 
 
@@ -32,4 +33,6 @@ def needed(cfg: dict[str, Any], name: str) -> bool:
         return False
     if name == "camera-renderer" and cfg["flow"]["mode"] == "oracle":
         return False
+    if name == "replay" and not cfg["replay"]["file"]:
+        return False  # only `rig replay` configures it
     return importlib.util.find_spec(MODULES[name].rsplit(".", 1)[0]) is not None

@@ -11,7 +11,7 @@ from rig.analysis import messages, stamp_s
 from tests.conftest import run_rig, summary, topic_digests
 
 # Sensor noise on, so that a wrong ordering or a missed input changes the bytes.
-NOISY = ["--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01", "--set", "vehicle.gust_std=0.05",
+NOISY = ["--set", "flow.mode=oracle", "--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01", "--set", "vehicle.gust_std=0.05",
          "--duration", "4", "--set", "scenario.land_at=2"]
 
 
@@ -39,7 +39,8 @@ def test_in_process_mode_gives_the_same_stream_as_processes(tmp_path: Path) -> N
 def test_latency_is_exact_in_sim_time(tmp_path: Path) -> None:
     out = tmp_path / "lat"
     latency = 0.050
-    proc = run_rig(out, "--duration", "3", "--latency", "rig/flow@controller=50", "--set", "scenario.land_at=-1")
+    proc = run_rig(out, "--duration", "3", "--latency", "rig/flow@controller=50", "--set", "scenario.land_at=-1",
+                   "--set", "flow.mode=oracle")
     assert proc.returncode == 0, proc.stderr[-3000:]
     rec = out / "rig.mcap"
     flow_stamps = np.array(sorted(stamp_s(f) for f in messages(rec, "rig/flow")))
@@ -66,9 +67,20 @@ def test_latency_is_exact_in_sim_time(tmp_path: Path) -> None:
 def test_rate_limit_decimates_exactly(tmp_path: Path) -> None:
     out = tmp_path / "rate"
     proc = run_rig(out, "--duration", "2", "--rate", "rig/flow@controller=10", "--set", "scenario.land_at=-1",
+                   "--set", "flow.mode=oracle",
                    "--in-process")
     assert proc.returncode == 0, proc.stderr[-3000:]
     used = sorted({to_ns(s.input_stamp) for s in messages(out / "rig.mcap", "rig/controller/status")} - {0})
     gaps = np.diff(used) / 1e9
     # 30 Hz flow decimated to 10 Hz: the controller only ever sees every third sample.
     assert len(gaps) > 10 and np.allclose(gaps, 0.1, atol=1e-6)
+
+
+def test_vision_rig_is_deterministic_across_processes_and_in_process(tmp_path: Path) -> None:
+    args = ["--duration", "2", "--set", "scenario.land_at=1", "--set", "flow.mode=vision"]
+    a, b = tmp_path / "dist", tmp_path / "inproc"
+    assert run_rig(a, *args).returncode == 0
+    assert run_rig(b, *args, "--in-process").returncode == 0
+    da, db = topic_digests(a / "rig.mcap"), topic_digests(b / "rig.mcap")
+    assert "rig/camera/image" in da and "rig/flow" in da
+    assert da == db

@@ -1,0 +1,85 @@
+"""camera-renderer node: renders rig/camera/image (mono8) and rig/camera/info at camera.rate_hz
+from the ground-truth camera pose at the exposure time, over the textured deck."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from protocol import frames
+from protocol import messages as m
+from services.camera_renderer import Renderer, default_texture, load_texture
+
+
+def _extrapolate(odom: Any, dt: float) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Pose at stamp + dt: position with the velocity, attitude with the body rate (first order)."""
+    p, v = odom.pose.pose.position, odom.twist.twist.linear
+    q, w = odom.pose.pose.orientation, odom.twist.twist.angular
+    pos = (p.x + v.x * dt, p.y + v.y * dt, p.z + v.z * dt)
+    if dt == 0.0:
+        return pos, (q.x, q.y, q.z, q.w)
+    # q' = 0.5 q (x) (0, w) in body frame
+    hx, hy, hz = 0.5 * w.x * dt, 0.5 * w.y * dt, 0.5 * w.z * dt
+    qx = q.x + (q.w * hx + q.y * hz - q.z * hy)
+    qy = q.y + (q.w * hy + q.z * hx - q.x * hz)
+    qz = q.z + (q.w * hz + q.x * hy - q.y * hx)
+    qw = q.w - (q.x * hx + q.y * hy + q.z * hz)
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    return pos, (qx / n, qy / n, qz / n, qw / n)
+
+
+def renderer_from_config(cfg: dict[str, Any]) -> Renderer:
+    c = cfg["camera"]
+    seed = cfg["run"]["seed"]
+    texture = load_texture(Path(c["texture"]), c["texture_scale"]) if c["texture"] else default_texture(seed)
+    return Renderer(width=c["width"], height=c["height"], fov_deg=c["fov_deg"], texture=texture,
+                    blur_sigma_px=c["blur_sigma"], noise_std=c["noise_std"], seed=seed)
+
+
+def setup(node: Any) -> None:
+    cv2.setNumThreads(1)
+    cfg = node.cfg
+    renderer = renderer_from_config(cfg)
+    info = renderer.camera_info()
+    image_pub = node.publisher("rig/camera/image")
+    info_pub = node.publisher("rig/camera/info")
+    latest: dict[str, Any] = {"vehicle": None, "deck": None}
+    rate = cfg["camera"]["rate_hz"]
+    stats = {"frames": 0, "skipped": 0}
+
+    def on_vehicle(msg: Any) -> None:
+        latest["vehicle"] = msg
+
+    def on_deck(msg: Any) -> None:
+        latest["deck"] = msg
+
+    def render() -> None:
+        veh, deck = latest["vehicle"], latest["deck"]
+        if veh is None or deck is None:
+            stats["skipped"] += 1
+            return
+        t = node.elapsed()
+        pos, q = _extrapolate(veh, t - node.model_time(veh.header.stamp))
+        dp, dv = deck.pose.pose.position, deck.twist.twist.linear
+        ddt = t - node.model_time(deck.header.stamp)
+        deck_pos = (dp.x + dv.x * ddt, dp.y + dv.y * ddt, dp.z + dv.z * ddt)
+        if deck_pos[2] - pos[2] <= 1e-3:
+            stats["skipped"] += 1  # camera at or below the deck surface: nothing to see
+            return
+        img = renderer.render(pos, q, deck_pos, frame_index=round(t * rate))
+        header = m.Header(stamp=node.stamp(), frame_id=frames.CAMERA)
+        info_pub.publish(m.CameraInfo(
+            header=header, height=info["height"], width=info["width"],
+            distortion_model=info["distortion_model"], d=list(info["d"]), k=tuple(info["k"]),
+            r=tuple(info["r"]), p=tuple(info["p"])))
+        image_pub.publish(m.Image(header=header, height=img.shape[0], width=img.shape[1], encoding="mono8",
+                                  is_bigendian=0, step=img.shape[1], data=img.tobytes()))
+        stats["frames"] += 1
+
+    node.subscribe("rig/vehicle/odom", on_vehicle)
+    node.subscribe("rig/deck/odom", on_deck)
+    node.timer(rate, render)
+    node.on_params(lambda: {**stats, "width": info["width"], "height": info["height"]})

@@ -1,0 +1,120 @@
+"""flow-estimator, vision mode: Lucas-Kanade on rig/camera/image, derotated with rig/vehicle/imu.
+
+Each image (reactive) is paired with the gyro samples of the frame interval and the attitude at
+its exposure time (interpolated from the IMU orientation), and the fit of eq 6 is published on
+rig/flow stamped with the newer frame's exposure time (stamp_prev = the older frame's).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import cv2
+import numpy as np
+
+from protocol import frames
+from protocol import messages as m
+from services.flow_estimator import VisionFlowEstimator
+
+
+def _slerp(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> tuple[float, ...]:
+    dot = sum(a * b for a, b in zip(q0, q1, strict=True))
+    if dot < 0.0:
+        q1, dot = tuple(-c for c in q1), -dot
+    if dot > 0.9995:
+        q = tuple(a + u * (b - a) for a, b in zip(q0, q1, strict=True))
+    else:
+        th = math.acos(dot)
+        s0, s1 = math.sin((1 - u) * th) / math.sin(th), math.sin(u * th) / math.sin(th)
+        q = tuple(s0 * a + s1 * b for a, b in zip(q0, q1, strict=True))
+    n = math.sqrt(sum(c * c for c in q))
+    return tuple(c / n for c in q)
+
+
+def setup_vision(node: Any) -> None:
+    cv2.setNumThreads(1)
+    fc = node.cfg["flow"]
+    pub = node.publisher("rig/flow")
+    tracks_pub = node.publisher("rig/flow/tracks") if _has_tracks_topic() else None
+    imu: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = deque(maxlen=2000)
+    state: dict[str, Any] = {"est": None, "info": None, "prev": None, "frames": 0, "failed": 0}
+
+    def on_imu(msg: Any) -> None:
+        g, q = msg.angular_velocity, msg.orientation
+        imu.append((node.model_time(msg.header.stamp), (g.x, g.y, g.z), (q.x, q.y, q.z, q.w)))
+
+    def on_info(msg: Any) -> None:
+        if state["est"] is None or state["info"] != (msg.width, msg.height, tuple(msg.k)):
+            state["info"] = (msg.width, msg.height, tuple(msg.k))
+            state["est"] = VisionFlowEstimator(
+                {"k": list(msg.k), "width": msg.width, "height": msg.height},
+                n_points=fc["n_points"], aperture_deg=fc["aperture_deg"])
+
+    def attitude_at(t: float) -> tuple[float, ...] | None:
+        if not imu:
+            return None
+        before = [s for s in imu if s[0] <= t]
+        after = [s for s in imu if s[0] >= t]
+        if not before:
+            return after[0][2]
+        if not after:
+            return before[-1][2]
+        a, b = before[-1], after[0]
+        if b[0] == a[0]:
+            return a[2]
+        return _slerp(a[2], b[2], (t - a[0]) / (b[0] - a[0]))
+
+    def check_image(msg: Any) -> str | None:
+        if msg.encoding not in ("mono8", "8UC1"):
+            return "encoding"
+        if msg.width == 0 or msg.height == 0 or msg.step < msg.width or len(msg.data) < msg.step * msg.height:
+            return "size"
+        return None
+
+    def on_image(msg: Any) -> None:
+        est = state["est"]
+        if est is None:
+            return
+        t = node.model_time(msg.header.stamp)
+        img = np.frombuffer(msg.data, np.uint8, count=msg.step * msg.height).reshape(msg.height, msg.step)
+        img = img[:, : msg.width]
+        t_prev = state["prev"]
+        lo = (t_prev if t_prev is not None else t) - 0.02
+        gyro = np.array([(s[0], *s[1]) for s in imu if lo <= s[0] <= t]) if imu else None
+        res = est.process(img, t, gyro, attitude_at(t))
+        state["prev"] = t
+        if res is None:
+            return
+        f = res.message_fields()
+        valid = res.valid
+        w = f["w"] if valid else (0.0, 0.0, 0.0)
+        wb = f["w_body"] if valid else (0.0, 0.0, 0.0)
+        state["frames"] += 1
+        state["failed"] += int(not valid)
+        pub.publish(m.OpticalFlow(
+            header=m.Header(stamp=msg.header.stamp, frame_id=frames.WORLD),
+            stamp_prev=node.stamp_at(res.stamp_prev),
+            w=m.Vector3(x=w[0], y=w[1], z=w[2]), w_body=m.Vector3(x=wb[0], y=wb[1], z=wb[2]),
+            n_points=f["n_points"], n_tracked=f["n_tracked"], quality=f["quality"] if valid else 0.0,
+            residual=f["residual"] if math.isfinite(f["residual"]) else 0.0, status=f["status"], source="vision"))
+        if tracks_pub is not None and res.points is not None:
+            pts, flow = np.asarray(res.points_prev, np.float32), np.asarray(res.flow, np.float32)
+            ok = np.isfinite(pts).all(axis=1) & np.isfinite(flow).all(axis=1)
+            inl = np.asarray(res.inliers, bool) & ok
+            tracks_pub.publish(m.FlowTracks(
+                header=m.Header(stamp=msg.header.stamp, frame_id=frames.CAMERA),
+                x=pts[ok, 0].tolist(), y=pts[ok, 1].tolist(), dx=flow[ok, 0].tolist(), dy=flow[ok, 1].tolist(),
+                inlier=bytes(inl[ok].astype(np.uint8))))
+
+    node.subscribe("rig/vehicle/imu", on_imu)
+    node.subscribe("rig/camera/info", on_info)
+    node.subscribe("rig/camera/image", on_image, reactive=True, validate=check_image)
+    node.on_params(lambda: {"mode": "vision", "frames": state["frames"], "failed": state["failed"]})
+
+
+def _has_tracks_topic() -> bool:
+    from protocol.topics import BY_KEY
+
+    return "rig/flow/tracks" in BY_KEY and hasattr(m, "FlowTracks")

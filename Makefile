@@ -12,6 +12,7 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
+	-@$(BIN)/rerun analytics disable >/dev/null 2>&1
 	@touch $(STAMP)
 
 # Debian packages used by the tests (multi-host namespaces, terminal tools); installed when missing.
@@ -35,7 +36,9 @@ lint: setup
 	$(BIN)/ruff check .
 
 bench: setup
-	$(BIN)/python -m bench
+	$(BIN)/python bench/bench_codec.py
+	$(BIN)/python bench/links_realtime.py
+	$(BIN)/python bench/flow_accuracy.py --out runs/bench_flow_accuracy
 
 docs: setup
 	$(BIN)/rig docs

@@ -12,6 +12,7 @@ from typing import Any
 EXPERIMENTS: dict[str, str] = {
     "fig1": "rig.experiments.fig1",
     "hover": "rig.experiments.hover",
+    "flow-accuracy": "rig.experiments.flow_accuracy",
 }
 
 

@@ -82,7 +82,7 @@ def run(seconds: float = 20.0) -> dict[str, Any]:
     err = np.abs(np.array(errors[1:]))
     t = np.array(deliveries[1:]) / 1e9
     rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 2 else float("nan")
-    return {"samples": int(len(err)), "latency_ms": LATENCY_MS, "rate_hz_nominal": RATE_HZ,
+    return {"samples": len(err), "latency_ms": LATENCY_MS, "rate_hz_nominal": RATE_HZ,
             "median_error_ms": float(np.median(err)), "p99_error_ms": float(np.percentile(err, 99)),
             "max_error_ms": float(err.max()), "rate_hz_measured": float(rate),
             "rate_error_pct": float(100 * (rate - RATE_HZ) / RATE_HZ)}

@@ -134,6 +134,63 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return echo(cfg, args.topic, count=args.count, timeout=args.timeout)
 
 
+def cmd_top(args: argparse.Namespace) -> int:
+    from rig.top import top
+
+    cfg = resolve_config(args)
+    return top(cfg, once=args.once, window=args.window, include_internal=args.all)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from rig.view import view
+
+    return view(Path(args.path), spawn=not args.no_spawn)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from rig import replay
+
+    mcap = Path(args.file)
+    topics = [t for item in args.topics for t in item.split(",") if t]
+    try:
+        if not args.replace:
+            cfg = resolve_config(args)
+            n = replay.replay_into(cfg, mcap, topics or None, args.speed)
+            print(f"replayed {n} messages into the rig at {cfg['zenoh']['endpoint']}")
+            return 0 if n else 1
+        from rig.config import defaults, set_key, validate
+        from rig.logs import setup_logging
+        from rig.supervisor import Supervisor
+
+        setup_logging("supervisor")
+        services = [s for s in args.replace.split(",") if s]
+        cfg = replay.overlay(defaults(), replay.recorded_config(mcap))
+        for item in args.sets:
+            key, _, value = item.partition("=")
+            from rig.config import parse_value
+
+            set_key(cfg, key.strip(), parse_value(value.strip()))
+        validate(cfg)
+        plan = replay.replace_plan(cfg, mcap, services, topics or None)
+        out = Path(args.out or default_out("replay"))
+        cfg = replay.replace_config(cfg, mcap, services, plan, out, speed=args.speed)
+        validate(cfg)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"rig replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"replaying {', '.join(plan)} into {', '.join(services)} ({cfg['run']['clock']})", flush=True)
+    sup = Supervisor(cfg, out)
+
+    def on_signal(signum: int, _frame: object) -> None:
+        sup.stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    code = sup.run()
+    print(f"recording: {out / 'rig.mcap'}")
+    return code
+
+
 def cmd_docs(args: argparse.Namespace) -> int:
     from rig.docs import write_docs
 
@@ -179,7 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("cmd", help="send an operator command: hover, land, abort, resume, "
                        "set KEY=VALUE, link TOPIC KEY=VALUE")
-    add_config_args(c)
+    # The config is an option here: a positional one would swallow the command (`rig cmd set k=8`).
+    c.add_argument("--config", help="TOML config of the running rig (for zenoh.endpoint)")
+    c.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. zenoh.endpoint (repeatable)")
     c.add_argument("command", choices=("hover", "land", "abort", "resume", "set", "link"))
     c.add_argument("args", nargs="*")
     c.add_argument("--timeout", type=float, default=3.0)
@@ -191,6 +251,32 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--count", type=int, default=0, help="stop after N messages (0 = never)")
     e.add_argument("--timeout", type=float, default=0.0, help="stop after S seconds (0 = never)")
     e.set_defaults(func=cmd_echo)
+
+    t = sub.add_parser("top", help="live table of topics: rate, latency, drops, publisher, rejections")
+    add_config_args(t)
+    t.add_argument("--once", action="store_true", help="print one table after --window seconds and exit")
+    t.add_argument("--window", type=float, default=2.0, help="measurement window (s)")
+    t.add_argument("--all", action="store_true", help="include the runtime-internal lockstep topics")
+    t.set_defaults(func=cmd_top)
+
+    v = sub.add_parser("view", help="open a run (ground.rrd, or rig.mcap converted) in Rerun")
+    v.add_argument("path", help="run folder, .rrd or .mcap")
+    v.add_argument("--no-spawn", action="store_true", help="only convert if needed and print the .rrd path")
+    v.set_defaults(func=cmd_view)
+
+    rp = sub.add_parser("replay", help="re-publish a recording into a running rig, or into a new rig "
+                        "that replaces a service (--replace)")
+    rp.add_argument("file", help="rig.mcap of a recorded run")
+    rp.add_argument("--config", help="TOML config of the running rig (without --replace)")
+    rp.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key (of the recorded config with --replace)")
+    rp.add_argument("--topics", action="append", default=[], metavar="TOPIC[,TOPIC]",
+                    help="topics to replay (default: every data topic; with --replace: what the service consumes)")
+    rp.add_argument("--speed", type=float, default=1.0, help="real-time replay speed factor")
+    rp.add_argument("--replace", metavar="SERVICE[,SERVICE]", help="start a rig with only these services "
+                    "(from the recorded config) fed by the recording")
+    rp.add_argument("--out", help="output folder of the new rig (with --replace)")
+    rp.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("docs", help="regenerate docs/protocol.md and docs/config.md")
     d.add_argument("--root", default=".")

@@ -86,6 +86,8 @@ SCHEMA: dict[str, Any] = {
                    "realtime: wall clock (needed with hardware).", ("lockstep", "realtime")),
         "out": S("", "Output folder; empty = a new folder under runs/."),
         "startup_timeout": F(20.0, "Seconds to wait for every service to come up.", min=0.1),
+        "liveliness_grace": F(1.0, "Real time: a service whose liveliness token is gone this long while its "
+                              "process runs is killed and handled by its restart policy (s).", min=0.0),
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
                       "shared by every service; 0 in lockstep.", min=0),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),

@@ -38,6 +38,7 @@ log = logging.getLogger("rig.node")
 STEP_KEY = "rig/lockstep/step/"
 ACK_KEY = "rig/lockstep/ack/"
 CONTROL_KEYS = ("rig/ground/command",)
+SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 
 
 class StopNode(Exception):
@@ -157,6 +158,7 @@ class Node:
         self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
         self._external: list[tuple[str, bytes, wire.Meta | None]] = []
         self._steps: list[Any] = []
+        self._calls: list[Callable[[], None]] = []
         # real-time executor queue
         self._heap: list[tuple[int, int, int, Any]] = []
         self._order = itertools.count()
@@ -277,8 +279,17 @@ class Node:
         if self.lockstep:
             self.bus.subscribe(STEP_KEY + self.name, self._on_step)
         self.bus.queryable(f"rig/param/{self.name}", self._on_param_query)
+        if not self.lockstep and self.links.statuses():
+            # Real time: each subscriber shapes its own links, so each one reports what it injects.
+            self.timer(1.0, self._publish_links)
         self.bus.liveliness_token(f"rig/alive/{self.name}")
         self._running = True
+
+    def _publish_links(self) -> None:
+        rows = [m.LinkStatus(**r) for r in self.links.statuses() if r["subscriber"] in ("*", self.name)]
+        if rows:
+            self.publisher("rig/links").publish(m.LinkState(header=m.Header(stamp=self.stamp()), owner=self.name,
+                                                            links=rows))
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         meta = wire.unpack(att)
@@ -315,6 +326,17 @@ class Node:
             self._cv.notify_all()
 
     def _on_param_query(self, params: str, payload: bytes | None) -> bytes:
+        """GET: the node's parameters, counters and links (JSON). With a JSON payload
+        {"set": {"KEY": "VALUE", ...}} the service's `set` command runs on the executor thread
+        (in the next step in lockstep) and the answer is {"accepted": bool, "message": str}."""
+        if payload:
+            try:
+                req = json.loads(payload)
+                changes = {str(k): str(v) for k, v in dict(req["set"]).items()}
+            except (ValueError, KeyError, TypeError) as exc:
+                return json.dumps({"accepted": False, "message": f"bad request: {exc!r}; expected "
+                                   '{"set": {"KEY": "VALUE"}}'}).encode()
+            return json.dumps(self._run_set(changes)).encode()
         info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
                 "now_ns": self._now,
                 "params": self._param_getter() if self._param_getter else {},
@@ -324,6 +346,32 @@ class Node:
                           for k, s in self._stats.items()},
                 "links": self.links.statuses()}
         return json.dumps(info).encode()
+
+    def _run_set(self, changes: dict[str, str], timeout: float = 5.0) -> dict[str, Any]:
+        if self._command_handler is None:
+            return {"accepted": False, "message": f"{self.name} has no settable parameters"}
+        done = threading.Event()
+        result: dict[str, Any] = {}
+
+        def call() -> None:
+            try:
+                res = self._command_handler("set", changes) if self._command_handler else None
+            except Exception as exc:  # the asker gets the reason, the service keeps running
+                res = (False, f"set failed: {exc}")
+            accepted, message = res if res is not None else (False, "set not handled")
+            result.update(accepted=accepted, message=message)
+            self.event("param." + ("set" if accepted else "refused"), message, level=20 if accepted else 30,
+                       via="queryable")
+            done.set()
+
+        if self.lockstep:
+            with self._cv:
+                self._calls.append(call)
+        else:
+            self.call_soon(call)
+        if not done.wait(timeout):
+            return {"accepted": False, "message": f"{self.name} did not run the request within {timeout} s"}
+        return result
 
     # ---------------------------------------------------------------- delivery
     def _deliver(self, key: str, payload: bytes) -> None:
@@ -399,9 +447,12 @@ class Node:
     def _handle_step(self, step: Any) -> Any:
         t = step.time_ns
         externals: list[tuple[str, bytes, wire.Meta | None]] = []
+        calls: list[Callable[[], None]] = []
         with self._cv:
             if self._external:
                 externals, self._external = self._external, []
+            if self._calls:
+                calls, self._calls = self._calls, []
         first = step.step == 0
         if first:
             for tm in self._timers:
@@ -410,6 +461,8 @@ class Node:
         if not first:
             for i, (key, payload, _meta) in enumerate(externals):
                 actions.append((t, 0, i, ("ext", key, payload)))
+            for i, fn in enumerate(calls):
+                actions.append((t, 0, len(externals) + i, ("call", fn)))
             for i, d in enumerate(step.deliveries):
                 if d.target == self.name:
                     actions.append((d.due_ns, 1, i, ("delivery", d)))
@@ -432,6 +485,8 @@ class Node:
                         self._control(d.topic, payload)
             elif action[0] == "timer":
                 action[1].callback()
+            elif action[0] == "call":
+                action[1]()
             else:
                 _, key, payload = action
                 if key in CONTROL_KEYS:
@@ -501,14 +556,14 @@ class Node:
                         wait = (self._heap[0][0] - time.time_ns()) / 1e9
                         if wait <= 0:
                             break
-                    if wait > 0.002:
-                        self._cv.wait(min(wait - 0.001, 0.2))
+                    if wait > SPIN_S:
+                        self._cv.wait(min(wait - SPIN_S / 2, 0.2))
                     else:
                         break
                 if not self._heap:
                     continue
                 due = self._heap[0][0]
-            # Spin the last stretch: condition waits overshoot by ~0.1 ms, spinning does not.
+            # Spin the last stretch (at most SPIN_S): condition waits overshoot by ~0.1 ms.
             while time.time_ns() < due:
                 pass
             with self._cv:

@@ -69,6 +69,7 @@ class Supervisor:
         self.lockstep = cfg["run"]["clock"] == "lockstep"
         self.participants = [s for s in cfg["lockstep"]["order"] if s in self.services]
         self._alive: set[str] = set()
+        self._answered: set[tuple[str, int]] = set()
         self._alive_cv = threading.Condition()
 
     # ------------------------------------------------------------------ events
@@ -179,6 +180,7 @@ class Supervisor:
                 self._spawn(name)
             self._wait_alive(self.services, float(self.cfg["run"]["startup_timeout"]))
             self.event("rig.up", f"services up: {', '.join(self.services)}")
+            self.bus.liveliness_token("rig/ready")  # tools and tests wait for this
             if self.lockstep:
                 stepper = ZenohStepper(self.bus, float(self.cfg["lockstep"]["ack_timeout"]),
                                        alive=self.process_alive)
@@ -215,18 +217,63 @@ class Supervisor:
                 stop_requested.set()
 
         self.bus.subscribe("rig/events", on_event)
+        self.bus.subscribe("rig/ground/command", self._on_link_command)
         deadline = time.monotonic() + float(self.cfg["run"]["duration"])
+        lost: dict[str, float] = {}
+        grace = float(self.cfg["run"]["liveliness_grace"])
         while not self.stop.is_set() and not stop_requested.is_set():
-            if time.monotonic() >= deadline:
+            now = time.monotonic()
+            if now >= deadline:
                 self.stop_reason = "duration"
                 break
             for p in list(self.procs.values()):
                 if p.popen.poll() is not None:
+                    lost.pop(p.name, None)
                     self._handle_exit(p)
+                    continue
+                # A live process whose liveliness token vanished is hung (or cut off): kill it so
+                # that the restart policy applies.
+                if p.name not in self._alive and now - p.started > float(self.cfg["run"]["startup_timeout"]):
+                    since = lost.setdefault(p.name, now)
+                    if now - since > grace:
+                        self.event("service.unresponsive", f"{p.name} lost its liveliness token for "
+                                   f"{now - since:.1f} s while its process runs: killing it", level=30,
+                                   service=p.name)
+                        p.popen.kill()
+                        lost.pop(p.name, None)
+                elif p.name in self._alive:
+                    lost.pop(p.name, None)
             with self._alive_cv:
                 self._alive_cv.wait(0.02)
         if self.stop.is_set():
             self.stop_reason = "interrupted"
+
+    def _on_link_command(self, key: str, payload: bytes, att: bytes | None) -> None:
+        """Real time: the nodes apply link changes themselves; the supervisor validates and answers."""
+        try:
+            cmd = codec.decode(m.GroundCommand, payload)
+        except codec.DecodeError:
+            return
+        if cmd.command != "link" or (cmd.source, cmd.id) in self._answered:
+            return
+        self._answered.add((cmd.source, cmd.id))
+        from rig.links import parse_link_args
+
+        args = list(cmd.args)
+        try:
+            if not args or "=" in args[0]:
+                raise ValueError("expected TOPIC KEY=VALUE...")
+            rest = [a for a in args[1:] if not a.startswith("subscriber=")]
+            changes = parse_link_args(rest)
+            ok, text = True, f"link {args[0]}: {changes}"
+        except ValueError as exc:
+            ok, text = False, f"link refused: {exc}"
+        self.events_seq += 1
+        now = time.time_ns()
+        res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
+                              message=text)
+        self.bus.put("rig/ground/command_result", codec.encode(res), wire.pack(b"supervisor", self.events_seq, now, 0))
+        self.event("link.changed" if ok else "command.refused", text, level=20 if ok else 30)
 
     def _handle_exit(self, p: Proc) -> None:
         policy = self.cfg["services"][p.name]["restart"]

@@ -97,15 +97,19 @@ class RigProcess:
         path = self.out / "processes.json"
         return json.loads(path.read_text())["services"] if path.exists() else {}
 
-    def wait_alive(self, names: list[str], timeout: float = 30.0) -> None:
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        """Until the supervisor reports every service up (its rig/ready liveliness token)."""
+        self.wait_alive([], timeout, key="rig/ready")
+
+    def wait_alive(self, names: list[str], timeout: float = 30.0, key: str = "rig/alive/*") -> None:
         import time
 
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             assert self.proc.poll() is None, self.proc.stdout.read()
-            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1]
-                     for r in self.session().liveliness().get("rig/alive/*", timeout=1.0) if r.ok is not None}
-            if set(names) <= alive:
+            replies = [r for r in self.session().liveliness().get(key, timeout=1.0) if r.ok is not None]
+            alive = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies}
+            if replies and set(names) <= alive:
                 return
         raise AssertionError(f"not alive after {timeout} s: {set(names) - alive}")
 

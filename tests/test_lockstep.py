@@ -11,8 +11,8 @@ from rig.analysis import messages, stamp_s
 from tests.conftest import run_rig, summary, topic_digests
 
 # Sensor noise on, so that a wrong ordering or a missed input changes the bytes.
-NOISY = ["--set", "flow.mode=oracle", "--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01", "--set", "vehicle.gust_std=0.05",
-         "--duration", "4", "--set", "scenario.land_at=2"]
+NOISY = ["--set", "flow.mode=oracle", "--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01",
+         "--set", "vehicle.gust_std=0.05", "--duration", "4", "--set", "scenario.land_at=2"]
 
 
 def test_same_config_and_seed_give_the_same_stream(tmp_path: Path) -> None:

@@ -33,7 +33,8 @@ def landing_sets(model: str, mass: float, k: float, dz: float, omega: float, dec
 
 LANDINGS = [
     # model, m, k, Delta_z, omega*, deck (multi-tone or single)
-    ("translational", 1.2, 8.0, 0.5, 0.4, "[{amplitude=0.05, frequency_hz=0.2}, {amplitude=0.03, frequency_hz=0.5, phase=1.0}]"),
+    ("translational", 1.2, 8.0, 0.5, 0.4,
+     "[{amplitude=0.05, frequency_hz=0.2}, {amplitude=0.03, frequency_hz=0.5, phase=1.0}]"),
     ("rigid", 0.6, 12.0, -0.4, 0.6, f"[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]"),
     ("rigid", 1.5, 6.0, 0.8, 0.35, "[{amplitude=0.04, frequency_hz=0.25}, {amplitude=0.02, frequency_hz=0.6}]"),
 ]

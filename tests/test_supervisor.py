@@ -17,18 +17,18 @@ from rig.mcap_tools import recover
 from tests.conftest import RigProcess, pid_alive, run_rig, summary
 
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "60"]
-SERVICES = ["recorder", "moving-deck", "vehicle-plant", "flow-estimator", "controller"]
+
 
 
 def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) -> None:
     rig = RigProcess(tmp_path / "run", *HOVER)
     try:
-        rig.wait_alive(SERVICES)
+        rig.wait_ready()
         back = threading.Event()
         gone = threading.Event()
         times: dict[str, float] = {}
 
-        def on_token(sample) -> None:  # noqa: ANN001
+        def on_token(sample) -> None:
             if not str(sample.key_expr).endswith("/controller"):
                 return
             if sample.kind == zenoh.SampleKind.DELETE:
@@ -56,7 +56,7 @@ def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) 
 
 def test_ctrl_c_leaves_no_process_and_a_finalized_mcap(tmp_path: Path) -> None:
     rig = RigProcess(tmp_path / "run", *HOVER)
-    rig.wait_alive(SERVICES)
+    rig.wait_ready()
     pids = list(rig.pids().values())
     t0 = time.monotonic()
     rig.close(signal.SIGINT, timeout=10)
@@ -72,7 +72,7 @@ def test_recorder_sigkill_loses_at_most_1s(tmp_path: Path) -> None:
     run = tmp_path / "run"
     rig = RigProcess(run, *HOVER, "--set", 'services.recorder.restart="never"')
     try:
-        rig.wait_alive(SERVICES)
+        rig.wait_ready()
         time.sleep(3.0)  # let the rig record for a while: the test is about what a kill loses
         t_kill_ns = time.time_ns()
         os.kill(rig.pids()["recorder"], signal.SIGKILL)

@@ -13,6 +13,9 @@ EXPERIMENTS: dict[str, str] = {
     "fig1": "rig.experiments.fig1",
     "hover": "rig.experiments.hover",
     "flow-accuracy": "rig.experiments.flow_accuracy",
+    "fig3": "rig.experiments.fig3",
+    "latency-sweep": "rig.experiments.sweep",
+    "merge": "rig.experiments.merge",
 }
 
 

@@ -1,14 +1,21 @@
-"""The lockstep clock master: advances sim time event by event.
+"""The lockstep clock master: advances sim time event by event, in windows, with few messages.
 
-At each instant t (the earliest timer or reactive delivery due anywhere, never a fixed tick) the
-master steps the services that have something due, one after the other in the causal order of
-`lockstep.order` (producers first), so that a service acting at t has seen every input stamped
-at or before t minus the latency injected on it. Each acknowledgement lists what the service
-published; the master shapes every (message, subscriber) pair with the same LinkShaper as real
-time uses and schedules the delivery at its exact sim time. Lazy subscriptions are delivered in
-the subscriber's next step (with now_ns() = the delivery time), reactive ones wake it at once.
+Every service acts in the causal order of `lockstep.order` (producers first within a sim
+instant). A message published at t reaches a subscriber at t + L (the link's injected latency);
+a subscriber acting at (t, its position in the order) must have seen every message delivered
+before that, lexicographically. The master knows what each service subscribes to and publishes,
+its next timer, and every message published so far (each acknowledgement lists them), so it can
+bound the earliest future publication of every service (`next_out`) and grant each service, in
+one step, every event up to the latest time that no future message can precede (a conservative
+time window, as in parallel discrete-event simulation). The service runs those events in time
+order, with now_ns() = each event's time, publishes, and acknowledges. The master then shapes
+every (message, subscriber) pair with the same LinkShaper as real time uses and schedules the
+delivery at its exact sim time. Lazy subscriptions are delivered with the subscriber's next
+grant; reactive ones bound the consumer's window and the producer's.
 
-Nothing here depends on wall time or arrival order, so a config and seed give the same message
+A service that only reads its inputs when its own timers fire (most of them) therefore runs a
+whole controller period per step: a few round trips per period instead of one per event.
+Nothing depends on wall time or arrival order, so a config and seed give the same message
 stream, byte for byte.
 """
 
@@ -40,25 +47,30 @@ class LockstepError(RuntimeError):
 @dataclass
 class Participant:
     name: str
+    index: int
     next_timer: int = NEVER
+    done: int = -1  # every event at or before this time has been processed
     reactive: set[str] = field(default_factory=set)
+    subscriptions: set[str] = field(default_factory=set)
+    publications: set[str] = field(default_factory=set)
     pending: list[tuple[int, int, str, str, int]] = field(default_factory=list)  # heap
     cancelled: set[tuple[str, str, int]] = field(default_factory=set)
 
     def next_reactive(self) -> int:
         best = NEVER
-        for due, _pub, topic, src, seq in self.pending:
+        for due, _order, topic, src, seq in self.pending:
             if due < best and topic in self.reactive and (topic, src, seq) not in self.cancelled:
                 best = due
         return best
 
-    def due(self) -> int:
+    def next_event(self) -> int:
+        """The earliest thing this service must do itself (lazy deliveries ride along)."""
         return min(self.next_timer, self.next_reactive())
 
-    def take(self, t: int) -> list[m.Delivery]:
+    def take(self, grant: int) -> list[m.Delivery]:
         out = []
-        while self.pending and self.pending[0][0] <= t:
-            due, _pub, topic, src, seq = heapq.heappop(self.pending)
+        while self.pending and self.pending[0][0] <= grant:
+            due, _order, topic, src, seq = heapq.heappop(self.pending)
             if (topic, src, seq) in self.cancelled:
                 self.cancelled.discard((topic, src, seq))
                 continue
@@ -139,7 +151,10 @@ class Master:
         self.stepper = stepper
         self.bus = bus
         self.links = LinkTable(cfg["links"], int(cfg["run"]["seed"]))
-        self.parts = {name: Participant(name) for name in order}
+        self.parts = {name: Participant(name, i) for i, name in enumerate(order)}
+        self.window = round(float(cfg["lockstep"]["window"]) * 1e9)
+        self.inputs: dict[str, list[tuple[str, str]]] = {}  # service -> [(topic, producer)]
+        self.late = 0
         self.subscribers: dict[str, list[str]] = {}
         self.watermarks: dict[tuple[str, str], int] = {}
         self.step_no = 0
@@ -224,77 +239,119 @@ class Master:
                                     retry_s=retry_s)
             part = self.parts[name]
             part.next_timer = ack.next_timer_ns if ack.next_timer_ns >= 0 else NEVER
+            part.publications = set(ack.publications)
             for sub in ack.subscriptions:
                 reactive = sub.endswith("!")
                 key = sub.rstrip("!")
                 if reactive:
                     part.reactive.add(key)
+                part.subscriptions.add(key)
                 self.subscribers.setdefault(key, []).append(name)
+        for name, part in self.parts.items():
+            self.inputs[name] = sorted((topic, p.name) for topic in part.subscriptions
+                                       for p in self.parts.values() if p.name != name and topic in p.publications)
 
-    def run(self, duration_s: float, stop: threading.Event | None = None,
-            on_step: Callable[[int], None] | None = None) -> RunResult:
+    def run(self, duration_s: float, stop: threading.Event | None = None) -> RunResult:
         wall0 = time.monotonic()
         end = round(duration_s * 1e9)
         self.register()
         self._publish_links(0)
         self._next_links = 10**9
         stop_reason = "duration"
-        t = 0
+        gvt = 0
         while True:
             if stop is not None and stop.is_set():
                 stop_reason = "interrupted"
                 break
-            t = min(p.due() for p in self.parts.values())
-            if t > end or t >= NEVER:
-                t = min(t, end)
+            gvt = min(p.next_event() for p in self.parts.values())
+            if gvt > end or gvt >= NEVER:
+                gvt = end
                 break
-            self._apply_commands(t)
-            self._publish_clock(t)
-            if t >= self._next_links:
-                self._publish_links(t)
+            self._apply_commands(gvt)
+            self._publish_clock(gvt)
+            if gvt >= self._next_links:
+                self._publish_links(gvt)
                 self._next_links += 10**9
-            requested = self._instant(t)
-            if on_step is not None:
-                on_step(t)
+            ran, requested = self._round(gvt, end)
             if requested:
                 stop_reason = requested
                 break
-        self._finish(t)
-        return RunResult(t, self.step_no, stop_reason, dict(self.watermarks), time.monotonic() - wall0)
-
-    def _instant(self, t: int) -> str:
-        """Run every service due at t, in causal order, until nothing more is due at t."""
-        requested = ""
-        while True:
-            ran = False
-            for name in self.order:
-                part = self.parts[name]
-                if part.due() > t:
-                    continue
-                ran = True
-                self.step_no += 1
-                deliveries = part.take(t)
-                ack = self.stepper.step(name, m.LockstepStep(step=self.step_no, time_ns=t,
-                                                             services=[name], deliveries=deliveries))
-                part.next_timer = ack.next_timer_ns if ack.next_timer_ns >= 0 else NEVER
-                if part.next_timer <= t:
-                    raise LockstepError(f"{name} reported a timer at {part.next_timer} <= now {t}")
-                self._route(name, ack.published)
-                if ack.request_stop and not requested:
-                    requested = ack.stop_reason or f"{name} requested stop"
             if not ran:
-                return requested
+                raise LockstepError(f"lockstep stalled at t = {gvt / 1e9:.6f} s: " + self._explain(gvt, end))
+        self._finish(gvt)
+        return RunResult(gvt, self.step_no, stop_reason, dict(self.watermarks), time.monotonic() - wall0)
+
+    def _lmin(self, topic: str, subscriber: str) -> int:
+        s = self.links.settings_for(topic, subscriber)
+        return max(0, round((s.latency_ms - s.jitter_ms) * 1e6))
+
+    def _next_out(self, name: str, seen: frozenset[str] = frozenset()) -> int:
+        """Lower bound of the time of the next message `name` may publish."""
+        part = self.parts[name]
+        best = part.next_event()
+        for topic, producer in self.inputs[name]:
+            if topic in part.reactive and producer not in seen:
+                best = min(best, self._next_out(producer, seen | {name}) + self._lmin(topic, name))
+        return max(best, part.done + 1)
+
+    def _bound(self, name: str, gvt: int, end: int) -> int:
+        """Latest time up to which `name` may process events: no future message can precede it."""
+        part = self.parts[name]
+        bound = min(end, gvt + self.window)
+        for topic, producer in self.inputs[name]:
+            arrival = self._next_out(producer) + self._lmin(topic, name)
+            # At equal times a producer later in the causal order comes after this service.
+            bound = min(bound, arrival if self.parts[producer].index > part.index else arrival - 1)
+        return bound
+
+    def _round(self, gvt: int, end: int) -> tuple[bool, str]:
+        """One pass over the services in causal order, each granted as far as it safely can go."""
+        ran = False
+        requested = ""
+        for name in self.order:
+            part = self.parts[name]
+            grant = self._bound(name, gvt, end)
+            if part.next_event() > grant:
+                continue
+            ran = True
+            self.step_no += 1
+            deliveries = part.take(grant)
+            ack = self.stepper.step(name, m.LockstepStep(step=self.step_no, time_ns=grant, services=[name],
+                                                         deliveries=deliveries))
+            part.done = grant
+            part.next_timer = ack.next_timer_ns if ack.next_timer_ns >= 0 else NEVER
+            if part.next_timer <= grant:
+                raise LockstepError(f"{name} reported a timer at {part.next_timer} within its grant {grant}")
+            self._route(name, ack.published)
+            if ack.request_stop and not requested:
+                requested = ack.stop_reason or f"{name} requested stop"
+                break
+        return ran, requested
+
+    def _explain(self, gvt: int, end: int) -> str:
+        rows = []
+        for name, part in self.parts.items():
+            rows.append(f"{name}: next event {part.next_event()}, done {part.done}, "
+                        f"bound {self._bound(name, gvt, end)}")
+        return "; ".join(rows)
 
     def _route(self, src: str, published: list[Any]) -> None:
+        declared = self.parts[src].publications
         for p in published:
             self.watermarks[(p.topic, src)] = p.seq
-            for sub in self.subscribers.get(p.topic, ()):
-                if sub == src:
-                    continue
+            subs = [sub for sub in self.subscribers.get(p.topic, ()) if sub != src]
+            if subs and p.topic not in declared:
+                raise LockstepError(f"{src} published {p.topic} without declaring its publisher in setup(); "
+                                    f"the clock master cannot schedule {', '.join(subs)} safely")
+            for sub in subs:
                 decision = self.links.shaper(p.topic, sub).offer(p.seq, p.stamp_ns)
                 part = self.parts[sub]
                 if decision.cancels is not None:
                     part.cancelled.add((p.topic, src, decision.cancels))
+                if decision.due is not None and decision.due <= part.done:
+                    # Only after a run-time link change that shortened the delay: deliver at once.
+                    self.late += 1
+                    decision.due = part.done + 1
                 if decision.due is not None:
                     # Same due time: delivered in publication order (a camera's info before its image).
                     self._order += 1

@@ -459,10 +459,11 @@ class Node:
                 tm.start_at(0)
         actions: list[tuple[int, int, int, Any]] = []
         if not first:
+            # Operator input from outside the lockstep arrives at the node's current time.
             for i, (key, payload, _meta) in enumerate(externals):
-                actions.append((t, 0, i, ("ext", key, payload)))
+                actions.append((self._now, 0, i, ("ext", key, payload)))
             for i, fn in enumerate(calls):
-                actions.append((t, 0, len(externals) + i, ("call", fn)))
+                actions.append((self._now, 0, len(externals) + i, ("call", fn)))
             for i, d in enumerate(step.deliveries):
                 if d.target == self.name:
                     actions.append((d.due_ns, 1, i, ("delivery", d)))
@@ -493,14 +494,15 @@ class Node:
                     self._control(key, payload)
                 if key in self._subs:
                     self._deliver(key, payload)
-        self._now = max(self._now, t)
         next_timer = min((tm.next_ns for tm in self._timers), default=-1)
-        subs = []
+        subs: list[str] = []
+        pubs: list[str] = []
         if first:
             subs = [k + ("!" if any(s.reactive for s in v) else "") for k, v in sorted(self._subs.items())]
             subs += [k for k in CONTROL_KEYS if k not in self._subs]
+            pubs = sorted(self._pubs)
         ack = m.LockstepAck(step=step.step, service=self.name, next_timer_ns=next_timer,
-                            published=self._outbox, subscriptions=subs,
+                            published=self._outbox, subscriptions=subs, publications=pubs,
                             request_stop=self._stop_request is not None,
                             stop_reason=self._stop_request or "")
         self._outbox = []

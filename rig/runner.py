@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -38,11 +39,15 @@ def main(argv: list[str] | None = None) -> int:
         setup(node)
         node.start()
         logging.getLogger("rig").info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
+        run = (lambda: node.run_lockstep(stop)) if lockstep else (lambda: node.run_realtime(stop))
         try:
-            if lockstep:
-                node.run_lockstep(stop)
+            profile_dir = os.environ.get("RIG_PROFILE")  # a folder: write SERVICE.prof (cProfile)
+            if profile_dir:
+                import cProfile
+
+                cProfile.runctx("run()", globals(), {"run": run}, str(Path(profile_dir) / f"{args.service}.prof"))
             else:
-                node.run_realtime(stop)
+                run()
         finally:
             node.close()
     finally:

@@ -146,7 +146,7 @@ def _frequency(x: np.ndarray, dt: float, min_hz: float) -> tuple[float | None, f
     if len(x) < 8:
         return None, None
     x = x - x.mean()
-    n_fft = 1 << max(12, int(math.ceil(math.log2(len(x) * 16))))
+    n_fft = 1 << max(12, math.ceil(math.log2(len(x) * 16)))
     spec = np.abs(np.fft.rfft(x * np.hanning(len(x)), n_fft))
     f = np.fft.rfftfreq(n_fft, dt)
     band = f >= min_hz

@@ -28,6 +28,7 @@ import json
 import math
 import multiprocessing
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -141,6 +142,12 @@ def build_specs(args: argparse.Namespace) -> list[RunSpec]:
     return specs
 
 
+def select_shard(specs: list[RunSpec], shard: tuple[int, int]) -> list[RunSpec]:
+    """The runs of shard I/N: every N-th run, those with index % N == I."""
+    i, n = shard
+    return [s for s in specs if s.index % n == i]
+
+
 # -- one run (in a worker process) -------------------------------------------------------------------------
 
 
@@ -149,6 +156,8 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
     from rig.supervisor import Supervisor
 
     run_dir = Path(out) / "runs" / spec.name
+    if run_dir.exists():  # the recorder never overwrites rig.mcap: start from an empty folder
+        shutil.rmtree(run_dir)
     cfg = spec.config()
     code = Supervisor(cfg, run_dir, in_process=True).run()
     if code != 0:
@@ -403,7 +412,7 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     specs = build_specs(args)
     si, sn = args.shard
-    mine = [s for s in specs if s.index % sn == si]
+    mine = select_shard(specs, (si, sn))
     prog = Progress(len(mine))
     t0 = time.monotonic()
     rows = run_specs(mine, out, args.jobs, args.resume, prog.update)

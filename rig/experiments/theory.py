@@ -66,7 +66,7 @@ def critical_loop_gain(age_s: float, rate_hz: float) -> tuple[float, float]:
         raise ValueError(f"age must be >= 0 and rate > 0, got {age_s}, {rate_hz}")
     period = 1.0 / rate_hz
     x = age_s / period
-    n = int(math.floor(x + 1e-9))
+    n = math.floor(x + 1e-9)
     f = max(0.0, x - n)
     if f < 1e-9:
         g = 2.0 * math.sin(math.pi / (2.0 * (2 * n + 1)))  # T9
@@ -106,10 +106,16 @@ def discrete_oscillation_hz(age_s: float, rate_hz: float) -> float:
     return critical_loop_gain(age_s, rate_hz)[1]
 
 
-def low_height_decay_rate(alpha: float, k: float, h: float) -> float:
-    """Local decay rate of h at height h under eq 29 without delay: beta = alpha (1 + alpha h / k) to
-    first order in alpha h / k (T3); the exact quasi-steady root of beta^2 h = k (beta - alpha)."""
-    disc = k * k - 4.0 * k * alpha * h
-    if disc < 0.0:
-        return math.nan
-    return (k - math.sqrt(disc)) / (2.0 * h) if h > 0.0 else alpha  # T3
+def low_height_decay_rate(alpha: float, k: float, h: float, order: int = 1) -> float:
+    """Local decay rate beta = -h'/h at height h of the delay-free eq 29 with constant alpha, once the
+    start transient has died out (T3): the quasi-steady series in alpha h / k,
+
+        beta = alpha (1 + alpha h / k + 3 (alpha h / k)^2 + ...)                           (T3)
+
+    order 1 (default) keeps the first correction, order 2 the second as well."""
+    x = alpha * h / k
+    if order == 1:
+        return alpha * (1.0 + x)  # T3
+    if order == 2:
+        return alpha * (1.0 + x + 3.0 * x * x)  # T3
+    raise ValueError(f"order must be 1 or 2, got {order}")

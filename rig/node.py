@@ -104,6 +104,7 @@ class TopicStats:
     rejected: dict[str, int] = field(default_factory=dict)
     published: int = 0
     last_log: float = 0.0
+    by_source: dict[str, int] = field(default_factory=dict)  # arrivals per publishing node (wire header)
 
 
 class Publisher:
@@ -161,6 +162,8 @@ class Node:
         self._calls: list[Callable[[], None]] = []
         # real-time executor queue
         self._heap: list[tuple[int, int, int, Any]] = []
+        self._exec_lock = threading.RLock()  # real time: callbacks run one at a time, in any thread
+        self._rt_running = False
         self._order = itertools.count()
         self._seen_commands: set[tuple[str, int]] = set()
         self._events_pub: Publisher | None = None
@@ -295,6 +298,9 @@ class Node:
         meta = wire.unpack(att)
         if meta is not None and meta.src == self.name:
             return
+        src = meta.src if meta is not None else "?"
+        counts = self.stats_for(key).by_source
+        counts[src] = counts.get(src, 0) + 1
         if self.lockstep:
             with self._cv:
                 if meta is not None and meta.managed:
@@ -312,6 +318,15 @@ class Node:
             return
         decision = self.links.shaper(key, self.name).offer(meta.seq, meta.pub_ns)
         if decision.due is None:
+            return
+        if decision.due <= now and self._rt_running and getattr(self.bus, "direct_delivery", False):
+            # Due already (an unshaped link): run the callback here, under the executor lock, rather
+            # than waking the executor thread (one thread hop less on every message).
+            with self._exec_lock:
+                self._now = max(self._now, now)
+                self._deliver(key, payload)
+                if key in CONTROL_KEYS:
+                    self._control(key, payload)
             return
         self._push(max(decision.due, now), ("data", key, payload, meta))
 
@@ -342,8 +357,9 @@ class Node:
                 "params": self._param_getter() if self._param_getter else {},
                 "subscriptions": sorted(self._subs), "publications": sorted(self._pubs),
                 "stats": {k: {"received": s.received, "delivered": s.delivered,
-                              "published": s.published, "rejected": s.rejected}
-                          for k, s in self._stats.items()},
+                              "published": s.published, "rejected": s.rejected,
+                              "by_source": dict(s.by_source)}
+                          for k, s in list(self._stats.items())},
                 "links": self.links.statuses()}
         return json.dumps(info).encode()
 
@@ -548,6 +564,13 @@ class Node:
         for tm in self._timers:
             tm.start_at(now)
             self._push_timer(tm)
+        self._rt_running = True
+        try:
+            self._realtime_loop(stop, until_ns)
+        finally:
+            self._rt_running = False
+
+    def _realtime_loop(self, stop: threading.Event, until_ns: int | None) -> None:
         while not stop.is_set():
             with self._cv:
                 while True:
@@ -572,21 +595,22 @@ class Node:
                 _due, _kind, _n, action = heapq.heappop(self._heap)
             if until_ns is not None and due > until_ns:
                 return
-            self._now = max(self._now, due)
-            kind = action[0]
-            if kind == "timer":
-                tm = action[1]
-                tm.callback()
-                tm.advance()
-                self._push_timer(tm)
-            elif kind == "data":
-                self._deliver(action[1], action[2])
-                if action[1] in CONTROL_KEYS:
+            with self._exec_lock:
+                self._now = max(self._now, due)
+                kind = action[0]
+                if kind == "timer":
+                    tm = action[1]
+                    tm.callback()
+                    tm.advance()
+                    self._push_timer(tm)
+                elif kind == "data":
+                    self._deliver(action[1], action[2])
+                    if action[1] in CONTROL_KEYS:
+                        self._control(action[1], action[2])
+                elif kind == "control":
                     self._control(action[1], action[2])
-            elif kind == "control":
-                self._control(action[1], action[2])
-            elif kind == "call":
-                action[1]()
+                elif kind == "call":
+                    action[1]()
 
     def _push_timer(self, tm: Timer) -> None:
         with self._cv:

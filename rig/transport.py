@@ -21,13 +21,16 @@ DataCallback = Callable[[str, bytes, bytes | None], None]
 QueryHandler = Callable[[str, bytes | None], bytes]
 
 
-def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | None = None) -> zenoh.Config:
+def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | None = None,
+                 service: str | None = None) -> zenoh.Config:
     """The Zenoh config of one rig process: explicit endpoints, multicast scouting off.
 
     listen=True: this process listens on zenoh.endpoint (the supervisor); otherwise it connects
-    there. A deployment config file (zenoh.config) is the base when given."""
+    there. A deployment config file (services.SERVICE.zenoh_config, else zenoh.config) is the base
+    when given."""
     zcfg = cfg["zenoh"]
-    path = zcfg.get("config") or ""
+    own = cfg.get("services", {}).get(service, {}).get("zenoh_config", "") if service else ""
+    path = own or zcfg.get("config") or ""
     conf = zenoh.Config.from_file(path) if path else zenoh.Config()
     ep = endpoint or zcfg["endpoint"]
     if not path:
@@ -47,6 +50,10 @@ def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | N
 
 
 class ZenohBus:
+    # Subscriber callbacks run on Zenoh's threads, which hold no node's lock: a node may run a due
+    # delivery right there (see Node._on_data).
+    direct_delivery = True
+
     def __init__(self, conf: zenoh.Config) -> None:
         self.session = zenoh.open(conf)
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -139,6 +146,10 @@ class MemoryHub:
 
 
 class MemoryBus:
+    # put() calls subscribers in the publisher's thread, inside the publisher's own callback: running
+    # them there would take two nodes' locks in either order. Deliveries go through the executor.
+    direct_delivery = False
+
     def __init__(self, hub: MemoryHub) -> None:
         self.hub = hub
 

@@ -137,7 +137,7 @@ def test_pyramid_and_level_choice(small_board: Texture) -> None:
 
 
 def test_load_texture_file_and_array() -> None:
-    tex = load_texture(ROOT / "bench" / "textures" / "gravel.png", 0.002)
+    tex = load_texture(ROOT / "rig" / "experiments" / "textures" / "gravel.png", 0.002)
     assert tex.levels[0].shape == (512, 512) and tex.period_m == pytest.approx((1.024, 1.024))
     arr = load_texture(np.zeros((100, 90, 3), np.uint8), 0.01)
     assert arr.levels[0].shape == (96, 80)  # cropped to multiples of 16

@@ -36,9 +36,7 @@ lint: setup
 	$(BIN)/ruff check .
 
 bench: setup
-	$(BIN)/python bench/bench_codec.py
-	$(BIN)/python bench/links_realtime.py
-	$(BIN)/python bench/flow_accuracy.py --out runs/bench_flow_accuracy
+	$(BIN)/python bench/run_all.py
 
 docs: setup
 	$(BIN)/rig docs

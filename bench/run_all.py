@@ -1,0 +1,112 @@
+"""The benchmark suite: `make bench`. Writes bench/results.json and docs/performance.md.
+
+Every comparison is a ratio measured side by side in the same run (the machines are shared and
+noisy): typed Zenoh round trip vs raw zenoh-python, our CDR codec vs mcap_ros2, distributed
+lockstep vs in-process, injected latency vs its target, vision cost per frame, recorder throughput.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def machine() -> dict[str, Any]:
+    import numpy as np
+    import zenoh  # noqa: F401
+
+    from rig.recorder import versions
+
+    return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(), "numpy": np.__version__,
+            "load_average": os.getloadavg(), "versions": versions(),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+def run(quick: bool) -> dict[str, Any]:
+    import bench_codec
+    import links_realtime
+    import lockstep_rtf
+    import recorder_throughput
+    import roundtrip
+
+    from rig.experiments import flow_accuracy
+
+    res: dict[str, Any] = {"machine": machine()}
+    print("round trip ...", file=sys.stderr)
+    res["roundtrip"] = roundtrip.run(500 if quick else 2000)
+    print("codec ...", file=sys.stderr)
+    res["codec"] = bench_codec.run()
+    print("lockstep real-time factor ...", file=sys.stderr)
+    res["lockstep"] = lockstep_rtf.run(1 if quick else 2)
+    print("real-time link shaping ...", file=sys.stderr)
+    res["links_realtime"] = links_realtime.run(10.0 if quick else 30.0)
+    print("vision cost ...", file=sys.stderr)
+    fa = flow_accuracy.run(ROOT / "runs" / "bench_flow_accuracy", quick=True)
+    res["vision"] = {"render": fa["timing"]["render"], "track_fit": fa["timing"]["track_fit"]}
+    print("recorder ...", file=sys.stderr)
+    res["recorder"] = recorder_throughput.run(3.0 if quick else 5.0)
+    return res
+
+
+def table(r: dict[str, Any]) -> str:
+    rt, ls, lk, vi, rc = r["roundtrip"], r["lockstep"], r["links_realtime"], r["vision"], r["recorder"]
+    imu = r["codec"]["types"].get("sensor_msgs/msg/Imu", {})
+    img = next((v for k, v in r["codec"]["types"].items() if k.startswith("sensor_msgs/msg/Image")), {})
+    rows = [
+        ("typed round trip, small message (rig/flow)",
+         f"{rt['small']['typed_us']:.0f} µs vs raw {rt['small']['raw_us']:.0f} µs", f"{rt['small']['ratio']:.2f}x",
+         "<= 1.15x"),
+        ("typed round trip, 320x240 image",
+         f"{rt['image']['typed_us']:.0f} µs vs raw {rt['image']['raw_us']:.0f} µs", f"{rt['image']['ratio']:.2f}x",
+         "<= 1.15x"),
+        ("codec Imu encode+decode", f"{imu.get('ours_us', float('nan')):.1f} µs vs mcap_ros2 "
+         f"{imu.get('mcap_ros2_us', float('nan')):.1f} µs", f"{imu.get('speedup', float('nan')):.1f}x faster",
+         "<= 10 µs"),
+        ("codec 320x240 Image encode+decode", f"{img.get('ours_us', float('nan')):.1f} µs", "", "<= 30 µs"),
+        ("lockstep RTF, oracle flow", f"distributed {ls['oracle']['distributed_rtf']:.1f}x, in-process "
+         f"{ls['oracle']['in_process_rtf']:.1f}x", f"{ls['oracle']['ratio']:.2f}", ">= 0.8, >= 20x"),
+        ("lockstep RTF, vision", f"distributed {ls['vision']['distributed_rtf']:.1f}x, in-process "
+         f"{ls['vision']['in_process_rtf']:.1f}x", f"{ls['vision']['ratio']:.2f}", ">= 0.8, >= 5x"),
+        ("real-time 50 ms injection on 15 Hz",
+         f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",
+         f"rate {lk['rate_error_pct']:+.3f} %", "<= 0.5 / 2 ms, 0.5 %"),
+        ("vision track + fit (one core)", f"{vi['track_fit']['cpu_ms_mean']:.2f} ms",
+         f"{vi['track_fit']['fps_cpu_mean']:.0f} frames/s", ">= 300 frames/s"),
+        ("render 320x240", f"{vi['render']['cpu_ms_mean']:.2f} ms", f"{vi['render']['fps_cpu_mean']:.0f} frames/s", ""),
+        ("recorder, 640x480 images", f"{rc['frames_per_s']:.0f} frames/s", f"{rc['margin']:.0f}x of 30 Hz", "keeps up"),
+    ]
+    out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
+    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="fewer samples (a few minutes)")
+    args = ap.parse_args()
+    res = run(args.quick)
+    (ROOT / "bench" / "results.json").write_text(json.dumps(res, indent=2, default=str))
+    mach = res["machine"]
+    doc = ["# Performance", "", "Measured by `make bench` (`.venv/bin/python bench/run_all.py"
+           + (" --quick" if args.quick else "") + "`); raw numbers in `bench/results.json`.", "",
+           f"Machine: {mach['cpus']} cores, {mach['processor']}, Python {mach['python']}, {mach['platform']}; "
+           f"load average at start {mach['load_average'][0]:.1f}; {mach['date']}.", "",
+           "Ratios are measured side by side in the same run; absolute times on a shared machine vary.", "",
+           table(res), ""]
+    (ROOT / "docs" / "performance.md").write_text("\n".join(doc))
+    print("\n".join(doc))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""ground-station node: logs the rig to Rerun (DIR/ground.rrd always, a live viewer by ground.viewer).
+
+Not a lockstep participant: it runs on the real-time executor in both clock modes and only
+watches. It must not slow the rig, so it subscribes only to what it draws and logs the heavy
+streams decimated by header stamp (images at ground.image_rate_hz, odometry at ground.pose_rate_hz;
+decoding costs microseconds, logging is what costs). Timelines: `sim_time` (scenario time from
+the header stamps) and `wall_time` (when the ground station received the message).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.stamps import to_ns
+from services.ground_station.blueprint import SIM_TIME, WALL_TIME
+from services.ground_station.recording import open_recording
+from services.ground_station.scene import Logged, Scene
+
+PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong to
+
+
+def setup(node: Any) -> None:
+    cfg = node.cfg
+    g = cfg["ground"]
+    out = Path(cfg["run"]["out"] or ".")
+    rec, where = open_recording(cfg, out / "ground.rrd")
+    node.log.info("ground station: %s (recording %s)", where, out / "ground.rrd")
+    scene = Scene(cfg)
+    # Scenario time 0: sim time 0 in lockstep, run.epoch_ns in real time. (The node itself runs on
+    # the wall clock either way, so node.epoch_ns is not the scenario origin in lockstep.)
+    epoch = int(cfg["run"]["epoch_ns"]) if cfg["run"]["clock"] == "realtime" else 0
+    counts: dict[str, int] = {}
+
+    for path, archetype in scene.static():
+        rec.log(path, archetype, static=True)
+    rec.set_time(SIM_TIME, duration=0.0)
+    rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns(), "ns"))
+    for path, archetype in scene.initial():
+        rec.log(path, archetype)
+
+    def log_at(stamp_ns: int, items: Logged) -> None:
+        if not items:
+            return
+        rec.set_time(SIM_TIME, duration=np.timedelta64(stamp_ns - epoch, "ns"))
+        rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns(), "ns"))
+        for path, archetype in items:
+            rec.log(path, archetype)
+
+    def handler(key: str, mapping: Callable[[Any], Logged]) -> Callable[[Any], None]:
+        def on_msg(msg: Any) -> None:
+            try:
+                log_at(to_ns(msg.header.stamp), mapping(msg))
+            except Exception as exc:  # a message it cannot draw must not take the ground station down
+                node.reject(key, "display", str(exc))
+                return
+            counts[key] = counts.get(key, 0) + 1
+
+        return on_msg
+
+    # Tracks are drawn on the image of the same stamp: images are decimated, tracks wait for theirs.
+    image_stamps: deque[int] = deque(maxlen=PENDING_TRACKS)
+    pending: dict[int, Any] = {}
+
+    def on_image(msg: Any) -> Logged:
+        stamp = to_ns(msg.header.stamp)
+        image_stamps.append(stamp)
+        items = scene.image(msg)
+        waiting = pending.pop(stamp, None)
+        if waiting is not None:
+            items += scene.tracks(waiting)
+        return items
+
+    def on_tracks(msg: Any) -> Logged:
+        stamp = to_ns(msg.header.stamp)
+        if stamp in image_stamps:
+            return scene.tracks(msg)
+        pending[stamp] = msg
+        while len(pending) > PENDING_TRACKS:
+            del pending[min(pending)]
+        return []
+
+    def every(rate_hz: float, mapping: Callable[[Any], Logged]) -> Callable[[Any], Logged]:
+        """Keep a message when a full period of sim time has passed since the last kept one."""
+        period = 1e9 / float(rate_hz) * 0.995  # slack: a 30 Hz stream at 10 Hz keeps every third
+        last = [None]
+
+        def keep(msg: Any) -> Logged:
+            stamp = to_ns(msg.header.stamp)
+            if last[0] is not None and 0 <= stamp - last[0] < period:
+                return []
+            last[0] = stamp
+            return mapping(msg)
+
+        return keep
+
+    for key, mapping in (
+        ("rig/deck/odom", every(g["pose_rate_hz"], scene.deck_odom)),
+        ("rig/vehicle/odom", every(g["pose_rate_hz"], scene.vehicle_odom)),
+        ("rig/camera/info", scene.camera_info),
+        ("rig/camera/image", every(g["image_rate_hz"], on_image)),
+        ("rig/flow/tracks", on_tracks),
+        ("rig/controller/status", scene.status),
+        ("rig/events", scene.event),
+        ("rig/ground/command_result", scene.command_result),
+    ):
+        node.subscribe(key, handler(key, mapping))
+
+    def close() -> None:
+        rec.flush(timeout_sec=5.0)
+        rec.disconnect()
+
+    node.on_shutdown(close)
+    node.on_params(lambda: {"viewer": g["viewer"], "where": where, "rrd": str(out / "ground.rrd"),
+                            "logged": dict(counts)})

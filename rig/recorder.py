@@ -47,6 +47,7 @@ class McapRecorder:
         rc = cfg["recorder"]
         self.path = path
         self.exclude = list(rc["exclude"])
+        self._excluded: dict[str, bool] = {}
         self.chunk_seconds = float(rc["chunk_seconds"])
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                        "none": CompressionType.NONE}[rc["compression"]]
@@ -85,8 +86,14 @@ class McapRecorder:
         self._channels[key] = ch
         return ch
 
+    def excluded(self, key: str) -> bool:
+        hit = self._excluded.get(key)
+        if hit is None:
+            hit = self._excluded[key] = any(key_matches(p, key) for p in self.exclude)
+        return hit
+
     def write(self, key: str, payload: bytes, att: bytes | None, recv_ns: int) -> None:
-        if any(key_matches(p, key) for p in self.exclude):
+        if self.excluded(key):
             return
         meta = wire.unpack(att)
         pub_ns = meta.pub_ns if meta is not None else recv_ns

@@ -44,6 +44,7 @@ def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) 
         os.kill(old, signal.SIGKILL)
         assert back.wait(5.0), "controller never came back"
         restart_s = times["back"] - t_kill
+        print(f"kill -9 controller: liveliness back after {restart_s:.3f} s")
         assert restart_s < 1.0, f"restart took {restart_s:.3f} s"
         assert rig.pids()["controller"] != old
         sub.undeclare()
@@ -61,6 +62,7 @@ def test_ctrl_c_leaves_no_process_and_a_finalized_mcap(tmp_path: Path) -> None:
     t0 = time.monotonic()
     rig.close(signal.SIGINT, timeout=10)
     elapsed = time.monotonic() - t0
+    print(f"Ctrl-C: rig exited after {elapsed:.3f} s")
     assert elapsed < 5.0
     assert not [p for p in pids if pid_alive(p)]
     with open(tmp_path / "run" / "rig.mcap", "rb") as f:
@@ -85,6 +87,7 @@ def test_recorder_sigkill_loses_at_most_1s(tmp_path: Path) -> None:
     assert n > 100
     last = max(r.log_ns for r in records(recovered))
     lost_s = (t_kill_ns - last) / 1e9
+    print(f"recorder SIGKILL: {n} messages recovered, last {lost_s:.3f} s before the kill")
     assert lost_s <= 1.0, f"lost {lost_s:.3f} s"
 
 

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= runs/default
-DEBS := iproute2 tmux
+DEBS := iproute2 tmux openssl
 
 .PHONY: setup run test lint bench docs clean system-deps
 
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	-@$(BIN)/rerun analytics disable >/dev/null 2>&1
 	@touch $(STAMP)
 
-# Debian packages used by the tests (multi-host namespaces, terminal tools); installed when missing.
+# Debian packages used by the tests (multi-host namespaces, terminal tools, TLS test certificates); installed when missing.
 system-deps:
 	@missing=""; for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

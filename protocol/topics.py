@@ -56,6 +56,9 @@ TOPICS: tuple[Topic, ...] = (
           "Lifecycle events and alarms: phase changes, touchdown, restarts, warnings."),
     Topic("rig/links", "rig_msgs/msg/LinkState", "*", 1, "-",
           "Link shaping in force (latency, jitter, drop, rate) and its counters."),
+    Topic("rig/diagnostics", "rig_msgs/msg/InputStats", "*", 1, "-",
+          "Input validation counters of each service: messages received, delivered and rejected per "
+          "topic and reason."),
     Topic("rig/lockstep/step/*", "rig_msgs/msg/LockstepStep", "supervisor", 0, "-",
           "Lockstep: the clock master lets services act at a sim time.", internal=True),
     Topic("rig/lockstep/ack/*", "rig_msgs/msg/LockstepAck", "*", 0, "-",

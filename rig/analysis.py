@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,18 +25,59 @@ class Record:
 
 
 def records(path: Path, topics: Iterable[str] | None = None) -> Iterator[Record]:
+    """Every message of `topics` (all when None). A recording cut short (recorder killed: no
+    summary or footer) is read up to its last complete chunk, as `rig mcap recover` would keep it."""
+    wanted = list(topics) if topics else None
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(topics=list(topics) if topics else None,
-                                                                log_time_order=False):
-            yield Record(channel.topic, message.log_time, message.sequence, message.data)
+        try:
+            reader = make_reader(f)
+            it = reader.iter_messages(topics=wanted, log_time_order=False)
+            first = next(it, None)
+        except Exception:  # no footer or a damaged summary: a truncated file
+            first, it = None, None
+        if it is not None:
+            if first is not None:
+                yield Record(first[1].topic, first[2].log_time, first[2].sequence, first[2].data)
+                for _schema, channel, message in it:
+                    yield Record(channel.topic, message.log_time, message.sequence, message.data)
+            return
+    yield from _records_truncated(path, set(wanted) if wanted else None)
+
+
+def _records_truncated(path: Path, wanted: set[str] | None) -> Iterator[Record]:
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    topic = channels.get(rec.channel_id)
+                    if topic is not None and (wanted is None or topic in wanted):
+                        yield Record(topic, rec.log_time, rec.sequence, rec.data)
+        except Exception:  # the damaged tail: everything before it was read
+            return
 
 
 def messages(path: Path, topic: str) -> list[Any]:
+    """The decoded messages of `topic`; payloads that do not decode (what a fuzzer or a broken
+    publisher put on the wire: the recorder keeps everything) are skipped, with a warning."""
     from protocol.topics import topic_for
 
     cls = m.message_class(topic_for(topic).type)
-    return [codec.decode(cls, r.data) for r in records(path, [topic])]
+    out, bad = [], 0
+    for r in records(path, [topic]):
+        try:
+            out.append(codec.decode(cls, r.data))
+        except codec.DecodeError:
+            bad += 1
+    if bad:
+        logging.getLogger("rig.analysis").warning("%s: %d payloads on %s do not decode, skipped", path, bad, topic)
+    return out
 
 
 def stamp_s(msg: Any) -> float:

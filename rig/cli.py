@@ -55,10 +55,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             cfg["run"]["clock"] = args.clock
         if args.seed is not None:
             cfg["run"]["seed"] = int(args.seed)
-        for name in filter(None, (args.without or "").split(",")):
-            if name not in cfg["services"]:
-                raise ConfigError(f"--without: unknown service {name!r}; known: {', '.join(cfg['services'])}")
-            cfg["services"][name]["enabled"] = False
+        from rig.hil import apply_without
+
+        apply_without(cfg, [n for n in (args.without or "").split(",") if n])
         links: dict[tuple[str, str], dict[str, Any]] = {}
         for topic, sub, field, value in _link_sets(args.latency, "latency_ms") + _link_sets(args.rate, "rate_hz"):
             links.setdefault((topic, sub), {"topic": topic, "subscriber": sub})[field] = float(value)
@@ -158,7 +157,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             n = replay.replay_into(cfg, mcap, topics or None, args.speed)
             print(f"replayed {n} messages into the rig at {cfg['zenoh']['endpoint']}")
             return 0 if n else 1
-        from rig.config import defaults, set_key, validate
+        from rig.config import defaults, parse_set, set_key, validate
         from rig.logs import setup_logging
         from rig.supervisor import Supervisor
 
@@ -166,10 +165,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         services = [s for s in args.replace.split(",") if s]
         cfg = replay.overlay(defaults(), replay.recorded_config(mcap))
         for item in args.sets:
-            key, _, value = item.partition("=")
-            from rig.config import parse_value
-
-            set_key(cfg, key.strip(), parse_value(value.strip()))
+            set_key(cfg, *parse_set(item))
         validate(cfg)
         plan = replay.replace_plan(cfg, mcap, services, topics or None)
         out = Path(args.out or default_out("replay"))
@@ -207,6 +203,18 @@ def cmd_mcap(args: argparse.Namespace) -> int:
         print(f"recovered {n} messages into {args.output}")
         return 0
     return 2
+
+
+def cmd_adapter(args: argparse.Namespace) -> int:
+    from rig.adapters import run_adapter
+
+    return run_adapter(args, resolve_config(args))
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from rig.router import run_router
+
+    return run_router(args.config, args.listen)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -277,6 +285,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "(from the recorded config) fed by the recording")
     rp.add_argument("--out", help="output folder of the new rig (with --replace)")
     rp.set_defaults(func=cmd_replay)
+
+    from rig.adapters import add_adapter_parsers
+
+    add_adapter_parsers(sub, add_config_args, cmd_adapter)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (mode router) from the Python package: the rig's "
+                        "zenohd for deployments across hosts (deploy/)")
+    ro.add_argument("--config", help="Zenoh JSON5 config (deploy/zenoh/*.json5): TLS, users, access control")
+    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="listen endpoint, e.g. tls/0.0.0.0:7447 (repeatable; default: the config's)")
+    ro.set_defaults(func=cmd_router)
 
     d = sub.add_parser("docs", help="regenerate docs/protocol.md and docs/config.md")
     d.add_argument("--root", default=".")

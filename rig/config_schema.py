@@ -75,6 +75,11 @@ SERVICE = {
     "enabled": B(True, "Start this service. `rig up --without NAME` sets it false."),
     "restart": S("on-failure", "Restart policy when the process dies.", ("never", "on-failure", "always")),
     "max_restarts": I(3, "Restarts allowed before the run fails.", min=0),
+    "command": Key("strs", [], "Command prefix the supervisor puts before `python -m rig.runner NAME CONFIG`, "
+                   "e.g. [\"ip\", \"netns\", \"exec\", \"vehicle\"] to run the service in another network "
+                   "namespace, or an ssh command line."),
+    "zenoh_config": S("", "Zenoh JSON5 config of this service (its own TLS certificate or user for access "
+                      "control); empty = zenoh.config."),
 }
 
 SCHEMA: dict[str, Any] = {
@@ -91,6 +96,10 @@ SCHEMA: dict[str, Any] = {
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
                       "shared by every service; 0 in lockstep.", min=0),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
+        "missing_topics": S("fail", "Real time: a topic that a running service consumes and that had no "
+                            "publisher within run.startup_timeout after start-up (a service left out with "
+                            "--without and no adapter) fails the run (fail), is only reported (warn), or is "
+                            "not checked (off).", ("fail", "warn", "off")),
     },
     "zenoh": {
         "endpoint": S("tcp/127.0.0.1:7447", "Endpoint of the rig: the supervisor listens here, services "
@@ -99,6 +108,10 @@ SCHEMA: dict[str, Any] = {
         "config": S("", "Path to a Zenoh JSON5 config for deployments (deploy/); overrides mode, "
                     "endpoint listening and connecting are still set from zenoh.endpoint."),
         "listen": B(True, "The supervisor listens on zenoh.endpoint (false when a router provides it)."),
+        "lease_ms": I(2000, "Zenoh link lease (ms, transport/link/tx/lease, 4 keep-alives per lease): a process "
+                      "that stops answering (frozen, cut off) loses its links and liveliness token after this "
+                      "long, then the supervisor acts after run.liveliness_grace; 0 = Zenoh's default (10 s) "
+                      "or the deployment config's.", min=0),
     },
     "lockstep": {
         "order": Key("strs", ["moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator",
@@ -249,6 +262,61 @@ SCHEMA: dict[str, Any] = {
         "image_rate_hz": F(10.0, "Camera images logged per second of sim time at most (subsampled).", min=0.1),
         "pose_rate_hz": F(30.0, "Odometry (poses, h, deck height) logged per second of sim time at most.",
                           min=0.1),
+    },
+    "mavlink": {
+        "connect": S("", "MAVLink connection of `rig adapter mavlink` (mavutil syntax: udpin:0.0.0.0:14540, "
+                     "udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,921600); --connect overrides it."),
+        "role": S("onboard", "onboard: a companion computer (MAV_TYPE_ONBOARD_CONTROLLER, component 191 of the "
+                  "vehicle's system); gcs: a ground station (MAV_TYPE_GCS, system 255, component 190).",
+                  ("onboard", "gcs")),
+        "system_id": I(0, "MAVLink system id of the bridge; 0 = 1 (onboard) or 255 (gcs).", min=0, max=255),
+        "component_id": I(0, "MAVLink component id of the bridge; 0 = 191 (onboard) or 190 (gcs).", min=0,
+                          max=255),
+        "max_thrust": F(0.0, "Thrust (N) that SET_ATTITUDE_TARGET.thrust = 1 stands for (linear thrust "
+                        "model); 0 = vehicle.thrust_max. With PX4: m g / MPC_THR_HOVER.", min=0.0),
+        "yaw": S("hold", "Yaw of the attitude set-point: hold = the vehicle's heading when the bridge starts "
+                 "streaming; setpoint = the controller's yaw (controller.yaw, world NED = the autopilot's NED).",
+                 ("hold", "setpoint")),
+        "request_offboard": B(False, "Switch the autopilot to offboard (MAV_CMD_DO_SET_MODE) once the set-point "
+                              "stream has run offboard_prime seconds; false = the pilot switches."),
+        "arm": B(False, "Arm the vehicle (MAV_CMD_COMPONENT_ARM_DISARM) before requesting offboard; false = "
+                 "the pilot arms."),
+        "offboard_prime": F(1.5, "Seconds of set-point stream (> 2 Hz) before offboard is requested (PX4 "
+                            "needs more than 1 s).", min=0.0),
+        "heartbeat_timeout": F(1.5, "Seconds without an autopilot HEARTBEAT after which the bridge stops "
+                               "commanding.", min=0.1),
+        "setpoint_timeout": F(0.5, "A controller command older than this is never forwarded (PX4 then leaves "
+                              "offboard by its own COM_OF_LOSS_T).", min=0.01),
+        "imu_rate_hz": F(200.0, "Requested HIGHRES_IMU rate (SET_MESSAGE_INTERVAL).", min=0.0),
+        "attitude_rate_hz": F(100.0, "Requested ATTITUDE_QUATERNION rate.", min=0.0),
+        "flow_rate_hz": F(30.0, "Requested OPTICAL_FLOW_RAD rate.", min=0.0),
+        "distance_rate_hz": F(30.0, "Requested DISTANCE_SENSOR rate.", min=0.0),
+        "range_window": F(0.2, "Window (s) of the least-squares fit of the height rate from the range "
+                        "readings (vertical flow w_z = -hdot/h).", min=0.02),
+        "flow_yaw_deg": F(0.0, "Mounting yaw of the flow sensor about body z (deg; PX4 SENS_FLOW_ROT).",),
+        "min_flow_quality": I(1, "OPTICAL_FLOW_RAD quality (0..255) below which the sample is published as "
+                              "STATUS_FAILED.", min=0, max=255),
+    },
+    "validation": {
+        "future_tolerance": F(0.5, "A message stamped later than the subscriber's clock plus this (s) is rejected "
+                              "(future-stamp).", min=0.0),
+        "quaternion_tolerance": F(0.01, "Largest | |q| - 1 | of a quaternion that is accepted (not-unit).",
+                                  min=0.0),
+        "max_position": F(1e4, "Largest |coordinate| of a position (m), and of a contact height.", min=0.0),
+        "max_speed": F(100.0, "Largest speed in odometry, contact and deck bounds (m/s).", min=0.0),
+        "max_rate": F(100.0, "Largest angular rate (rad/s) in odometry and IMU.", min=0.0),
+        "max_accel": F(1000.0, "Largest IMU specific force (m/s^2).", min=0.0),
+        "max_flow": F(100.0, "Largest |component| of the optical flow w (1/s).", min=0.0),
+        "thrust_margin": F(1.5, "Thrust commands above this times max(vehicle.thrust_max, "
+                           "controller.limits.max_thrust) are rejected (out-of-range).", min=1.0),
+        "max_deck_accel": F(100.0, "Largest deck acceleration bound in DeckInfo (m/s^2).", min=0.0),
+        "min_contact_height": F(-0.1, "Smallest contact height h accepted (m).",),
+        "max_image_side": I(8192, "Largest image width or height (px).", min=1),
+        "max_tracks": I(100000, "Largest number of flow tracks in one message.", min=0),
+        "duplicates": B(True, "Real time: drop a message whose (publisher, seq, publication time) was already "
+                        "delivered on the topic (counted as duplicate)."),
+        "stats_rate_hz": F(1.0, "Rate of each service's input counters (rig_msgs/InputStats) on "
+                           "rig/diagnostics; 0 = not published.", min=0.0),
     },
     "replay": {
         "file": S("", "MCAP recording the replay service re-publishes (set by `rig replay`); empty = no "

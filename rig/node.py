@@ -32,6 +32,7 @@ from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
 from rig.links import LinkTable, parse_link_args
+from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
 
@@ -168,6 +169,11 @@ class Node:
         self._seen_commands: set[tuple[str, int]] = set()
         self._events_pub: Publisher | None = None
         self._results_pub: Publisher | None = None
+        # Real time: the same (publisher, seq, publication time) twice on a topic is a duplicate.
+        vcfg = cfg.get("validation") or {}
+        self._dups = DuplicateFilter() if vcfg.get("duplicates", True) else None
+        self._stats_rate = float(vcfg.get("stats_rate_hz", 0.0))
+        self._limits = limits_from_config(cfg)
 
     # ---------------------------------------------------------------- service API
     def now_ns(self) -> int:
@@ -199,17 +205,20 @@ class Node:
         return pub
 
     def subscribe(self, key: str, callback: Callable[[Any], None], *, reactive: bool = False,
-                  validate: Callable[[Any], str | None] | None = None) -> None:
+                  validate: Callable[[Any], str | None] | None = None, checks: bool = True) -> None:
         """Deliver decoded messages of `key` to `callback` on the executor thread.
 
         reactive=True: the callback publishes at once (lockstep wakes the node at the delivery
         time). Otherwise delivery may be batched into the node's next step, still in time order
-        and with now_ns() equal to the delivery time. `validate(msg)` returns a rejection reason
-        or None; rejected messages are counted and never reach the callback."""
+        and with now_ns() equal to the delivery time. Every message first passes the topic's
+        standard checks (rig.validation: non-finite, ranges, sizes, future or out-of-order stamps;
+        checks=False skips them), then `validate(msg)`, the service's own check, which returns a
+        rejection reason or None; rejected messages are counted and never reach the callback."""
         if self._started:
             raise RuntimeError("subscribe() must be called in setup()")
         cls = m.message_class(topic_for(key).type)
-        self._subs.setdefault(key, []).append(Subscription(key, cls, callback, reactive, validate))
+        check = Validator(key, self.now_ns, self._limits, extra=validate) if checks else validate
+        self._subs.setdefault(key, []).append(Subscription(key, cls, callback, reactive, check))
 
     def timer(self, rate_hz: float, callback: Callable[[], None], *, phase_s: float = 0.0) -> Timer:
         if not rate_hz > 0:
@@ -285,6 +294,11 @@ class Node:
         if not self.lockstep and self.links.statuses():
             # Real time: each subscriber shapes its own links, so each one reports what it injects.
             self.timer(1.0, self._publish_links)
+        # Input counters on rig/diagnostics; in a lockstep run only from the participants (sim time,
+        # deterministic), not from wall-clock nodes such as the ground station.
+        if self._subs and self._stats_rate > 0 and (self.lockstep or self.cfg["run"]["clock"] != "lockstep"):
+            self.publisher("rig/diagnostics")
+            self.timer(self._stats_rate, self._publish_diagnostics)
         self.bus.liveliness_token(f"rig/alive/{self.name}")
         self._running = True
 
@@ -293,6 +307,19 @@ class Node:
         if rows:
             self.publisher("rig/links").publish(m.LinkState(header=m.Header(stamp=self.stamp()), owner=self.name,
                                                             links=rows))
+
+    def input_stats(self) -> Any:
+        """The input counters of this node's subscriptions (rig_msgs/InputStats)."""
+        topics = []
+        for key in sorted(self._subs):
+            st = self._stats.get(key) or TopicStats()
+            reasons = [m.RejectCount(reason=r, count=n) for r, n in sorted(st.rejected.items())]
+            topics.append(m.TopicInput(topic=key, received=st.received, delivered=st.delivered,
+                                       rejected=sum(st.rejected.values()), reasons=reasons))
+        return m.InputStats(header=m.Header(stamp=self.stamp()), service=self.name, topics=topics)
+
+    def _publish_diagnostics(self) -> None:
+        self.publisher("rig/diagnostics").publish(self.input_stats())
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         meta = wire.unpack(att)
@@ -324,7 +351,7 @@ class Node:
             # than waking the executor thread (one thread hop less on every message).
             with self._exec_lock:
                 self._now = max(self._now, now)
-                self._deliver(key, payload)
+                self._deliver(key, payload, meta)
                 if key in CONTROL_KEYS:
                     self._control(key, payload)
             return
@@ -390,25 +417,45 @@ class Node:
         return result
 
     # ---------------------------------------------------------------- delivery
-    def _deliver(self, key: str, payload: bytes) -> None:
+    def _deliver(self, key: str, payload: bytes, meta: wire.Meta | None = None) -> None:
+        """Decode, validate (rig.validation) and hand to the callbacks; never raises for bad input.
+
+        meta: the wire header of an unmanaged message (real time, or external in lockstep), checked
+        for duplicates; None for lockstep deliveries, which the clock master makes exactly once."""
         subs = self._subs.get(key)
         st = self.stats_for(key)
         st.received += 1
         if not subs:
             return
+        if meta is not None and self._dups is not None and not meta.managed \
+                and self._dups.seen(key, meta.src, meta.seq, meta.pub_ns):
+            self.reject(key, "duplicate", f"{meta.src} #{meta.seq}")
+            return
         try:
             msg = codec.decode(subs[0].cls, payload)
-        except codec.DecodeError as exc:
+        except Exception as exc:  # DecodeError; anything else from a hostile payload is the same
             self.reject(key, "decode", str(exc))
             return
         for sub in subs:
             if sub.validate is not None:
-                reason = sub.validate(msg)
+                try:
+                    reason = sub.validate(msg)
+                except Exception as exc:  # a check that cannot judge the message refuses it
+                    reason = "invalid"
+                    self.log.debug("validator of %s raised %r", key, exc)
                 if reason:
                     self.reject(key, reason, repr(msg)[:200])
                     continue
             st.delivered += 1
-            sub.callback(msg)
+            try:
+                sub.callback(msg)
+            except StopNode:
+                raise
+            except Exception as exc:  # a message the service cannot handle must not take it down
+                st.delivered -= 1
+                self.reject(key, "callback-error", repr(exc))
+                if st.rejected["callback-error"] == 1:
+                    self.log.exception("callback of %s failed", key)
 
     def _control(self, key: str, payload: bytes) -> None:
         try:
@@ -476,8 +523,8 @@ class Node:
         actions: list[tuple[int, int, int, Any]] = []
         if not first:
             # Operator input from outside the lockstep arrives at the node's current time.
-            for i, (key, payload, _meta) in enumerate(externals):
-                actions.append((self._now, 0, i, ("ext", key, payload)))
+            for i, (key, payload, meta) in enumerate(externals):
+                actions.append((self._now, 0, i, ("ext", key, payload, meta)))
             for i, fn in enumerate(calls):
                 actions.append((self._now, 0, len(externals) + i, ("call", fn)))
             for i, d in enumerate(step.deliveries):
@@ -505,11 +552,11 @@ class Node:
             elif action[0] == "call":
                 action[1]()
             else:
-                _, key, payload = action
+                _, key, payload, meta = action
                 if key in CONTROL_KEYS:
                     self._control(key, payload)
                 if key in self._subs:
-                    self._deliver(key, payload)
+                    self._deliver(key, payload, meta)
         next_timer = min((tm.next_ns for tm in self._timers), default=-1)
         subs: list[str] = []
         pubs: list[str] = []
@@ -604,7 +651,7 @@ class Node:
                     tm.advance()
                     self._push_timer(tm)
                 elif kind == "data":
-                    self._deliver(action[1], action[2])
+                    self._deliver(action[1], action[2], action[3])
                     if action[1] in CONTROL_KEYS:
                         self._control(action[1], action[2])
                 elif kind == "control":

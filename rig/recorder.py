@@ -169,7 +169,20 @@ def setup(node: Any) -> None:
 
     node.bus.subscribe("rig/**", on_data)
     node.bus.queryable("rig/recorder/flush", on_query)
-    ticker = node.timer(10.0, rec.tick)
-    del ticker
+    announce = [k > 0]
+
+    def tick() -> None:
+        if announce[0]:
+            # A predecessor in this run died (the supervisor deletes old recordings at the start):
+            # say so in the recording, whose events of the restart itself were published before
+            # this recorder listened.
+            announce[0] = False
+            prev = "rig.mcap" if k == 1 else f"rig.{k - 1}.mcap"
+            node.event("recorder.continued", f"{prev} was not closed (recorder killed?): recording continues "
+                       f"in {path.name}; `rig mcap recover {prev} FIXED.mcap` keeps its complete chunks",
+                       level=30, previous=prev, file=path.name)
+        rec.tick()
+
+    node.timer(10.0, tick)
     node.on_shutdown(rec.close)
     node.recorder = rec  # in-process mode reaches it directly

@@ -20,9 +20,15 @@ from rig.transport import ZenohBus, zenoh_config
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rig-service", description=__doc__)
     ap.add_argument("service")
-    ap.add_argument("config", help="resolved config (JSON) written by the supervisor")
+    ap.add_argument("config", help="resolved config (JSON) written by the supervisor, or a TOML config "
+                    "for a service started on its own (real time only)")
     args = ap.parse_args(argv)
-    cfg = loads_resolved(Path(args.config).read_text())
+    if args.config.endswith(".toml"):  # started on its own (systemd on a companion computer)
+        from rig.hil import standalone_config
+
+        cfg = standalone_config(args.config)
+    else:
+        cfg = loads_resolved(Path(args.config).read_text())
     setup_logging(args.service)
     stop = threading.Event()
 
@@ -33,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
     setup = setup_function(args.service)
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = ZenohBus(zenoh_config(cfg, service=args.service))
     try:
         node = Node(args.service, cfg, bus, lockstep=lockstep)
         setup(node)

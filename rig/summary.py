@@ -29,13 +29,20 @@ def landing_window(status: list[Any]) -> tuple[float, float] | None:
 def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     if not mcap_path.exists():
         return {"error": f"no recording at {mcap_path}"}
-    vehicle = messages(mcap_path, "rig/vehicle/odom")
-    deck = messages(mcap_path, "rig/deck/odom")
-    status = messages(mcap_path, "rig/controller/status")
-    contact = messages(mcap_path, "rig/vehicle/contact")
     epoch = cfg["run"].get("epoch_ns", 0) / 1e9  # report scenario time (0 at the start of the run)
+    # Only what is stamped within the run: a fuzzer's or a stray publisher's messages stamped far
+    # away (the recorder keeps every payload on the wire) do not make a touchdown or a phase.
+    lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
+
+    def read(topic: str) -> list[Any]:
+        return [x for x in messages(mcap_path, topic) if lo <= stamp_s(x) <= hi]
+
+    vehicle = read("rig/vehicle/odom")
+    deck = read("rig/deck/odom")
+    status = read("rig/controller/status")
+    contact = read("rig/vehicle/contact")
     out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
-                                      "controller_status": len(status), "flow": len(messages(mcap_path, "rig/flow"))}}
+                                      "controller_status": len(status), "flow": len(read("rig/flow"))}}
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
     if touch is not None:

@@ -91,8 +91,10 @@ class Supervisor:
         fh = open(log_path, "ab")  # noqa: SIM115 - owned by the child
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        # services.NAME.command: a prefix such as `ip netns exec NS` (another network namespace).
+        prefix = [str(a) for a in self.cfg["services"].get(name, {}).get("command", [])]
         popen = subprocess.Popen(
-            [sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json")],
+            [*prefix, sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json")],
             stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         fh.close()
         proc = Proc(name, popen, log_path)
@@ -137,6 +139,10 @@ class Supervisor:
     # ------------------------------------------------------------------ run
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
+        # The run owns its folder: outputs of an earlier run there would be mistaken for this one's.
+        for stale in [*self.out.glob("rig*.mcap"), self.out / "summary.json", self.out / "ground.rrd",
+                      self.out / "processes.json", *self.out.glob("logs/*.log")]:
+            stale.unlink(missing_ok=True)
         self.cfg["run"]["out"] = str(self.out)
         self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
@@ -221,10 +227,13 @@ class Supervisor:
         deadline = time.monotonic() + float(self.cfg["run"]["duration"])
         lost: dict[str, float] = {}
         grace = float(self.cfg["run"]["liveliness_grace"])
+        watch = self._start_topic_watch()
         while not self.stop.is_set() and not stop_requested.is_set():
             now = time.monotonic()
             if now >= deadline:
                 self.stop_reason = "duration"
+                break
+            if watch is not None and watch.due(now) and self._topics_missing(watch):
                 break
             for p in list(self.procs.values()):
                 if p.popen.poll() is not None:
@@ -248,6 +257,26 @@ class Supervisor:
         if self.stop.is_set():
             self.stop_reason = "interrupted"
 
+    def _start_topic_watch(self) -> Any:
+        """Real time: watch that every stream the running services consume gets a publisher."""
+        if self.cfg["run"]["missing_topics"] == "off":
+            return None
+        from rig.topic_watch import start_watch
+
+        return start_watch(self.bus.session, list(self.procs), float(self.cfg["run"]["startup_timeout"]))
+
+    def _topics_missing(self, watch: Any) -> bool:
+        """Report the consumed topics that stayed silent; True when that fails the run."""
+        text = watch.report(float(self.cfg["run"]["startup_timeout"]), tuple(self.procs))
+        if not text:
+            return False
+        fail = self.cfg["run"]["missing_topics"] == "fail"
+        self.event("topic.missing", text, level=40 if fail else 30, topics=",".join(watch.missing()))
+        if fail:
+            self.failed.append(text)
+            self.stop_reason = "missing topic"
+        return fail
+
     def _on_link_command(self, key: str, payload: bytes, att: bytes | None) -> None:
         """Real time: the nodes apply link changes themselves; the supervisor validates and answers."""
         try:
@@ -263,6 +292,7 @@ class Supervisor:
         try:
             if not args or "=" in args[0]:
                 raise ValueError("expected TOPIC KEY=VALUE...")
+            _check_link_target(args)
             rest = [a for a in args[1:] if not a.startswith("subscriber=")]
             changes = parse_link_args(rest)
             ok, text = True, f"link {args[0]}: {changes}"
@@ -378,6 +408,20 @@ class Supervisor:
         while not self.stop.is_set() and not stop_requested.is_set() and time.monotonic() < deadline:
             stop_requested.wait(0.05)
         self.stop_reason = self.stop_reason or ("interrupted" if self.stop.is_set() else "duration")
+
+
+def _check_link_target(args: list[str]) -> None:
+    """A link command names a topic of the table and, optionally, a known subscriber."""
+    from protocol.topics import BY_KEY
+    from rig.config_schema import SERVICES
+
+    if args[0] not in BY_KEY:
+        raise ValueError(f"unknown topic {args[0]!r}")
+    for a in args[1:]:
+        if a.startswith("subscriber="):
+            sub = a.split("=", 1)[1]
+            if sub != "*" and sub not in SERVICES:
+                raise ValueError(f"unknown subscriber {sub!r} (services: {', '.join(SERVICES)})")
 
 
 def _tail(path: Path, lines: int = 15) -> str:

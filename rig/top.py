@@ -100,9 +100,12 @@ class Monitor:
             for topic in info.get("subscriptions", []):
                 subscribers.setdefault(topic, []).append(service)
             for topic, st in info.get("stats", {}).items():
-                n = sum(st.get("rejected", {}).values())
+                reasons = st.get("rejected", {})
+                n = sum(reasons.values())
                 if n:
-                    rejected.setdefault(topic, []).append(f"{service}:{n}")
+                    # controller:12(decode=10/future-stamp=2): the reasons are those of rig.validation
+                    detail = "/".join(f"{r}={c}" for r, c in sorted(reasons.items()))
+                    rejected.setdefault(topic, []).append(f"{service}:{n}({detail})")
         out = []
         with self._lock:
             for (topic, src), st in sorted(self.streams.items()):

@@ -36,6 +36,11 @@ def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | N
     if not path:
         conf.insert_json5("mode", json.dumps("router" if listen else zcfg["mode"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    lease = int(zcfg.get("lease_ms") or 0)
+    if lease > 0:
+        # A frozen or cut-off peer loses its links (and its liveliness tokens) after one lease.
+        conf.insert_json5("transport/link/tx/lease", str(lease))
+        conf.insert_json5("transport/link/tx/keep_alive", "4")
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps([ep]))
     else:

@@ -70,11 +70,11 @@ def rig_root() -> Path:
 class RigProcess:
     """A `rig up` running in the background, with a Zenoh session on its endpoint for the test."""
 
-    def __init__(self, out: Path, *args: str) -> None:
+    def __init__(self, out: Path, *args: str, at: str | None = None) -> None:
         import time
 
         self.out = out
-        self.endpoint = endpoint()
+        self.endpoint = at or endpoint()  # at: a given endpoint (e.g. on a veth address)
         self.proc = subprocess.Popen(rig_cmd("up", "--out", str(out), "--set", f'zenoh.endpoint="{self.endpoint}"',
                                              *args), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, env=rig_env(), cwd=ROOT)

@@ -8,7 +8,6 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
-from protocol.stamps import to_ns
 from services.controller.controller import Controller, ControllerConfig
 
 
@@ -59,22 +58,11 @@ def setup(node: Any) -> None:
     thrust_pub = node.publisher("rig/control/thrust")
     status_pub = node.publisher("rig/controller/status")
     stop_after = cfg["scenario"]["stop_after_touchdown"]
-    period_ns = 1e9 / cfg["controller"]["rate_hz"]
     state: dict[str, Any] = {"touchdown_ns": None}
 
     def publish_events(events: Any) -> None:
         for ev in events:
             node.event(ev.code, ev.text, level=ev.level, **ev.data)
-
-    def check_flow(msg: Any) -> str | None:
-        w = msg.w
-        if not all(math.isfinite(x) for x in (w.x, w.y, w.z, msg.quality)):
-            return "non-finite"
-        if not 0.0 <= msg.quality <= 1.0:
-            return "out-of-range"
-        if to_ns(msg.header.stamp) > node.now_ns() + period_ns:
-            return "future-stamp"
-        return None
 
     def on_flow(msg: Any) -> None:
         ctl.on_flow(node.elapsed(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
@@ -83,10 +71,6 @@ def setup(node: Any) -> None:
     def on_deck_info(msg: Any) -> None:
         ctl.set_deck_bound(msg.max_vertical_acceleration, node.elapsed())
         publish_events(ctl.pop_events())
-
-    def check_deck_info(msg: Any) -> str | None:
-        a = msg.max_vertical_acceleration
-        return None if math.isfinite(a) and a >= 0 else "out-of-range"
 
     def on_contact(msg: Any) -> None:
         if msg.in_contact:
@@ -125,8 +109,10 @@ def setup(node: Any) -> None:
         if td is not None and stop_after >= 0 and node.now_ns() - td >= stop_after * 1e9:
             node.request_stop("touchdown")
 
-    node.subscribe("rig/flow", on_flow, validate=check_flow)
-    node.subscribe("rig/deck/info", on_deck_info, validate=check_deck_info)
+    # Every input passes the runtime's standard checks first (rig.validation: NaN/inf, quality
+    # outside 0..1, absurd values, future or out-of-order stamps): bad data never reaches the laws.
+    node.subscribe("rig/flow", on_flow)
+    node.subscribe("rig/deck/info", on_deck_info)
     node.subscribe("rig/vehicle/contact", on_contact)
     node.on_command(on_command)
     node.timer(cfg["controller"]["rate_hz"], step)

@@ -6,18 +6,12 @@ flow.mode = "vision": pyramidal Lucas-Kanade on rig/camera/image with gyro derot
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from protocol import frames
 from protocol import messages as m
 from protocol.stamps import to_ns, to_time
 from services.flow_estimator.oracle import OracleFlow
-
-
-def _finite_odom(msg: Any) -> str | None:
-    p, v = msg.pose.pose.position, msg.twist.twist.linear
-    return None if all(math.isfinite(x) for x in (p.x, p.y, p.z, v.x, v.y, v.z)) else "non-finite"
 
 
 def setup(node: Any) -> None:
@@ -64,7 +58,7 @@ def setup_oracle(node: Any) -> None:
         latest["prev_ns"] = t_ns
         pub.publish(msg)
 
-    node.subscribe("rig/vehicle/odom", on_vehicle, validate=_finite_odom)
-    node.subscribe("rig/deck/odom", on_deck, validate=_finite_odom)
+    node.subscribe("rig/vehicle/odom", on_vehicle)  # standard checks by the runtime (rig.validation)
+    node.subscribe("rig/deck/odom", on_deck)
     node.timer(fc["rate_hz"], tick)
     node.on_params(lambda: {"mode": "oracle", "noise": fc["noise"], "rate_hz": fc["rate_hz"]})

@@ -45,12 +45,23 @@ def setup_vision(node: Any) -> None:
         g, q = msg.angular_velocity, msg.orientation
         imu.append((node.model_time(msg.header.stamp), (g.x, g.y, g.z), (q.x, q.y, q.z, q.w)))
 
+    def check_info(msg: Any) -> str | None:
+        # A new camera: build its estimator here, so that intrinsics it cannot work with (an
+        # aperture too small for flow.n_points, a singular K) are refused and the old one is kept.
+        key = (msg.width, msg.height, tuple(msg.k))
+        if state["est"] is not None and state["info"] == key:
+            return None
+        try:
+            state["next"] = (key, VisionFlowEstimator({"k": list(msg.k), "width": msg.width, "height": msg.height},
+                                                      n_points=fc["n_points"], aperture_deg=fc["aperture_deg"]))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return "out-of-range"
+        return None
+
     def on_info(msg: Any) -> None:
-        if state["est"] is None or state["info"] != (msg.width, msg.height, tuple(msg.k)):
-            state["info"] = (msg.width, msg.height, tuple(msg.k))
-            state["est"] = VisionFlowEstimator(
-                {"k": list(msg.k), "width": msg.width, "height": msg.height},
-                n_points=fc["n_points"], aperture_deg=fc["aperture_deg"])
+        pending = state.pop("next", None)
+        if pending is not None:
+            state["info"], state["est"] = pending
 
     def attitude_at(t: float) -> tuple[float, ...] | None:
         if not imu:
@@ -67,10 +78,12 @@ def setup_vision(node: Any) -> None:
         return _slerp(a[2], b[2], (t - a[0]) / (b[0] - a[0]))
 
     def check_image(msg: Any) -> str | None:
+        # After the runtime's standard checks (sizes vs step * height, stamps): what this estimator needs.
         if msg.encoding not in ("mono8", "8UC1"):
             return "encoding"
-        if msg.width == 0 or msg.height == 0 or msg.step < msg.width or len(msg.data) < msg.step * msg.height:
-            return "size"
+        info = state["info"]
+        if info is not None and (msg.width, msg.height) != info[:2]:
+            return "mismatch"  # not the camera the estimator was built for
         return None
 
     def on_image(msg: Any) -> None:
@@ -109,7 +122,7 @@ def setup_vision(node: Any) -> None:
                 inlier=bytes(inl[ok].astype(np.uint8))))
 
     node.subscribe("rig/vehicle/imu", on_imu)
-    node.subscribe("rig/camera/info", on_info)
+    node.subscribe("rig/camera/info", on_info, validate=check_info)
     node.subscribe("rig/camera/image", on_image, reactive=True, validate=check_image)
     node.on_params(lambda: {"mode": "vision", "frames": state["frames"], "failed": state["failed"]})
 

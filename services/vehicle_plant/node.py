@@ -42,10 +42,6 @@ def plant_from_config(cfg: dict[str, Any], t0: float = 0.0) -> Plant:
     return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"])
 
 
-def _finite(*xs: float) -> bool:
-    return all(math.isfinite(x) for x in xs)
-
-
 def setup(node: Any) -> None:
     cfg = node.cfg
     v = cfg["vehicle"]
@@ -64,7 +60,6 @@ def setup(node: Any) -> None:
     imu_pub = node.publisher("rig/vehicle/imu")
     contact_pub = node.publisher("rig/vehicle/contact")
     timeout = v["command_timeout"]
-    max_u = 10.0 * v["thrust_max"]
     state = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
 
     def advance() -> Any:
@@ -113,21 +108,9 @@ def setup(node: Any) -> None:
         state["commands"] += 1
         plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.elapsed())
 
-    def check_thrust(msg: Any) -> str | None:
-        u = msg.u
-        if not _finite(u.x, u.y, u.z, msg.yaw):
-            return "non-finite"
-        if math.sqrt(u.x * u.x + u.y * u.y + u.z * u.z) > max_u:
-            return "out-of-range"
-        return None
-
     def on_deck(msg: Any) -> None:
         p, tw = msg.pose.pose.position, msg.twist.twist.linear
         plant.set_deck(node.model_time(msg.header.stamp), p.z, tw.z, p.x, p.y, tw.x, tw.y)
-
-    def check_deck(msg: Any) -> str | None:
-        p, tw = msg.pose.pose.position, msg.twist.twist.linear
-        return None if _finite(p.x, p.y, p.z, tw.x, tw.y, tw.z) else "non-finite"
 
     def publish_odom() -> None:
         st = advance()
@@ -164,8 +147,10 @@ def setup(node: Any) -> None:
             )
         )
 
-    node.subscribe("rig/control/thrust", on_thrust, validate=check_thrust)
-    node.subscribe("rig/deck/odom", on_deck, validate=check_deck)
+    # The runtime's standard checks (rig.validation) refuse NaN/inf, |u| above validation.thrust_margin
+    # times the thrust limits, non-unit attitudes and future or out-of-order stamps before on_thrust.
+    node.subscribe("rig/control/thrust", on_thrust)
+    node.subscribe("rig/deck/odom", on_deck)
     node.timer(v["odom_rate_hz"], publish_odom)
     node.timer(v["imu_rate_hz"], publish_imu)
     node.on_params(

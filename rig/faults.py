@@ -1,0 +1,186 @@
+"""Fault injection against a running rig (tests/test_faults.py, bench/faults.py): kill or freeze a
+service process and time what the rig does, from the outside (liveliness tokens, the controller's
+status) and from the recording (the supervisor's service.* events, the phases, the plant's
+command timeout)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocol import codec
+from protocol import messages as m
+from protocol.stamps import to_ns
+from rig import wire
+
+
+class TokenWatch:
+    """Liveliness tokens rig/alive/<service> as they come and go (monotonic times)."""
+
+    def __init__(self, session: Any) -> None:
+        import zenoh
+
+        self._delete = zenoh.SampleKind.DELETE
+        self.log: list[tuple[float, str, bool]] = []  # (time, service, present)
+        self._cv = threading.Condition()
+        self._sub = session.liveliness().declare_subscriber("rig/alive/*", self._on, history=True)
+
+    def _on(self, sample: Any) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._cv:
+            self.log.append((time.monotonic(), name, sample.kind != self._delete))
+            self._cv.notify_all()
+
+    def wait(self, name: str, present: bool, after: float, timeout: float) -> float | None:
+        """The first time after `after` that `name`'s token appeared (present) or vanished."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                for t, n, p in self.log:
+                    if n == name and p == present and t >= after:
+                        return t
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(min(left, 0.1))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class PhaseWatch:
+    """The controller's phase from its status stream (its own messages, by the wire header)."""
+
+    def __init__(self, session: Any) -> None:
+        self.log: list[tuple[float, str]] = []
+        self._cv = threading.Condition()
+        self._sub = session.declare_subscriber("rig/controller/status", self._on)
+
+    def _on(self, sample: Any) -> None:
+        att = sample.attachment
+        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        if meta is None or meta.src != "controller":
+            return
+        try:
+            phase = codec.decode(m.ControllerStatus, sample.payload.to_bytes()).phase
+        except codec.DecodeError:
+            return
+        with self._cv:
+            self.log.append((time.monotonic(), phase))
+            self._cv.notify_all()
+
+    def wait(self, phases: set[str], after: float, timeout: float) -> float | None:
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                for t, p in self.log:
+                    if t >= after and p in phases:
+                        return t
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(min(left, 0.1))
+
+    def since(self, after: float) -> list[str]:
+        with self._cv:
+            return [p for t, p in self.log if t >= after]
+
+    def entries(self, after: float) -> list[tuple[float, str]]:
+        with self._cv:
+            return [(t, p) for t, p in self.log if t >= after]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+@dataclass
+class Fault:
+    service: str
+    signal: str
+    old_pid: int
+    new_pid: int | None = None
+    t_fault: float = 0.0
+    wall_ns: int = 0  # Unix time of the fault (the stamps of the recording)
+    token_gone_s: float | None = None  # fault -> liveliness token gone
+    token_back_s: float | None = None  # fault -> token of the restarted service
+    phases: list[str] = field(default_factory=list)  # distinct controller phases after the fault
+    recovered_s: float | None = None  # fault -> controller back in the expected phase
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+def inject(pids: Callable[[], dict[str, int]], tokens: TokenWatch, phases: PhaseWatch | None, service: str,
+           sig: int = signal.SIGKILL, back_timeout: float = 20.0, recover: set[str] | None = None,
+           recover_timeout: float = 20.0, settle: float = 1.0) -> Fault:
+    """Send `sig` to `service`, then wait for its token to go and come back (a restart by the
+    supervisor) and, with `recover`, for the controller to report one of those phases again after
+    having watched the flight for `settle` s past the restart (a failsafe takes a few periods)."""
+    old = pids()[service]
+    f = Fault(service, signal.Signals(sig).name, old)
+    f.t_fault = time.monotonic()
+    f.wall_ns = time.time_ns()
+    os.kill(old, sig)
+    gone = tokens.wait(service, False, f.t_fault, back_timeout)
+    if gone is not None:
+        f.token_gone_s = gone - f.t_fault
+        back = tokens.wait(service, True, gone, back_timeout)
+        if back is not None:
+            f.token_back_s = back - f.t_fault
+    deadline = time.monotonic() + back_timeout
+    while time.monotonic() < deadline:
+        new = pids().get(service)
+        if new is not None and new != old:
+            f.new_pid = new
+            break
+        time.sleep(0.05)  # polling processes.json, rewritten by the supervisor at each spawn
+    if phases is not None and recover:
+        t_back = f.t_fault + (f.token_back_s or 0.0)
+        time.sleep(max(0.0, t_back + settle - time.monotonic()))  # watch the flight after the restart
+        if phases.wait(recover, t_back + settle, recover_timeout) is not None:
+            # back in `recover` since the first status after the last one outside it
+            log = phases.entries(f.t_fault)
+            last_out = max((i for i, (_t, p) in enumerate(log) if p not in recover), default=-1)
+            if last_out < 0:
+                f.recovered_s = 0.0  # the flight never left `recover`
+            elif last_out + 1 < len(log):
+                f.recovered_s = log[last_out + 1][0] - f.t_fault
+        seen: list[str] = []
+        for p in phases.since(f.t_fault):
+            if not seen or seen[-1] != p:
+                seen.append(p)
+        f.phases = seen
+    return f
+
+
+# ------------------------------------------------------------------ from the recording
+def recorded_events(mcap: Path | list[Path]) -> list[Any]:
+    from rig.analysis import messages
+
+    paths = mcap if isinstance(mcap, list) else [mcap]
+    out = [e for p in paths for e in messages(p, "rig/events")]
+    return sorted(out, key=lambda e: to_ns(e.header.stamp))
+
+
+def event_data(ev: Any) -> dict[str, str]:
+    return {kv.key: kv.value for kv in ev.data}
+
+
+def recorded_phases(mcap: Path | list[Path]) -> list[tuple[float, str, str]]:
+    """(stamp s, phase, alarm) at each change of the controller's phase."""
+    from rig.analysis import messages
+
+    paths = mcap if isinstance(mcap, list) else [mcap]
+    status = sorted((s for p in paths for s in messages(p, "rig/controller/status")),
+                    key=lambda s: to_ns(s.header.stamp))
+    out: list[tuple[float, str, str]] = []
+    for s in status:
+        if not out or out[-1][1] != s.phase:
+            out.append((to_ns(s.header.stamp) / 1e9, s.phase, s.alarm))
+    return out

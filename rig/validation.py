@@ -1,0 +1,362 @@
+"""Input validation shared by every service: what a subscriber refuses, and why.
+
+Every subscription of a service goes through the same chain, in this order; the first check that
+fails names the rejection reason, the message is counted per topic and reason (Node.reject), logged
+once per burst and never reaches the service:
+
+1. `decode`      the payload is not a CDR message of the topic's type (the runtime, rig.node).
+2. `duplicate`   the same (publisher, seq, publication time) was already seen on this topic: a
+                 repeated delivery or a replayed packet (the runtime, real time, from the wire header;
+                 a restarted publisher counts from 1 again with a new publication time and passes).
+3. `non-finite`  a NaN or inf in any float field (all of them, covariances included; the topic's
+                 policy may exempt fields whose NaN means "unknown").
+4. content checks of the message type, stateless:
+                 `out-of-range` (negative height, absurd thrust or position or rate, quality outside
+                 0..1, unknown status), `not-unit` (a quaternion whose norm is not 1), `size` (image
+                 data vs height * step, array lengths), `encoding` (unknown pixel format).
+5. `future-stamp` the header stamp is later than the node's clock plus validation.future_tolerance.
+6. `out-of-order` the header stamp is older than the last accepted message on this topic (ordered
+                 topics: every stream; not events or command answers, which several processes stamp).
+7. the service's own stateful check, if any (e.g. `mismatch`: an image whose size differs from the
+   camera info the flow estimator was built from).
+
+Rejections are published per service on rig/diagnostics (rig_msgs/InputStats) and answered by the
+`rig/param/<service>` queryable; `rig top` shows them. Steps 3-5 are pure functions of the message
+and the config (`content_reason`), which is what the fuzzer (rig.fuzz) uses to predict the reason of
+every payload it sends.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from protocol import messages as m
+from protocol.stamps import to_ns
+
+REASONS = ("decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding",
+           "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error")
+
+BYTES_PER_PIXEL = {"mono8": 1, "8UC1": 1, "mono16": 2, "16UC1": 2, "rgb8": 3, "bgr8": 3, "rgba8": 4,
+                   "bgra8": 4}
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Plausibility bounds (validation.* in the config)."""
+
+    future_tolerance_ns: int = 500_000_000
+    quaternion_tolerance: float = 0.01
+    max_position: float = 1e4  # m
+    max_speed: float = 100.0  # m/s
+    max_rate: float = 100.0  # rad/s
+    max_accel: float = 1000.0  # m/s^2 (IMU specific force)
+    max_flow: float = 100.0  # 1/s
+    max_thrust: float = 30.0  # N (margin x the vehicle's and the controller's limits)
+    max_deck_accel: float = 100.0  # m/s^2
+    min_contact_height: float = -0.1  # m
+    max_image_side: int = 8192  # px
+    max_tracks: int = 100_000
+    duplicates: bool = True
+
+
+def limits_from_config(cfg: dict[str, Any]) -> Limits:
+    v = cfg.get("validation") or {}
+    if not v:
+        return Limits()
+    thrust_limit = max(float(cfg["vehicle"]["thrust_max"]), float(cfg["controller"]["limits"]["max_thrust"]))
+    return Limits(
+        future_tolerance_ns=round(float(v["future_tolerance"]) * 1e9),
+        quaternion_tolerance=float(v["quaternion_tolerance"]), max_position=float(v["max_position"]),
+        max_speed=float(v["max_speed"]), max_rate=float(v["max_rate"]), max_accel=float(v["max_accel"]),
+        max_flow=float(v["max_flow"]), max_thrust=float(v["thrust_margin"]) * thrust_limit,
+        max_deck_accel=float(v["max_deck_accel"]), min_contact_height=float(v["min_contact_height"]),
+        max_image_side=int(v["max_image_side"]), max_tracks=int(v["max_tracks"]),
+        duplicates=bool(v["duplicates"]))
+
+
+# ------------------------------------------------------------------ non-finite floats
+FloatCheck = Callable[[Any], str | None]
+_FLOAT_TYPES = ("float32", "float64")
+
+
+def _float_checker(cls: type, allow: frozenset[str], prefix: str = "") -> FloatCheck | None:
+    """A function returning the dotted name of the first non-finite float field of a message (None:
+    all finite); None when the type has no float fields outside `allow`."""
+    parts: list[FloatCheck] = []
+    for fd in cls.__msgdef__.fields:
+        name = prefix + fd.name
+        if name in allow:
+            continue
+        if fd.is_message:
+            sub = _float_checker(m.message_class(fd.type), allow, name + ".")
+            if sub is None:
+                continue
+            if fd.array is None:
+                parts.append(lambda msg, f=fd.name, sub=sub: sub(getattr(msg, f)))
+            else:
+                def seq(msg: Any, f: str = fd.name, sub: FloatCheck = sub) -> str | None:
+                    for item in getattr(msg, f):
+                        bad = sub(item)
+                        if bad:
+                            return bad
+                    return None
+
+                parts.append(seq)
+        elif fd.type in _FLOAT_TYPES:
+            if fd.array is None:
+                parts.append(lambda msg, f=fd.name, n=name: None if math.isfinite(getattr(msg, f)) else n)
+            else:
+                parts.append(lambda msg, f=fd.name, n=name: None if all(map(math.isfinite, getattr(msg, f)))
+                             else n)
+    if not parts:
+        return None
+
+    def check(msg: Any) -> str | None:
+        for part in parts:
+            bad = part(msg)
+            if bad:
+                return bad
+        return None
+
+    return check
+
+
+_FLOAT_CHECKERS: dict[tuple[str, frozenset[str]], FloatCheck | None] = {}
+
+
+def nonfinite_field(msg: Any, allow: frozenset[str] = frozenset()) -> str | None:
+    """Dotted name of the first NaN/inf float field of `msg` (fields in `allow` exempt), else None."""
+    key = (msg.__msgtype__, allow)
+    if key not in _FLOAT_CHECKERS:
+        _FLOAT_CHECKERS[key] = _float_checker(type(msg), allow)
+    fn = _FLOAT_CHECKERS[key]
+    return fn(msg) if fn is not None else None
+
+
+# ------------------------------------------------------------------ content checks per type
+def _norm(*xs: float) -> float:
+    return math.sqrt(sum(x * x for x in xs))
+
+
+def _unit(q: Any, lim: Limits) -> bool:
+    return abs(_norm(q.x, q.y, q.z, q.w) - 1.0) <= lim.quaternion_tolerance
+
+
+def _odometry(msg: Any, lim: Limits) -> str | None:
+    p, tw = msg.pose.pose.position, msg.twist.twist
+    if max(abs(p.x), abs(p.y), abs(p.z)) > lim.max_position:
+        return "out-of-range"
+    if _norm(tw.linear.x, tw.linear.y, tw.linear.z) > lim.max_speed:
+        return "out-of-range"
+    if _norm(tw.angular.x, tw.angular.y, tw.angular.z) > lim.max_rate:
+        return "out-of-range"
+    if not _unit(msg.pose.pose.orientation, lim):
+        return "not-unit"
+    return None
+
+
+def _imu(msg: Any, lim: Limits) -> str | None:
+    g, a = msg.angular_velocity, msg.linear_acceleration
+    if _norm(g.x, g.y, g.z) > lim.max_rate or _norm(a.x, a.y, a.z) > lim.max_accel:
+        return "out-of-range"
+    # ROS convention: orientation_covariance[0] = -1 says "no orientation estimate".
+    if msg.orientation_covariance[0] != -1.0 and not _unit(msg.orientation, lim):
+        return "not-unit"
+    return None
+
+
+def _contact(msg: Any, lim: Limits) -> str | None:
+    rv = msg.relative_velocity
+    if not lim.min_contact_height <= msg.height <= lim.max_position:
+        return "out-of-range"
+    if _norm(rv.x, rv.y, rv.z) > lim.max_speed:
+        return "out-of-range"
+    return None
+
+
+def _deck_info(msg: Any, lim: Limits) -> str | None:
+    if not 0.0 <= msg.max_vertical_acceleration <= lim.max_deck_accel:
+        return "out-of-range"
+    if not 0.0 <= msg.max_vertical_velocity <= lim.max_speed:
+        return "out-of-range"
+    if not 0.0 <= msg.max_vertical_displacement <= lim.max_position:
+        return "out-of-range"
+    return None
+
+
+def _flow(msg: Any, lim: Limits) -> str | None:
+    w, wb = msg.w, msg.w_body
+    if max(abs(w.x), abs(w.y), abs(w.z), abs(wb.x), abs(wb.y), abs(wb.z)) > lim.max_flow:
+        return "out-of-range"
+    if not 0.0 <= msg.quality <= 1.0 or msg.residual < 0.0:
+        return "out-of-range"
+    if msg.status not in (m.OpticalFlow.STATUS_OK, m.OpticalFlow.STATUS_DEGRADED, m.OpticalFlow.STATUS_FAILED):
+        return "out-of-range"
+    if to_ns(msg.stamp_prev) > to_ns(msg.header.stamp):
+        return "out-of-range"
+    return None
+
+
+def _thrust(msg: Any, lim: Limits) -> str | None:
+    u = msg.u
+    if _norm(u.x, u.y, u.z) > lim.max_thrust or not 0.0 <= msg.thrust <= lim.max_thrust:
+        return "out-of-range"
+    if abs(msg.yaw) > 4 * math.pi:
+        return "out-of-range"
+    if not _unit(msg.attitude, lim):
+        return "not-unit"
+    return None
+
+
+def _image(msg: Any, lim: Limits) -> str | None:
+    bpp = BYTES_PER_PIXEL.get(msg.encoding)
+    if bpp is None:
+        return "encoding"
+    if not (1 <= msg.width <= lim.max_image_side and 1 <= msg.height <= lim.max_image_side):
+        return "size"
+    if msg.step < msg.width * bpp or msg.step > lim.max_image_side * 8 or len(msg.data) != msg.step * msg.height:
+        return "size"
+    if msg.is_bigendian not in (0, 1):
+        return "out-of-range"
+    return None
+
+
+def _camera_info(msg: Any, lim: Limits) -> str | None:
+    if not (1 <= msg.width <= lim.max_image_side and 1 <= msg.height <= lim.max_image_side):
+        return "size"
+    k = msg.k
+    if not (k[0] > 0.0 and k[4] > 0.0 and 0.0 <= k[2] <= msg.width and 0.0 <= k[5] <= msg.height):
+        return "out-of-range"
+    return None
+
+
+def _tracks(msg: Any, lim: Limits) -> str | None:
+    n = len(msg.x)
+    if n > lim.max_tracks or not len(msg.y) == len(msg.dx) == len(msg.dy) == len(msg.inlier) == n:
+        return "size"
+    return None
+
+
+CONTENT: dict[str, Callable[[Any, Limits], str | None]] = {
+    "nav_msgs/msg/Odometry": _odometry,
+    "sensor_msgs/msg/Imu": _imu,
+    "rig_msgs/msg/Contact": _contact,
+    "rig_msgs/msg/DeckInfo": _deck_info,
+    "rig_msgs/msg/OpticalFlow": _flow,
+    "rig_msgs/msg/ThrustCommand": _thrust,
+    "sensor_msgs/msg/Image": _image,
+    "sensor_msgs/msg/CameraInfo": _camera_info,
+    "rig_msgs/msg/FlowTracks": _tracks,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Policy:
+    """How a topic is checked (the same for every subscriber; services add their own stateful check)."""
+
+    finite: bool = True
+    allow_nonfinite: frozenset[str] = frozenset()
+    ordered: bool = True  # reject stamps older than the last accepted one
+
+
+# Topics not listed get the default policy. Display-only or multi-publisher topics relax it.
+POLICIES: dict[str, Policy] = {
+    # Status fields such as flow_age are NaN before the first flow sample, the margin inf without a bound.
+    "rig/controller/status": Policy(finite=False),
+    # Several processes stamp events and command answers on their own clocks: no order between them.
+    "rig/events": Policy(ordered=False),
+    "rig/ground/command_result": Policy(ordered=False),
+    "rig/diagnostics": Policy(ordered=False),
+    "rig/links": Policy(ordered=False),
+}
+
+
+def policy(topic: str) -> Policy:
+    return POLICIES.get(topic, Policy())
+
+
+def content_reason(topic: str, msg: Any, lim: Limits) -> str | None:
+    """Steps 3 and 4 of the chain: stateless, the same in every subscriber of `topic`."""
+    pol = policy(topic)
+    if pol.finite and nonfinite_field(msg, pol.allow_nonfinite):
+        return "non-finite"
+    check = CONTENT.get(msg.__msgtype__)
+    return check(msg, lim) if check is not None else None
+
+
+def stamp_of(msg: Any) -> int | None:
+    header = getattr(msg, "header", None)
+    return to_ns(header.stamp) if header is not None else None
+
+
+class Validator:
+    """The chain of one subscription (steps 3-7): call it with a decoded message, get a reason or None.
+
+    `now` gives the node's clock (ns); `extra(msg)` is the service's stateful check, run last."""
+
+    def __init__(self, topic: str, now: Callable[[], int], lim: Limits,
+                 extra: Callable[[Any], str | None] | None = None) -> None:
+        self.topic = topic
+        self.now = now
+        self.lim = lim
+        self.extra = extra
+        self.ordered = policy(topic).ordered
+        self.last_stamp: int | None = None
+
+    def __call__(self, msg: Any) -> str | None:
+        reason = content_reason(self.topic, msg, self.lim)
+        if reason:
+            return reason
+        stamp = stamp_of(msg)
+        if stamp is not None:
+            if stamp > self.now() + self.lim.future_tolerance_ns:
+                return "future-stamp"
+            if self.ordered and self.last_stamp is not None and stamp < self.last_stamp:
+                return "out-of-order"
+        if self.extra is not None:
+            reason = self.extra(msg)
+            if reason:
+                return reason
+        if stamp is not None and self.ordered:
+            self.last_stamp = stamp
+        return None
+
+
+def validator(node: Any, topic: str, extra: Callable[[Any], str | None] | None = None) -> Validator:
+    """The validation chain of `topic` for a service: node.subscribe(topic, cb, validate=validator(node, topic))."""
+    return Validator(topic, node.now_ns, limits_from_config(node.cfg), extra)
+
+
+# ------------------------------------------------------------------ duplicates (runtime)
+class DuplicateFilter:
+    """Recently seen (seq, publication time) per (topic, publisher), bounded in both directions."""
+
+    def __init__(self, window: int = 4096, max_sources: int = 64) -> None:
+        self.window = window
+        self.max_sources = max_sources
+        self._seen: OrderedDict[tuple[str, str], tuple[set[tuple[int, int]], deque[tuple[int, int]]]] = OrderedDict()
+
+    def seen(self, key: str, src: str, seq: int, pub_ns: int) -> bool:
+        """True when this (src, seq, pub_ns) was already offered on `key`; records it otherwise."""
+        ident = (key, src)
+        entry = self._seen.get(ident)
+        if entry is None:
+            entry = (set(), deque())
+            self._seen[ident] = entry
+            if len(self._seen) > self.max_sources:
+                self._seen.popitem(last=False)  # forget the least recently active publisher
+        else:
+            self._seen.move_to_end(ident)
+        ids, order = entry
+        item = (seq, pub_ns)
+        if item in ids:
+            return True
+        ids.add(item)
+        order.append(item)
+        if len(order) > self.window:
+            ids.discard(order.popleft())
+        return False

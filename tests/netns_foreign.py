@@ -1,0 +1,61 @@
+"""A foreign Zenoh peer for the multi-host test: `python -m tests.netns_foreign ZENOH_CONFIG ENDPOINT [SECONDS]`.
+
+Authenticated with the "foreign" certificate and user (an observer: deploy/zenoh/router.json5 lets
+it watch and post events, not command), it waits for the vehicle plant, publishes thrust commands
+on rig/control/thrust at 50 Hz for a few seconds (zero thrust: they would drop the vehicle), posts
+one event on rig/events (which it may: the positive control that it is connected), then asks the
+plant for its counters and prints one JSON line: how many thrust commands the plant received from
+whom, and how many this peer sent.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import zenoh
+
+from protocol import codec, frames
+from protocol import messages as m
+from protocol.stamps import to_time
+from rig import wire
+
+SRC = b"intruder"
+
+
+def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
+    conf = zenoh.Config.from_file(config)
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("connect/timeout_ms", "-1")
+    with zenoh.open(conf) as session:
+        deadline = time.monotonic() + 60.0
+        while not [r for r in session.liveliness().get("rig/alive/vehicle-plant", timeout=1.0) if r.ok]:
+            if time.monotonic() > deadline:
+                print(json.dumps({"error": "vehicle-plant never alive"}), flush=True)
+                return 1
+        pub = session.declare_publisher("rig/control/thrust")
+        sent = 0
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            now = time.time_ns()
+            cmd = m.ThrustCommand(header=m.Header(stamp=to_time(now), frame_id=frames.WORLD),
+                                  input_stamp=to_time(now), u=m.Vector3(x=0.0, y=0.0, z=0.0), thrust=0.0,
+                                  attitude=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0), yaw=0.0)
+            sent += 1
+            pub.put(codec.encode(cmd), attachment=wire.pack(SRC, sent, now, 0))
+            time.sleep(0.02)  # the intruder's 50 Hz command rate
+        now = time.time_ns()
+        ev = m.Event(header=m.Header(stamp=to_time(now)), source="intruder", level=30, code="foreign.probe",
+                     text=f"sent {sent} thrust commands")
+        session.put("rig/events", codec.encode(ev), attachment=wire.pack(SRC, 1, now, 0))
+        stats = None
+        for reply in session.get("rig/param/vehicle-plant", timeout=5.0):
+            if reply.ok is not None:
+                stats = json.loads(reply.ok.payload.to_bytes())["stats"].get("rig/control/thrust", {})
+        print(json.dumps({"sent": sent, "plant_thrust_stats": stats}), flush=True)
+    return 0 if stats is not None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1], sys.argv[2], float(sys.argv[3]) if len(sys.argv) > 3 else 3.0))

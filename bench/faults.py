@@ -2,8 +2,10 @@
 
     .venv/bin/python bench/faults.py [--rounds 3] [--out runs/bench-faults]
 
-One real-time hover with every service (controller.failsafe.auto_resume = true, so that each fault
-starts from a hover): each round kills every service in turn with SIGKILL, then freezes each with
+One real-time hover with every service, 3 m up, with controller.failsafe.behaviour = hold and
+auto_resume = true, so that each fault starts from a hover (with the default descend failsafe a
+2 m hover reaches the deck in about 2.9 s, before a frozen camera is caught and restarted: see
+docs/reliability.md): each round kills every service in turn with SIGKILL, then freezes each with
 SIGSTOP (caught by the liveliness watch: zenoh.lease_ms, then run.liveliness_grace), then kills the
 recorder. Per fault: liveliness token gone / back (restart) after the fault, the controller's
 phases, time back in hover. From the recording: time from the last flow sample to the failsafe
@@ -29,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.rigrun import RigRun
 from protocol.stamps import to_ns
 from rig.analysis import messages, records
-from rig.faults import PhaseWatch, TokenWatch, inject, recorded_events
+from rig.faults import PhaseWatch, TokenWatch, event_data, inject, recorded_events
 from rig.mcap_tools import recover
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station")
@@ -47,6 +49,8 @@ def main() -> int:
     out.mkdir(parents=True)
     rig = RigRun(run, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "3600",
                  "--set", "controller.failsafe.auto_resume=true", "--set", "run.startup_timeout=8",
+                 "--set", 'controller.failsafe.behaviour="hold"', "--set", "scenario.stop_after_touchdown=-1",
+                 "--set", "vehicle.initial_position=[0.0, 0.0, -3.0]",
                  *[a for s in (*SERVICES, "recorder") for a in ("--set", f"services.{s}.max_restarts=100")])
     faults: list[dict[str, Any]] = []
     recorder_kills: list[dict[str, Any]] = []
@@ -59,6 +63,8 @@ def main() -> int:
         for rnd in range(args.rounds):
             for sig in (signal.SIGKILL, signal.SIGSTOP):
                 for name in SERVICES:
+                    if rig.proc.poll() is not None:
+                        raise RuntimeError(f"the rig ended (exit {rig.proc.returncode}); see {rig.log_path}")
                     f = inject(rig.pids, tokens, phases, name, sig, recover={"hover"}, recover_timeout=30.0)
                     row = {"round": rnd, **f.as_dict()}
                     faults.append(row)
@@ -89,16 +95,17 @@ def main() -> int:
         files.append(fixed)
     events = recorded_events(files)
     flow = sorted(to_ns(x.header.stamp) for p in files for x in messages(p, "rig/flow"))
-    status = sorted((to_ns(s.header.stamp), s.phase, s.alarm) for p in files
-                     for s in messages(p, "rig/controller/status"))
+    failsafes = [(to_ns(e.header.stamp), event_data(e).get("reason", e.text)) for e in events
+                 if e.code == "phase.failsafe"]
     for row in faults:
-        if row["service"] not in ("camera-renderer", "flow-estimator"):
+        if "failsafe" not in row["phases"]:
             continue
-        before = [t for t in flow if t <= row["wall_ns"]]
-        fs = next(((t, a) for t, ph, a in status if t > row["wall_ns"] and ph == "failsafe"), None)
-        if before and fs is not None and fs[0] - row["wall_ns"] < 10 * 10**9:
-            row["last_flow_to_failsafe_s"] = round((fs[0] - before[-1]) / 1e9, 3)
-            row["failsafe_alarm"] = fs[1]
+        w = row["wall_ns"]
+        window = [(t, why) for t, why in failsafes if w <= t <= w + ((row["token_back_s"] or 0.0) + 3.0) * 1e9]
+        before = [t for t in flow if t <= w]
+        if window and before:
+            row["last_flow_to_failsafe_s"] = round((window[0][0] - before[-1]) / 1e9, 3)
+            row["failsafe_alarm"] = window[0][1]
     timeouts = [e for e in events if e.code == "plant.command_timeout"]
     report = {"command": " ".join(sys.argv), "rig_exit_code": code, "faults": faults, "recorder": recorder_kills,
               "plant_command_timeouts": len(timeouts),
@@ -111,6 +118,8 @@ def main() -> int:
 
     print("\n| service | signal | n | token gone (s) | restarted (s) | failsafe | back in hover (s) | "
           "last flow -> failsafe (s) |\n|---|---|---|---|---|---|---|---|")
+    # (a failsafe is "flow stale" when the flow stopped; a restarted plant or deck can make one image
+    # pair fail to track, "flow status failed": the alarm of each is in faults.json)
     for sig in ("SIGKILL", "SIGSTOP"):
         for name in SERVICES:
             rows = [r for r in faults if r["service"] == name and r["signal"] == sig]

@@ -43,7 +43,7 @@ def main() -> int:
     try:
         rig.wait_ready()
         report = fuzz_rig(rig.session(), run, limits_from_config(defaults()), args.per_topic, seed=args.seed,
-                          rate_hz=args.rate, tolerate=("flow status failed",),
+                          rate_hz=args.rate, tolerate=("flow status failed", "flow stale", "flow too old"),
                           log=lambda text: print(text, flush=True))
     finally:
         code = rig.close()

@@ -216,6 +216,9 @@ SCHEMA: dict[str, Any] = {
             "stale_periods": I(5, "Flow silent for more than this many controller periods triggers failsafe.",
                                min=1),
             "min_quality": F(0.2, "Flow quality below this triggers failsafe.", min=0.0, max=1.0),
+            "max_age": F(0.5, "Flow whose exposure stamp is older than this (s) triggers failsafe, even when "
+                         "samples keep arriving (an estimator running behind); 0 = off. Raise it for experiments "
+                         "that inject more flow latency than this.", min=0.0),
             "behaviour": S("descend", "descend: u_z = m g (1 - descent_fraction), lateral command held; "
                            "hold: hold the last command; climb: u_z = m g (1 + climb_fraction).",
                            ("descend", "hold", "climb")),

@@ -36,6 +36,7 @@ def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
         deck_accel_bound=0.0, max_thrust=c["limits"]["max_thrust"],
         min_thrust_z=c["limits"]["min_thrust_z"], max_tilt=math.radians(c["limits"]["max_tilt_deg"]),
         stale_periods=c["failsafe"]["stale_periods"], min_quality=c["failsafe"]["min_quality"],
+        max_flow_age=c["failsafe"].get("max_age", 0.0) or math.inf,
         failsafe_behaviour=c["failsafe"]["behaviour"], descent_fraction=c["failsafe"]["descent_fraction"],
         climb_fraction=c["failsafe"]["climb_fraction"], auto_resume=c["failsafe"]["auto_resume"],
         abort_omega=c["abort"]["omega"], abort_duration=c["abort"]["duration"],

@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/default
 DEBS := iproute2 tmux openssl
 
-.PHONY: setup run test lint bench docs clean system-deps
+.PHONY: setup run test test-faults lint bench docs clean system-deps
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -30,7 +30,11 @@ run: setup
 
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -m "not faults"
+
+# The real-time fault campaign of docs/reliability.md (kill -9 each service, SIGSTOP, recorder kill, link cut).
+test-faults: setup
+	$(BIN)/pytest -q -m faults
 
 lint: setup
 	$(BIN)/ruff check .

@@ -23,6 +23,9 @@ from rig.mcap_tools import recover
 from tests.conftest import RigProcess
 from tests.test_multihost import finished, rig_config, rig_up, router, topology  # noqa: F401 (fixtures)
 
+# Real-time fault campaign (about 2 minutes, sensitive to a loaded machine): `make test-faults`.
+pytestmark = pytest.mark.faults
+
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "120"]
 # The rig resumes hover by itself once the flow is healthy again, so that each fault starts from a hover.
 RESUME = ["--set", "controller.failsafe.auto_resume=true"]

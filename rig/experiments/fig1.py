@@ -7,7 +7,6 @@ alpha = omega* + Delta_z / (m k) (the deck term averages out), and that w_z stay
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 from typing import Any
@@ -15,8 +14,7 @@ from typing import Any
 import numpy as np
 
 from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
-from rig.experiments import common_args, run_rig
-from rig.experiments.common import experiment_config, pyplot, write_json
+from rig.experiments.common import pyplot, run_simple
 
 BASE = [
     "vehicle.model=translational", "vehicle.mass=0.85", "vehicle.disturbance=[0.0, 0.0, -0.9]",
@@ -91,17 +89,6 @@ def plot(path: Path, t: np.ndarray, h: np.ndarray, tf: np.ndarray, wz: np.ndarra
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="rig experiment fig1", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    common_args(ap)
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    cfg = experiment_config(BASE, args.sets, args.clock)
-    run = run_rig(cfg, out, args.in_process)
-    result = analyse(out, cfg)
-    run["fig1"] = result
-    write_json(out / "summary.json", run)
-    print(f"fig1: decay rate {result['decay_rate_measured']:.4f} 1/s vs alpha {result['alpha_predicted']:.4f} "
-          f"({100 * result['decay_rate_error']:+.2f}%), min w_z after 0.5 s {result['min_wz_after_0_5s']:.4f}")
-    print(f"figure: {out / 'fig1.png'}")
-    return 0
+    return run_simple("fig1", __doc__ or "", argv, BASE, analyse, lambda r: (
+        f"decay rate {r['decay_rate_measured']:.4f} 1/s vs alpha {r['alpha_predicted']:.4f} "
+        f"({100 * r['decay_rate_error']:+.2f}%), min w_z after 0.5 s {r['min_wz_after_0_5s']:.4f}"))

@@ -6,7 +6,6 @@ NED, Delta_z > 0 pushes down) and the velocity relative to the deck to zero.
 
 from __future__ import annotations
 
-import argparse
 import math
 from pathlib import Path
 from typing import Any
@@ -14,8 +13,7 @@ from typing import Any
 import numpy as np
 
 from rig.analysis import height_series, messages, odom_series, relative_position
-from rig.experiments import common_args, run_rig
-from rig.experiments.common import experiment_config, pyplot, write_json
+from rig.experiments.common import pyplot, run_simple
 
 BASE = [
     "vehicle.disturbance=[0.2, -0.1, 0.3]", "vehicle.initial_position=[0.0, 0.0, -2.0]",
@@ -74,18 +72,6 @@ def plot(path: Path, t: np.ndarray, h: np.ndarray, d_inf: float, rel: Any, speed
 
 
 def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="rig experiment hover", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    common_args(ap)
-    args = ap.parse_args(argv)
-    out = Path(args.out)
-    cfg = experiment_config(BASE, args.sets, args.clock)
-    run = run_rig(cfg, out, args.in_process)
-    result = analyse(out, cfg)
-    run["hover"] = result
-    write_json(out / "summary.json", run)
-    print(f"hover: d_inf {result['d_end_measured']:.5f} m vs predicted {result['d_inf_predicted']:.5f} m "
-          f"({100 * result['d_inf_error']:+.3f}%), horizontal speed at the end "
-          f"{1e3 * result['horizontal_speed_end']:.4f} mm/s")
-    print(f"figure: {out / 'hover.png'}")
-    return 0
+    return run_simple("hover", __doc__ or "", argv, BASE, analyse, lambda r: (
+        f"d_inf {r['d_end_measured']:.5f} m vs predicted {r['d_inf_predicted']:.5f} m "
+        f"({100 * r['d_inf_error']:+.3f}%), horizontal speed at the end {1e3 * r['horizontal_speed_end']:.4f} mm/s"))

@@ -11,6 +11,7 @@ import contextlib
 import fnmatch
 import json
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,26 @@ class ZenohBus:
                         reliability=zenoh.Reliability.RELIABLE)
                     self._pubs[key] = pub
         pub.put(payload, attachment=attachment)
+
+    def wait_matching(self, key: str, timeout: float) -> bool:
+        """Declare the publisher of `key` and wait until a subscriber matches it: a put made before the
+        session has learnt of the subscribers' interest can be lost."""
+        self.put_publisher(key)
+        pub = self._pubs[key]
+        deadline = time.monotonic() + timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)  # polling a status flag: Zenoh has no blocking wait for it here
+        return True
+
+    def put_publisher(self, key: str) -> None:
+        if key not in self._pubs:
+            with self._lock:
+                if key not in self._pubs:
+                    self._pubs[key] = self.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK,
+                        reliability=zenoh.Reliability.RELIABLE)
 
     def subscribe(self, key_expr: str, callback: DataCallback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

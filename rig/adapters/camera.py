@@ -68,6 +68,10 @@ def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
             stats["frames"] += 1
 
         def capture() -> None:
+            # Do not publish before the rig's subscribers are known: the first frames would be lost.
+            for key in ("rig/camera/info", "rig/camera/image"):
+                if hasattr(node.bus, "wait_matching") and not node.bus.wait_matching(key, 10.0):
+                    on_event("camera.no_subscriber", f"no subscriber for {key} after 10 s: publishing anyway")
             for frame in source.frames(ctx.stop):
                 if not limit.accept(frame.stamp_ns):
                     stats["skipped"] += 1

@@ -30,11 +30,11 @@ run: setup
 
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q -m "not faults"
+	$(BIN)/pytest -q -m "not faults and not unsteady"
 
 # The real-time fault campaign of docs/reliability.md (kill -9 each service, SIGSTOP, recorder kill, link cut).
 test-faults: setup
-	$(BIN)/pytest -q -m faults
+	$(BIN)/pytest -q -m "faults or unsteady"
 
 lint: setup
 	$(BIN)/ruff check .

@@ -104,7 +104,11 @@ class Supervisor:
 
     def _write_pids(self) -> None:
         pids = {name: p.popen.pid for name, p in self.procs.items()}
-        (self.out / "processes.json").write_text(json.dumps({"supervisor": os.getpid(), "services": pids}))
+        # Written aside and renamed: tests and tools read it while the supervisor rewrites it.
+        path = self.out / "processes.json"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids}))
+        os.replace(tmp, path)
 
     def _on_alive(self, sample_key: str, put: bool) -> None:
         name = sample_key.rsplit("/", 1)[-1]
@@ -115,8 +119,9 @@ class Supervisor:
                 self._alive.discard(name)
             self._alive_cv.notify_all()
 
-    def _wait_alive(self, names: list[str], timeout: float) -> None:
-        deadline = time.monotonic() + timeout
+    def _wait_alive(self, names: list[str], timeout: float, deadline: float) -> None:
+        """Until every one of `names` has its liveliness token; RunFailed at `deadline` (monotonic),
+        the end of run.startup_timeout = `timeout`, or when one exits."""
         with self._alive_cv:
             while True:
                 missing = [n for n in names if n not in self._alive]
@@ -182,9 +187,12 @@ class Supervisor:
         try:
             self.bus.session.liveliness().declare_subscriber(
                 "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
-            for name in self.services:
-                self._spawn(name)
-            self._wait_alive(self.services, float(self.cfg["run"]["startup_timeout"]))
+            timeout = float(self.cfg["run"]["startup_timeout"])
+            deadline = time.monotonic() + timeout
+            for stage in self._start_stages():
+                for name in stage:
+                    self._spawn(name)
+                self._wait_alive(list(self.procs), timeout, deadline)
             self.event("rig.up", f"services up: {', '.join(self.services)}")
             self.bus.liveliness_token("rig/ready")  # tools and tests wait for this
             if self.lockstep:
@@ -201,6 +209,20 @@ class Supervisor:
         finally:
             self._stop_all()
             self.bus.close()
+
+    def _start_stages(self) -> list[list[str]]:
+        """Real time: the recorder first, the controller last, the rest in between, each stage once the
+        previous one's tokens are up. A service's token is declared after its subscriptions, so the
+        recording holds every stream from its first message, and the flight (the controller's
+        autostart) begins once the rig is up rather than while a slow service (the ground station,
+        seconds on a loaded machine) still starts. Lockstep: all at once (nothing moves before the
+        master's first step, and the recorder's flush checks that it got everything)."""
+        if self.lockstep:
+            return [list(self.services)]
+        first = [s for s in self.services if s == "recorder"]
+        last = [s for s in self.services if s == "controller"]
+        middle = [s for s in self.services if s not in first and s not in last]
+        return [stage for stage in (first, middle, last) if stage]
 
     def _watch_lockstep(self) -> None:
         # Lockstep cannot restart a service without losing determinism: a death fails the run.

@@ -91,6 +91,30 @@ def test_recorder_sigkill_loses_at_most_1s(tmp_path: Path) -> None:
     assert lost_s <= 1.0, f"lost {lost_s:.3f} s"
 
 
+def test_real_time_start_recorder_first_controller_last(tmp_path: Path) -> None:
+    """Real time: the supervisor starts the recorder first, the others once its token is up, the
+    controller once theirs are. So the recording holds every stream from its first message (seq 1) and
+    the flight starts with the rig up. Before, the services started together: a recorder slower than
+    the rest missed their first messages (up to 2 s under load), among them the controller's start in
+    hover (counted by tests/test_faults.py), and the controller flew while a slow service started."""
+    out = tmp_path / "run"
+    proc = run_rig(out, *HOVER[:-2], "--duration", "6", "--set", "flow.mode=oracle", "--without", "ground-station")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    streams = ("rig/controller/status", "rig/control/thrust", "rig/vehicle/odom", "rig/vehicle/imu",
+               "rig/deck/odom", "rig/flow")
+    first = {t: min(r.seq for r in records(out / "rig.mcap", [t])) for t in streams}
+    print("first recorded seq per stream:", first)
+    assert first == dict.fromkeys(streams, 1)
+    starts = [e for e in messages(out / "rig.mcap", "rig/events") if e.code == "phase.hover"]
+    assert len(starts) == 1 and "idle -> hover" in starts[0].text
+    up = {}  # "HH:MM:SS.mmm SERVICE up (realtime)" in each service's log
+    for path in (out / "logs").glob("*.log"):
+        line = next(x for x in path.read_text().splitlines() if x.endswith(" up (realtime)"))
+        up[path.stem] = line.split()[0]
+    print("up at:", up)
+    assert min(up, key=up.get) == "recorder" and max(up, key=up.get) == "controller"
+
+
 def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     # The ground station is left out: on 2 cores the real-time rig needs the CPU for its own loop.

@@ -117,8 +117,9 @@ SCHEMA: dict[str, Any] = {
         "order": Key("strs", ["moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator",
                               "controller"],
                      "Causal order of services within one sim instant (producers first)."),
-        "window": F(0.1, "Longest stretch of sim time (s) one step may grant a service ahead of the slowest "
-                    "one (bounds batch sizes; results do not depend on it).", min=1e-6),
+        "window": F(0.5, "Longest stretch of sim time (s) one step may grant a service ahead of the slowest "
+                    "one (bounds batch sizes; results do not depend on it, except the counters on rig/links, which "
+                    "count what was routed so far, a source's lead included).", min=1e-6),
         "ack_timeout": F(30.0, "Seconds the clock master waits for a step acknowledgement.", min=0.1),
         "clock_hz": F(100.0, "Rate at which rig/clock is published (sim Hz).", min=0.0),
     },

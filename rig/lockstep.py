@@ -269,8 +269,8 @@ class Master:
                 break
             self._apply_commands(gvt)
             self._publish_clock(gvt)
-            if gvt >= self._next_links:
-                self._publish_links(gvt)
+            while gvt >= self._next_links:  # stamped on the second, whatever the steps were
+                self._publish_links(self._next_links)
                 self._next_links += 10**9
             ran, requested = self._round(gvt, end)
             if requested:
@@ -312,6 +312,10 @@ class Master:
             part = self.parts[name]
             grant = self._bound(name, gvt, end)
             if part.next_event() > grant:
+                continue
+            if not self.inputs[name] and part.next_event() > gvt + self.window // 2:
+                # A source (no inputs from the others) runs a window ahead and is stepped again only
+                # once the others have used half of its lead: a step every few rounds, not every one.
                 continue
             ran = True
             self.step_no += 1
@@ -358,6 +362,7 @@ class Master:
                     heapq.heappush(part.pending, (decision.due, self._order, p.topic, src, p.seq))
 
     def _finish(self, t: int) -> None:
+        self._publish_clock(t)
         self._publish_links(t)
         for name in self.order:
             self.step_no += 1

@@ -84,3 +84,34 @@ def test_vision_rig_is_deterministic_across_processes_and_in_process(tmp_path: P
     da, db = topic_digests(a / "rig.mcap"), topic_digests(b / "rig.mcap")
     assert "rig/camera/image" in da and "rig/flow" in da
     assert da == db
+
+
+def test_the_window_changes_the_number_of_steps_not_the_stream(tmp_path: Path) -> None:
+    import hashlib
+    from collections import defaultdict
+
+    from rig.analysis import records
+
+    def digests(mcap: Path, end_ns: int) -> dict[str, str]:
+        # A source runs up to one window ahead: what it published past the end of the run differs.
+        per: dict[str, list[tuple[int, int, bytes]]] = defaultdict(list)
+        for r in records(mcap):
+            # rig/links counts the messages routed so far, which includes what a source ran ahead.
+            if r.log_ns <= end_ns and r.topic != "rig/links":
+                per[r.topic].append((r.log_ns, r.seq, r.data))
+        return {t: hashlib.sha256(b"".join(d for *_k, d in sorted(v))).hexdigest() for t, v in per.items()}
+
+    runs = {}
+    for window in ("0.02", "1.0"):
+        out = tmp_path / window
+        proc = run_rig(out, *NOISY, "--in-process", "--set", f"lockstep.window={window}")
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        run = summary(out)["run"]
+        runs[window] = (run["steps"], run["sim_end_s"], out / "rig.mcap")
+    (steps_small, end_small, small), (steps_large, end_large, large) = runs["0.02"], runs["1.0"]
+    assert end_small == end_large
+    end_ns = round(end_small * 1e9)
+    d_small, d_large = digests(small, end_ns), digests(large, end_ns)
+    assert "rig/deck/odom" in d_small and "rig/control/thrust" in d_small
+    assert d_small == d_large
+    assert steps_large < steps_small  # the deck (no inputs) is stepped every few periods, not every one

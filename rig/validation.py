@@ -128,9 +128,51 @@ def _float_checker(cls: type, allow: frozenset[str], prefix: str = "") -> FloatC
 _FLOAT_CHECKERS: dict[tuple[str, frozenset[str]], FloatCheck | None] = {}
 
 
+_FAST_FINITE: dict[tuple[str, frozenset[str]], Callable[[Any], bool]] = {}
+
+
+def _sum_terms(cls: type, allow: frozenset[str], var: str, prefix: str, depth: int) -> list[str]:
+    """Python expressions whose sum is finite only if every float field is (NaN and inf propagate)."""
+    terms: list[str] = []
+    for fd in cls.__msgdef__.fields:
+        name = prefix + fd.name
+        if name in allow:
+            continue
+        path = f"{var}.{fd.name}"
+        if fd.is_message:
+            sub_cls = m.message_class(fd.type)
+            if fd.array is None:
+                terms += _sum_terms(sub_cls, allow, path, name + ".", depth)
+            else:
+                item = f"_i{depth}"
+                inner = _sum_terms(sub_cls, allow, item, name + ".", depth + 1)
+                if inner:
+                    terms.append(f"sum({' + '.join(inner)} for {item} in {path})")
+        elif fd.type in _FLOAT_TYPES:
+            terms.append(f"sum({path})" if fd.array is not None else path)
+    return terms
+
+
+def _fast_finite(cls: type, allow: frozenset[str]) -> Callable[[Any], bool]:
+    """A generated check: True guarantees every float field is finite (a sum of finite values is never
+    NaN, and inf only by overflow); False means "look closer" (the exact checker names the field)."""
+    terms = _sum_terms(cls, allow, "msg", "", 0)
+    if not terms:
+        return lambda msg: True
+    source = f"def fast(msg):\n    return _isfinite({' + '.join(terms)})\n"
+    ns: dict[str, Any] = {"_isfinite": math.isfinite}
+    exec(compile(source, f"<rig.validation finite {cls.__msgtype__}>", "exec"), ns)
+    return ns["fast"]  # type: ignore[no-any-return]
+
+
 def nonfinite_field(msg: Any, allow: frozenset[str] = frozenset()) -> str | None:
     """Dotted name of the first NaN/inf float field of `msg` (fields in `allow` exempt), else None."""
     key = (msg.__msgtype__, allow)
+    fast = _FAST_FINITE.get(key)
+    if fast is None:
+        fast = _FAST_FINITE[key] = _fast_finite(type(msg), allow)
+    if fast(msg):
+        return None
     if key not in _FLOAT_CHECKERS:
         _FLOAT_CHECKERS[key] = _float_checker(type(msg), allow)
     fn = _FLOAT_CHECKERS[key]
@@ -138,8 +180,7 @@ def nonfinite_field(msg: Any, allow: frozenset[str] = frozenset()) -> str | None
 
 
 # ------------------------------------------------------------------ content checks per type
-def _norm(*xs: float) -> float:
-    return math.sqrt(sum(x * x for x in xs))
+_norm = math.hypot  # Euclidean norm of its arguments
 
 
 def _unit(q: Any, lim: Limits) -> bool:
@@ -304,13 +345,21 @@ class Validator:
         self.now = now
         self.lim = lim
         self.extra = extra
-        self.ordered = policy(topic).ordered
+        pol = policy(topic)
+        self.ordered = pol.ordered
+        self._finite = pol.finite
+        self._allow = pol.allow_nonfinite
         self.last_stamp: int | None = None
 
     def __call__(self, msg: Any) -> str | None:
-        reason = content_reason(self.topic, msg, self.lim)
-        if reason:
-            return reason
+        # content_reason(), inlined: this runs on every message of every subscription.
+        if self._finite and nonfinite_field(msg, self._allow):
+            return "non-finite"
+        check = CONTENT.get(msg.__msgtype__)
+        if check is not None:
+            reason = check(msg, self.lim)
+            if reason:
+                return reason
         stamp = stamp_of(msg)
         if stamp is not None:
             if stamp > self.now() + self.lim.future_tolerance_ns:

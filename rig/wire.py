@@ -8,14 +8,13 @@ what ROS 2 writes, so any ROS 2 / rmw_zenoh tool can read it.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from typing import NamedTuple
 
 _HEAD = struct.Struct("<QqB")
 MANAGED = 1  # published by a lockstep participant: the clock master schedules its delivery
 
 
-@dataclass(frozen=True, slots=True)
-class Meta:
+class Meta(NamedTuple):  # a tuple: built for every message received, at a third of a dataclass's cost
     src: str
     seq: int
     pub_ns: int

@@ -18,6 +18,8 @@ from protocol import frames
 from protocol import messages as m
 from services.flow_estimator import VisionFlowEstimator
 
+IMU_HORIZON_S = 0.5  # IMU history kept behind the newest frame
+
 
 def _slerp(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> tuple[float, ...]:
     dot = sum(a * b for a, b in zip(q0, q1, strict=True))
@@ -98,6 +100,11 @@ def setup_vision(node: Any) -> None:
         gyro = np.array([(s[0], *s[1]) for s in imu if lo <= s[0] <= t]) if imu else None
         res = est.process(img, t, gyro, attitude_at(t))
         state["prev"] = t
+        # Later frames need samples from t - 0.02 on (and the last one before, for attitude_at): drop
+        # the older ones, so that each frame scans a fraction of a second of IMU, not the whole deque.
+        cutoff = t - IMU_HORIZON_S
+        while len(imu) > 1 and imu[1][0] < cutoff:
+            imu.popleft()
         if res is None:
             return
         f = res.message_fields()

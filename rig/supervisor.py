@@ -342,8 +342,12 @@ class Supervisor:
             self.event("service.restarted", f"{p.name} restarted (restart {new.restarts})", level=30,
                        service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1))
             return
-        if policy == "never" and code == 0:
+        if code == 0 and policy in ("on-failure", "never"):
+            # A clean exit is not a failure: the service is done, the run goes on without it.
             del self.procs[p.name]
+            self._write_pids()
+            self.event("service.exited", f"{p.name} exited cleanly (code 0, restart policy {policy}): "
+                       "done, the run goes on without it", level=30, service=p.name, exit_code=code)
             return
         self.failed.append(f"{p.name} exited with code {code} (restart policy {policy}, "
                            f"{p.restarts} restarts); see {p.log_path}:\n{_tail(p.log_path)}")
@@ -351,7 +355,7 @@ class Supervisor:
         self.stop.set()
 
     def _flush_recorder(self, watermarks: dict[tuple[str, str], int]) -> None:
-        if "recorder" not in self.services:
+        if "recorder" not in self.procs:  # left out, or done (a clean exit: service.exited)
             return
         req = {"expect": [[t, s, q] for (t, s), q in sorted(watermarks.items())], "timeout": 20.0}
         replies = self.bus.session.get("rig/recorder/flush", payload=json.dumps(req).encode(), timeout=25.0)

@@ -115,6 +115,52 @@ def test_real_time_start_recorder_first_controller_last(tmp_path: Path) -> None:
     assert min(up, key=up.get) == "recorder" and max(up, key=up.get) == "controller"
 
 
+def test_a_clean_exit_under_on_failure_or_never_ends_the_service_not_the_run(tmp_path: Path) -> None:
+    """SIGTERM makes a service exit with code 0. Under on-failure (the default) and never that is not a
+    failure: the service is done (service.exited), not restarted, and the run goes on to a clean end."""
+    from protocol import codec
+    from protocol import messages as m
+    from rig.faults import PhaseWatch, event_data
+
+    out = tmp_path / "run"
+    rig = RigProcess(out, *HOVER, "--set", "flow.mode=oracle", "--set", 'services.moving-deck.restart="never"')
+    exited: dict[str, float] = {}
+    cv = threading.Condition()
+
+    def on_event(sample) -> None:
+        ev = codec.decode(m.Event, sample.payload.to_bytes())
+        if ev.code in ("service.exited", "service.failed"):
+            with cv:
+                exited[event_data(ev)["service"]] = time.monotonic() if ev.code == "service.exited" else -1.0
+                cv.notify_all()
+
+    victims = ("ground-station", "moving-deck")  # on-failure (default), never
+    try:
+        rig.wait_ready()
+        sub = rig.session().declare_subscriber("rig/events", on_event)
+        phases = PhaseWatch(rig.session())
+        pids = rig.pids()
+        for name in victims:
+            os.kill(pids[name], signal.SIGTERM)
+        with cv:
+            cv.wait_for(lambda: set(victims) <= set(exited) or -1.0 in exited.values(), 20.0)
+        assert set(exited) == set(victims) and min(exited.values()) > 0, exited  # -1: service.failed
+        # The run goes on: the controller keeps flying, the supervisor keeps the other services.
+        assert phases.wait({"hover"}, max(exited.values()), 10.0) is not None
+        assert rig.proc.poll() is None
+        assert set(rig.pids()) == set(pids) - set(victims)
+        phases.close()
+        sub.undeclare()
+    finally:
+        log = rig.close()
+    assert rig.proc.returncode == 0, log[-3000:]
+    s = summary(out)
+    assert s["run"]["ok"] and s["run"]["stop_reason"] == "interrupted", s["run"]
+    events = [e for e in messages(out / "rig.mcap", "rig/events") if e.code.startswith("service.")]
+    print("supervisor events:", [(e.code, e.text) for e in events])
+    assert sorted((e.code, event_data(e)["service"]) for e in events) == [("service.exited", v) for v in victims]
+
+
 def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     # The ground station is left out: on 2 cores the real-time rig needs the CPU for its own loop.

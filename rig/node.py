@@ -39,6 +39,8 @@ log = logging.getLogger("rig.node")
 STEP_KEY = "rig/lockstep/step/"
 ACK_KEY = "rig/lockstep/ack/"
 CONTROL_KEYS = ("rig/ground/command",)
+MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
+OTHER_SOURCES = "(other)"
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 
 
@@ -327,6 +329,8 @@ class Node:
             return
         src = meta.src if meta is not None else "?"
         counts = self.stats_for(key).by_source
+        if src not in counts and len(counts) >= MAX_SOURCES:
+            src = OTHER_SOURCES  # a peer inventing publisher names cannot grow the table
         counts[src] = counts.get(src, 0) + 1
         if self.lockstep:
             with self._cv:

@@ -18,6 +18,8 @@ from typing import Any
 
 import zenoh
 
+EXPRESS_PREFIX = "rig/lockstep/"
+
 DataCallback = Callable[[str, bytes, bytes | None], None]
 QueryHandler = Callable[[str, bytes | None], bytes]
 
@@ -72,11 +74,16 @@ class ZenohBus:
             with self._lock:
                 pub = self._pubs.get(key)
                 if pub is None:
-                    pub = self.session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK,
-                        reliability=zenoh.Reliability.RELIABLE)
+                    pub = self._declare(key)
                     self._pubs[key] = pub
         pub.put(payload, attachment=attachment)
+
+    def _declare(self, key: str) -> zenoh.Publisher:
+        # Lockstep steps and acknowledgements are on the critical path of every simulated period:
+        # sent at once (express), never waiting to be batched with other messages.
+        return self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+            express=key.startswith(EXPRESS_PREFIX))
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Declare the publisher of `key` and wait until a subscriber matches it: a put made before the
@@ -94,9 +101,7 @@ class ZenohBus:
         if key not in self._pubs:
             with self._lock:
                 if key not in self._pubs:
-                    self._pubs[key] = self.session.declare_publisher(
-                        key, congestion_control=zenoh.CongestionControl.BLOCK,
-                        reliability=zenoh.Reliability.RELIABLE)
+                    self._pubs[key] = self._declare(key)
 
     def subscribe(self, key_expr: str, callback: DataCallback) -> None:
         def on_sample(sample: zenoh.Sample) -> None:

@@ -230,6 +230,20 @@ def test_duplicate_filter_window_restart_and_bounded_sources() -> None:
     assert len(f._seen) == 2  # the least recently active publisher is forgotten
 
 
+def test_arrivals_per_publisher_are_counted_in_a_bounded_table() -> None:
+    from rig.node import MAX_SOURCES, OTHER_SOURCES
+
+    h = Harness("controller", realtime_cfg())
+    payload = codec.encode(flow_msg(time.time_ns()))
+    names = [f"peer{i}" for i in range(MAX_SOURCES + 50)]
+    for i, name in enumerate(names):
+        h.node._on_data("rig/flow", payload, wire.pack(name.encode(), i + 1, time.time_ns(), 0))
+    counts = h.stats("rig/flow").by_source
+    assert len(counts) == MAX_SOURCES + 1
+    assert counts[OTHER_SOURCES] == 50 and counts["peer0"] == 1
+    assert sum(counts.values()) == len(names)
+
+
 def test_lockstep_deliveries_are_not_filtered_for_duplicates() -> None:
     cfg = defaults()
     node = Node("t", cfg, MemoryBus(MemoryHub()), lockstep=True)

@@ -35,6 +35,7 @@ def machine() -> dict[str, Any]:
 
 def run(quick: bool) -> dict[str, Any]:
     import bench_codec
+    import chain_latency
     import links_realtime
     import lockstep_rtf
     import recorder_throughput
@@ -51,6 +52,8 @@ def run(quick: bool) -> dict[str, Any]:
     res["lockstep"] = lockstep_rtf.run(1 if quick else 2)
     print("real-time link shaping ...", file=sys.stderr)
     res["links_realtime"] = links_realtime.run(10.0 if quick else 30.0)
+    print("real-time chain latency ...", file=sys.stderr)
+    res["chain_latency"] = chain_latency.run(10.0 if quick else 20.0, ROOT / "runs" / "bench-chain")
     print("vision cost ...", file=sys.stderr)
     fa = flow_accuracy.run(ROOT / "runs" / "bench_flow_accuracy", quick=True)
     res["vision"] = {"render": fa["timing"]["render"], "track_fit": fa["timing"]["track_fit"]}
@@ -61,6 +64,7 @@ def run(quick: bool) -> dict[str, Any]:
 
 def table(r: dict[str, Any]) -> str:
     rt, ls, lk, vi, rc = r["roundtrip"], r["lockstep"], r["links_realtime"], r["vision"], r["recorder"]
+    ch = r["chain_latency"]
     imu = r["codec"]["types"].get("sensor_msgs/msg/Imu", {})
     img = next((v for k, v in r["codec"]["types"].items() if k.startswith("sensor_msgs/msg/Image")), {})
     rows = [
@@ -81,6 +85,9 @@ def table(r: dict[str, Any]) -> str:
         ("real-time 50 ms injection on 15 Hz",
          f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",
          f"rate {lk['rate_error_pct']:+.3f} %", "<= 0.5 / 2 ms, 0.5 %"),
+        ("real time: rig-added latency, exposure -> thrust at the plant (timers + 3 hops, no compute)",
+         f"median {ch['rig_added_median_ms']:.2f} ms (p99s summed {ch['rig_added_p99_sum_ms']:.1f} ms)",
+         f"flow age {ch['flow_age_median_ms']:.1f} ms", ""),
         ("vision track + fit (one core)", f"{vi['track_fit']['cpu_ms_mean']:.2f} ms",
          f"{vi['track_fit']['fps_cpu_mean']:.0f} frames/s", ">= 300 frames/s"),
         ("render 320x240", f"{vi['render']['cpu_ms_mean']:.2f} ms", f"{vi['render']['fps_cpu_mean']:.0f} frames/s", ""),
@@ -88,6 +95,15 @@ def table(r: dict[str, Any]) -> str:
     ]
     out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    out += ["", "Chain latency hops (real-time hover with vision, every service; publication -> callback, "
+            "timer due -> fired):", "", "| service | what | n | median (µs) | p99 (µs) |", "|---|---|---|---|---|"]
+    out += [f"| {h['service']} | {h['what']} | {h['n']} | {h.get('median_us', float('nan')):.0f} | "
+            f"{h.get('p99_us', float('nan')):.0f} |" for h in ch["hops"]]
+    out += ["", "Codec, every message type (encode + decode of a typical message, median):", "",
+            "| type | ours (µs) | mcap_ros2 (µs) | speed-up |", "|---|---|---|---|"]
+    for name, c in sorted(r["codec"]["types"].items()):
+        out.append(f"| {name} | {c.get('ours_us', float('nan')):.1f} | {c.get('mcap_ros2_us', float('nan')):.1f} | "
+                   f"{c.get('speedup', float('nan')):.1f}x |")
     return "\n".join(out)
 
 

@@ -21,6 +21,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -41,6 +42,7 @@ ACK_KEY = "rig/lockstep/ack/"
 CONTROL_KEYS = ("rig/ground/command",)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
 OTHER_SOURCES = "(other)"
+LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 
 
@@ -108,6 +110,17 @@ class TopicStats:
     published: int = 0
     last_log: float = 0.0
     by_source: dict[str, int] = field(default_factory=dict)  # arrivals per publishing node (wire header)
+    # Real time: publication (wire header) -> the callback, ns, for the latest deliveries.
+    latency_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
+
+
+def percentiles_us(samples: Any) -> dict[str, float | int]:
+    """n, median and p99 (µs) of a collection of ns durations."""
+    xs = sorted(samples)
+    if not xs:
+        return {"n": 0}
+    return {"n": len(xs), "median_us": xs[len(xs) // 2] / 1e3,
+            "p99_us": xs[min(len(xs) - 1, math.ceil(0.99 * len(xs)) - 1)] / 1e3}
 
 
 class Publisher:
@@ -167,6 +180,7 @@ class Node:
         self._heap: list[tuple[int, int, int, Any]] = []
         self._exec_lock = threading.RLock()  # real time: callbacks run one at a time, in any thread
         self._rt_running = False
+        self._timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # real time: fired - due, ns
         self._order = itertools.count()
         self._seen_commands: set[tuple[str, int]] = set()
         self._events_pub: Publisher | None = None
@@ -389,8 +403,10 @@ class Node:
                 "subscriptions": sorted(self._subs), "publications": sorted(self._pubs),
                 "stats": {k: {"received": s.received, "delivered": s.delivered,
                               "published": s.published, "rejected": s.rejected,
-                              "by_source": dict(s.by_source)}
+                              "by_source": dict(s.by_source),
+                              "latency": percentiles_us(list(s.latency_ns))}
                           for k, s in list(self._stats.items())},
+                "timer_lateness": percentiles_us(list(self._timer_lateness)),
                 "links": self.links.statuses()}
         return json.dumps(info).encode()
 
@@ -431,10 +447,12 @@ class Node:
         st.received += 1
         if not subs:
             return
-        if meta is not None and self._dups is not None and not meta.managed \
-                and self._dups.seen(key, meta.src, meta.seq, meta.pub_ns):
-            self.reject(key, "duplicate", f"{meta.src} #{meta.seq}")
-            return
+        if meta is not None and not meta.managed:
+            if self._dups is not None and self._dups.seen(key, meta.src, meta.seq, meta.pub_ns):
+                self.reject(key, "duplicate", f"{meta.src} #{meta.seq}")
+                return
+            if not self.lockstep:
+                st.latency_ns.append(time.time_ns() - meta.pub_ns)
         try:
             msg = codec.decode(subs[0].cls, payload)
         except Exception as exc:  # DecodeError; anything else from a hostile payload is the same
@@ -650,6 +668,7 @@ class Node:
                 self._now = max(self._now, due)
                 kind = action[0]
                 if kind == "timer":
+                    self._timer_lateness.append(time.time_ns() - due)
                     tm = action[1]
                     tm.callback()
                     tm.advance()

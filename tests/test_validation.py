@@ -244,6 +244,18 @@ def test_arrivals_per_publisher_are_counted_in_a_bounded_table() -> None:
     assert sum(counts.values()) == len(names)
 
 
+def test_delivery_latency_is_measured_from_the_publication_time_in_the_header() -> None:
+    import json
+
+    h = Harness("controller", realtime_cfg())
+    for i in range(10):
+        pub_ns = time.time_ns() - (5 + i) * 1_000_000  # published 5..14 ms ago
+        h.deliver("rig/flow", codec.encode(flow_msg(pub_ns)), pub_ns=pub_ns)
+    lat = json.loads(h.node._on_param_query("", None))["stats"]["rig/flow"]["latency"]
+    assert lat["n"] == 10
+    assert 10_000 <= lat["median_us"] < 1_000_000 and lat["p99_us"] >= 14_000
+
+
 def test_lockstep_deliveries_are_not_filtered_for_duplicates() -> None:
     cfg = defaults()
     node = Node("t", cfg, MemoryBus(MemoryHub()), lockstep=True)

@@ -1,0 +1,98 @@
+"""Real time: the latency the rig adds from camera exposure to the thrust command reaching the plant,
+beyond the compute itself (issue 9).
+
+A real-time hover with vision in the loop (every service, the recorder and the ground station), no
+injected latency. Every node measures, for each subscription, publication (wire header) -> the
+start of the callback, and for its timers, due time -> firing (the rig's own costs: transport,
+queueing, executor); the bench reads them from `rig/param/<service>` at the end:
+
+    exposure (camera timer due)  --timer lateness-->  render (compute)  --image hop-->
+    flow estimator (compute)  --flow hop-->  controller, waits for its 15 Hz tick (the loop's design)
+    --timer lateness--> control law (compute)  --thrust hop-->  plant
+
+rig-added = camera timer lateness + image hop + flow hop + controller timer lateness + thrust hop.
+The end-to-end age of the flow a command uses (ControllerStatus.flow_age, recorded) is printed
+next to it: it also holds the compute and the wait for the controller's tick.
+
+    .venv/bin/python bench/chain_latency.py [--seconds 20] [--out runs/bench-chain]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.rigrun import RigRun
+
+HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
+        ("controller", None), ("vehicle-plant", "rig/control/thrust"))
+
+
+def params(rig: RigRun, service: str) -> dict[str, Any]:
+    replies = list(rig.session().get(f"rig/param/{service}", timeout=5.0))
+    for r in replies:
+        if r.ok is not None:
+            return json.loads(r.ok.payload.to_bytes())
+    raise RuntimeError(f"no answer from rig/param/{service}")
+
+
+def flow_ages(mcap: Path) -> list[float]:
+    from rig.analysis import messages
+
+    ages = [msg.flow_age * 1e3 for msg in messages(mcap, "rig/controller/status")
+            if msg.phase == "hover" and math.isfinite(msg.flow_age)]
+    return sorted(ages)
+
+
+def run(seconds: float = 20.0, out: Path | None = None) -> dict[str, Any]:
+    out = out or Path("runs/bench-chain")
+    rig = RigRun(out, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", str(seconds + 60),
+                 "--set", "controller.failsafe.auto_resume=true", "--set", "scenario.stop_after_touchdown=-1")
+    try:
+        rig.wait_ready()
+        time.sleep(seconds)  # the rig runs on its own: the bench only samples its counters at the end
+        stats = {svc: params(rig, svc) for svc in {s for s, _ in HOPS}}
+    finally:
+        rig.close()
+    hops = []
+    for svc, topic in HOPS:
+        p = stats[svc]
+        row = p["timer_lateness"] if topic is None else p["stats"].get(topic, {}).get("latency", {"n": 0})
+        hops.append({"service": svc, "what": "timer lateness" if topic is None else topic, **row})
+    ok = all(h["n"] > 0 for h in hops)
+    ages = flow_ages(out / "rig.mcap")
+    res = {
+        "seconds": seconds,
+        "hops": hops,
+        "rig_added_median_ms": sum(h.get("median_us", math.nan) for h in hops) / 1e3 if ok else math.nan,
+        "rig_added_p99_sum_ms": sum(h.get("p99_us", math.nan) for h in hops) / 1e3 if ok else math.nan,
+        "flow_age_median_ms": ages[len(ages) // 2] if ages else math.nan,
+        "flow_age_n": len(ages),
+    }
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--out", type=Path, default=Path("runs/bench-chain"))
+    args = ap.parse_args()
+    res = run(args.seconds, args.out)
+    for h in res["hops"]:
+        print(f"{h['service']:16s} {h['what']:22s} n={h['n']:5d} median {h.get('median_us', math.nan):8.1f} µs "
+              f"p99 {h.get('p99_us', math.nan):8.1f} µs")
+    print(f"rig-added, exposure -> thrust at the plant: median {res['rig_added_median_ms']:.2f} ms "
+          f"(sum of p99s {res['rig_added_p99_sum_ms']:.2f} ms); flow age of the commands "
+          f"(with compute and the 15 Hz tick): median {res['flow_age_median_ms']:.1f} ms")
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

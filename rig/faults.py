@@ -54,11 +54,16 @@ class TokenWatch:
         self._sub.undeclare()
 
 
+# The controller's flow problems (services/controller/phases.py flow_problem), as its status alarm starts.
+FLOW_ALARMS = ("no flow received", "flow stale", "flow status failed", "flow quality", "flow too old")
+
+
 class PhaseWatch:
     """The controller's phase from its status stream (its own messages, by the wire header)."""
 
     def __init__(self, session: Any) -> None:
         self.log: list[tuple[float, str]] = []
+        self.failsafe_alarms: list[tuple[float, str]] = []  # (time, alarm) of each failsafe status
         self._cv = threading.Condition()
         self._sub = session.declare_subscriber("rig/controller/status", self._on)
 
@@ -68,11 +73,14 @@ class PhaseWatch:
         if meta is None or meta.src != "controller":
             return
         try:
-            phase = codec.decode(m.ControllerStatus, sample.payload.to_bytes()).phase
+            st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())
         except codec.DecodeError:
             return
         with self._cv:
-            self.log.append((time.monotonic(), phase))
+            now = time.monotonic()
+            self.log.append((now, st.phase))
+            if st.phase == "failsafe":
+                self.failsafe_alarms.append((now, st.alarm))
             self._cv.notify_all()
 
     def wait(self, phases: set[str], after: float, timeout: float) -> float | None:
@@ -90,6 +98,13 @@ class PhaseWatch:
     def since(self, after: float) -> list[str]:
         with self._cv:
             return [p for t, p in self.log if t >= after]
+
+    def alarms(self, after: float) -> set[str]:
+        """The kinds of flow problem in the failsafe statuses since `after` (FLOW_ALARMS: "flow stale:
+        no sample for 0.36 s ..." is "flow stale")."""
+        with self._cv:
+            parts = [x for t, a in self.failsafe_alarms if t >= after for x in a.split("; ")]
+        return {k for x in parts for k in FLOW_ALARMS if x.startswith(k)}
 
     def entries(self, after: float) -> list[tuple[float, str]]:
         with self._cv:
@@ -110,6 +125,7 @@ class Fault:
     token_gone_s: float | None = None  # fault -> liveliness token gone
     token_back_s: float | None = None  # fault -> token of the restarted service
     phases: list[str] = field(default_factory=list)  # distinct controller phases after the fault
+    alarms: list[str] = field(default_factory=list)  # kinds of flow problem in failsafe after the fault
     recovered_s: float | None = None  # fault -> controller back in the expected phase
 
     def as_dict(self) -> dict[str, Any]:
@@ -156,6 +172,7 @@ def inject(pids: Callable[[], dict[str, int]], tokens: TokenWatch, phases: Phase
             if not seen or seen[-1] != p:
                 seen.append(p)
         f.phases = seen
+        f.alarms = sorted(phases.alarms(f.t_fault))
     return f
 
 

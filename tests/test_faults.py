@@ -29,6 +29,10 @@ pytestmark = pytest.mark.faults
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "120"]
 # The rig resumes hover by itself once the flow is healthy again, so that each fault starts from a hover.
 RESUME = ["--set", "controller.failsafe.auto_resume=true"]
+# ... and holds meanwhile (as bench/faults.py): with the default descend, a 2 m hover reaches the deck
+# after 2.9 s of failsafe, and a camera restart took 3.0 s once on the loaded machine (touchdown: the
+# run ends). The descend behaviour is checked in the landing (test_kill9_during_a_landing).
+HOLD = ["--set", 'controller.failsafe.behaviour="hold"']
 ORDER = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station")
 
 
@@ -73,7 +77,7 @@ def _check_failsafe_matches_the_gap(gap_s: float, phases: list[str]) -> None:
 
 def test_kill9_each_service_in_turn_during_a_hover(tmp_path: Path) -> None:
     out = tmp_path / "hover"
-    rig = RigProcess(out, *HOVER, *RESUME)
+    rig = RigProcess(out, *HOVER, *RESUME, *HOLD)
     faults = []
     try:
         rig.wait_ready()
@@ -116,8 +120,9 @@ def test_kill9_each_service_in_turn_during_a_hover(tmp_path: Path) -> None:
     starts = [e for e in events if e.code == "phase.hover" and "idle -> hover" in e.text]
     assert len(starts) == 2  # the first controller's start and its successor's
     _check_command_timeout(out / "rig.mcap", events)
-    # The ground station is not in the loop: the flight does not notice it.
-    assert "failsafe" not in by["ground-station"].phases
+    # The ground station is not in the loop: the flow does not stop or age with it. (A failed image
+    # pair, "flow status failed", also happens without any fault: docs/reliability.md, soak.)
+    assert set(by["ground-station"].alarms) <= {"flow status failed"}, by["ground-station"].as_dict()
     # The recording shows the story: failsafe phases and the final hover.
     assert [p for _t, p, _a in recorded_phases(out / "rig.mcap")][-1] == "hover"
 
@@ -176,11 +181,14 @@ def test_kill9_during_a_landing(tmp_path: Path, victim: str) -> None:
 
 def test_recorder_sigkill_loses_at_most_1s_and_the_restarted_recorder_continues(tmp_path: Path) -> None:
     out = tmp_path / "rec"
-    rig = RigProcess(out, *HOVER, "--set", "flow.mode=oracle")
+    # The flight goes on throughout (resume, hold): a failsafe descent to the deck would end the run
+    # (scenario.stop_after_touchdown), and a stopping supervisor restarts nothing.
+    rig = RigProcess(out, *HOVER, *RESUME, *HOLD, "--set", "flow.mode=oracle")
     try:
         rig.wait_ready()
         tokens = TokenWatch(rig.session())
         time.sleep(3.0)  # let it record: the test is about what a kill loses
+        assert rig.proc.poll() is None, rig.proc.stdout.read()[-3000:]
         t_kill_ns = time.time_ns()
         f = inject(rig.pids, tokens, None, "recorder", signal.SIGKILL)
         killed = tmp_path / "killed.mcap"
@@ -218,12 +226,16 @@ def test_sigstop_is_caught_by_the_liveliness_watch(tmp_path: Path) -> None:
     timeout levels the vehicle and descends slowly."""
     out = tmp_path / "stop"
     # The supervisor leaves a service run.startup_timeout after its start before it judges its token.
-    rig = RigProcess(out, *HOVER, *RESUME, "--set", "flow.mode=oracle", "--set", "run.startup_timeout=8")
+    # 4 m up: the plant's descent (0.49 m/s^2 from 0.5 s after the freeze) reaches the deck from 2 m
+    # after 3.4 s, as long as lease + grace + restart take (3.5 s once: touchdown, no hover to recover).
+    rig = RigProcess(out, *HOVER, *RESUME, "--set", "flow.mode=oracle", "--set", "run.startup_timeout=8",
+                     "--set", "vehicle.initial_position=[0.0, 0.0, -4.0]")
     try:
         rig.wait_ready()
+        t_ready = time.monotonic()  # the controller, started last, was spawned before
         tokens, phases = TokenWatch(rig.session()), PhaseWatch(rig.session())
         assert phases.wait({"hover"}, 0.0, 30.0) is not None
-        time.sleep(max(0.0, rig.t0 + 9.0 - time.monotonic()))  # past the start-up grace: the rule is about time
+        time.sleep(max(0.0, t_ready + 9.0 - time.monotonic()))  # past the start-up grace: the rule is about time
         t_stop_ns = time.time_ns()
         f = inject(rig.pids, tokens, phases, "controller", signal.SIGSTOP, recover={"hover"})
         tokens.close()
@@ -320,7 +332,6 @@ def test_link_cut_of_2s_between_namespaces(topology, router, tmp_path: Path) -> 
     restarted one when the lease (zenoh.lease_ms = 2 s) expired first (both documented)."""
     out = tmp_path / "cut"
     cfg = rig_config(topology, tmp_path / "rig.toml")
-    t0 = time.monotonic()
     rig = rig_up(topology, cfg, out, "--clock", "realtime", "--duration", "90", "--set", "scenario.land_at=-1",
                  "--set", "controller.failsafe.auto_resume=true", "--set", "vehicle.initial_position=[0.0, 0.0, -2.5]",
                  "--set", "run.startup_timeout=8")
@@ -332,8 +343,9 @@ def test_link_cut_of_2s_between_namespaces(topology, router, tmp_path: Path) -> 
     try:
         t_hover = _status_after(out / "rig.mcap", 0, {"hover"}, 60.0)
         assert t_hover is not None, "never hovered"
+        t_flying = time.monotonic()  # the controller, started last, was spawned before its first hover
         # past run.startup_timeout, after which the supervisor judges the liveliness tokens: the rule is about time
-        time.sleep(max(0.0, t0 + 10.0 - time.monotonic()))
+        time.sleep(max(0.0, t_flying + 9.0 - time.monotonic()))
         pid_before = json.loads((out / "processes.json").read_text())["services"]["controller"]
         t_cut_ns = time.time_ns()
         _ip("-n", topology.ground, "link", "set", link, "down")

@@ -30,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         cfg = loads_resolved(Path(args.config).read_text())
     setup_logging(args.service)
+    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -29,10 +29,11 @@ pytestmark = pytest.mark.faults
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "120"]
 # The rig resumes hover by itself once the flow is healthy again, so that each fault starts from a hover.
 RESUME = ["--set", "controller.failsafe.auto_resume=true"]
-# ... and holds meanwhile (as bench/faults.py): with the default descend, a 2 m hover reaches the deck
-# after 2.9 s of failsafe, and a camera restart took 3.0 s once on the loaded machine (touchdown: the
-# run ends). The descend behaviour is checked in the landing (test_kill9_during_a_landing).
-HOLD = ["--set", 'controller.failsafe.behaviour="hold"']
+# 3 m up (as bench/faults.py): the failsafe descent (0.49 m/s^2) reaches the deck from 2 m after 2.9 s,
+# and a camera restart took 3.0 s once on the loaded machine (touchdown: the run ends); from 3 m 3.5 s.
+# (Holding the last command instead is no better: in the oscillation after a plant restart it was 5 %
+# below hover thrust once.)
+HIGH = ["--set", "vehicle.initial_position=[0.0, 0.0, -3.0]"]
 ORDER = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station")
 
 
@@ -77,7 +78,7 @@ def _check_failsafe_matches_the_gap(gap_s: float, phases: list[str]) -> None:
 
 def test_kill9_each_service_in_turn_during_a_hover(tmp_path: Path) -> None:
     out = tmp_path / "hover"
-    rig = RigProcess(out, *HOVER, *RESUME, *HOLD)
+    rig = RigProcess(out, *HOVER, *RESUME, *HIGH)
     faults = []
     try:
         rig.wait_ready()
@@ -181,9 +182,9 @@ def test_kill9_during_a_landing(tmp_path: Path, victim: str) -> None:
 
 def test_recorder_sigkill_loses_at_most_1s_and_the_restarted_recorder_continues(tmp_path: Path) -> None:
     out = tmp_path / "rec"
-    # The flight goes on throughout (resume, hold): a failsafe descent to the deck would end the run
+    # The flight goes on throughout (resume): a failsafe descent to the deck would end the run
     # (scenario.stop_after_touchdown), and a stopping supervisor restarts nothing.
-    rig = RigProcess(out, *HOVER, *RESUME, *HOLD, "--set", "flow.mode=oracle")
+    rig = RigProcess(out, *HOVER, *RESUME, "--set", "flow.mode=oracle")
     try:
         rig.wait_ready()
         tokens = TokenWatch(rig.session())

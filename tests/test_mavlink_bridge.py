@@ -30,6 +30,7 @@ from protocol.stamps import to_ns, to_time
 from rig import wire
 from rig.adapters import mavlink_codec as mc
 from rig.adapters.mavlink_offboard import OFFBOARD, PRIMING, STOPPED, WAITING, Offboard, OffboardConfig
+from rig.analysis import messages
 from tests.conftest import ROOT, RigProcess, endpoint, rig_cmd, rig_env, summary
 from tests.mavlink_peer import OFFBOARD as AP_OFFBOARD
 from tests.mavlink_peer import POSCTL, Kinematic, ScriptedAutopilot, euler_quat
@@ -382,6 +383,9 @@ def test_rig_controller_lands_a_vehicle_that_exists_only_on_the_mavlink_side(tmp
     # The stream never stopped in flight; after the disarm the bridge stops and PX4's offboard loss follows.
     assert all(t > t_disarm for t in peer.offboard_losses)
     vx, vy, vz = peer.touchdown_velocity
+    events = messages(tmp_path / "rig" / "rig.mcap", "rig/events")
+    final = [e.text for e in events if e.code == "landing.final_approach"]
+    print(f"touchdown velocity {peer.touchdown_velocity}, {final}")
     assert 0.0 < vz < 0.6 and math.hypot(vx, vy) < 0.1, peer.touchdown_velocity  # the plant: test_supervisor.py
     assert peer.max_height < height + 0.1
     assert all(sp.arrival < t_disarm + 0.7 for sp in peer.setpoints)  # disarm: the bridge stops

@@ -49,7 +49,9 @@ def sample(kind: str) -> Any:
 
 
 def _cfg(endpoint: str) -> dict[str, Any]:
-    return load(None, [f'zenoh.endpoint="{endpoint}"', "run.clock=realtime"])
+    cfg = load(None, [f'zenoh.endpoint="{endpoint}"', "run.clock=realtime"])
+    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)  # as in the rig's processes
+    return cfg
 
 
 def echo(endpoint: str) -> None:

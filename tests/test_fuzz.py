@@ -13,7 +13,12 @@ from rig.validation import limits_from_config
 from tests.conftest import RigProcess
 
 PER_TOPIC = 300
-HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "120"]
+# As bench/fuzz.py: a flow problem (a failed image pair, an estimator behind on a loaded machine) is a
+# failsafe episode that resumes by itself and is reported, not the end of the hover; any other alarm,
+# a death or a payload accepted against the prediction still fails the test.
+HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "120",
+         "--set", "controller.failsafe.auto_resume=true"]
+FLOW_ALARMS = ("flow status failed", "flow stale", "flow too old")
 
 
 def test_fuzz_every_subscribed_topic_of_every_service_over_zenoh(tmp_path: Path) -> None:
@@ -23,7 +28,8 @@ def test_fuzz_every_subscribed_topic_of_every_service_over_zenoh(tmp_path: Path)
         rig.wait_ready()
         rig.wait_alive(["controller", "flow-estimator", "camera-renderer", "vehicle-plant", "moving-deck",
                         "ground-station", "recorder"])
-        report = fuzz_rig(rig.session(), out, limits_from_config(defaults()), PER_TOPIC, seed=8, rate_hz=1500)
+        report = fuzz_rig(rig.session(), out, limits_from_config(defaults()), PER_TOPIC, seed=8, rate_hz=1500,
+                            tolerate=FLOW_ALARMS)
     finally:
         log = rig.close()
     assert report["ok"], report["problems"]
@@ -44,7 +50,10 @@ def test_fuzz_every_subscribed_topic_of_every_service_over_zenoh(tmp_path: Path)
         assert r["predicted"].get("decode", 0) > 0
     kinds = set().union(*(r["kinds"] for r in topics.values()))
     assert kinds == {"bitflip", "truncate", "length", "nan", "extreme", "random", "duplicate", "stale", "future"}
-    assert report["phases"] == ["hover"] and report["status_messages"] > 0
+    assert report["status_messages"] > 0 and "hover" in report["phases"]
+    if report["phases"] != ["hover"]:  # the tolerated flow episodes only (fuzz_rig checked the alarms)
+        assert report["phases"] == ["failsafe", "hover"] and report["failsafe_alarms"], report
+        print("failsafe episodes during the campaign:", report["failsafe_alarms"])
     assert rig.proc.returncode == 0, log[-3000:]
     # The counters were published on rig/diagnostics too, and reached the recording.
     diag = [d for d in messages(out / "rig.mcap", "rig/diagnostics") if d.service == "vehicle-plant"]

@@ -208,7 +208,8 @@ SCHEMA: dict[str, Any] = {
                             min=1e-6),
             "disturbance_bound": F(0.5, "|Delta_z|max (N) assumed in the gain condition eq 26.", min=0.0),
             "final_height": F(0.25, "Estimated height (gamma h0, eq 35) below which the vertical law hands "
-                              "over to an open-loop slow descent (m); 0 = never (pure eq 25).", min=0.0),
+                              "over to an open-loop slow descent (m), entered only while descending (w_z > 0); "
+                              "0 = never (pure eq 25).", min=0.0),
             "final_descent_fraction": F(0.03, "Final approach thrust u_z = m g (1 - this).", min=0.0,
                                         max=0.99),
         },

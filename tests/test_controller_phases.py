@@ -274,6 +274,29 @@ def test_status_record_during_landing() -> None:
     assert o.attitude != (0.0, 0.0, 0.0, 1.0) and o.yaw == 0.0
 
 
+def test_final_approach_is_entered_only_while_descending() -> None:
+    c = started(h0=2.0, xi0=(0.0, 0.0, -2.0), final_height=0.5)
+    t = P
+    healthy(c, t)
+    c.step(t)
+    assert c.command("land", t=t)[0]
+
+    def tick(w_a: float, w_b: float) -> list[str]:
+        # Two flow samples per controller period (30 Hz camera, 15 Hz controller), as in the rig.
+        nonlocal t
+        t += P
+        healthy(c, t - P / 2, (0.0, 0.0, w_a))
+        healthy(c, t, (0.0, 0.0, w_b))
+        return [e.code for e in c.step(t).events]
+
+    while c.estimator.height > 0.52:  # descending at w_z = 0.3 (eq 23: w_z = -hdot/h)
+        assert "landing.final_approach" not in tick(0.3, 0.3) and t < 30.0
+    # The bottom of an oscillation: below final_height, but the latest sample already rises.
+    assert "landing.final_approach" not in tick(3.0, -0.3)
+    assert c.estimator.height < 0.5 and c.phase is Phase.LANDING
+    assert "landing.final_approach" in tick(0.3, 0.3)  # descending again: the final approach
+
+
 def test_vertical_integral_frozen_in_landing_and_kept_for_hover() -> None:
     c = Controller()
     plant = Plant(h0=2.0, disturbance=(0.0, 0.0, 0.4))

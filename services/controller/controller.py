@@ -395,6 +395,10 @@ class Controller:
     # -- internals -------------------------------------------------------------------------------------
     def _final_due(self) -> bool:
         cfg = self._cfg
+        if self._flow is None or not self._flow.w[2] > 0.0:
+            # Only while descending (w_z = -hdot/h > 0): entered during an upward kick of the landing
+            # loop's oscillation near the deck, the open-loop descent starts from the top of the kick.
+            return False
         if cfg.final_height > 0.0 and self._estimator.height < cfg.final_height:
             return True
         return cfg.final_on_oscillation and cfg.oscillation_enabled and self._osc.detected

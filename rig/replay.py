@@ -246,11 +246,13 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
         return 0
     run = json.loads(json.dumps(cfg))
     run["run"]["clock"] = "realtime"
-    run["run"]["epoch_ns"] = time.time_ns() + round(lead_s * 1e9)
     run["replay"] = {"file": str(mcap), "topics": chosen, "skip_source": "", "origin_ns": recs[0].log_ns,
                      "speed": speed}
     bus = ZenohBus(zenoh_config(run))
     try:
+        # The replay's time 0 once the session is open (that takes a while on a loaded machine): the
+        # schedule skips what is already past, so an earlier origin could skip the whole recording.
+        run["run"]["epoch_ns"] = time.time_ns() + round(lead_s * 1e9)
         node = Node(NAME, run, bus, lockstep=False)
         setup(node)
         node.start()

@@ -24,6 +24,13 @@ from rig import wire
 SRC = b"intruder"
 
 
+def _plant_thrust_stats(session: zenoh.Session) -> dict | None:
+    for reply in session.get("rig/param/vehicle-plant", timeout=5.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())["stats"].get("rig/control/thrust")
+    return None
+
+
 def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
     conf = zenoh.Config.from_file(config)
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
@@ -34,6 +41,12 @@ def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
             if time.monotonic() > deadline:
                 print(json.dumps({"error": "vehicle-plant never alive"}), flush=True)
                 return 1
+        # The supervisor starts the controller last: wait until the plant counts its commands.
+        while not _plant_thrust_stats(session):
+            if time.monotonic() > deadline:
+                print(json.dumps({"error": "the plant never received the controller's commands"}), flush=True)
+                return 1
+            time.sleep(0.2)  # polling the plant's counters: there is no event to wait on
         pub = session.declare_publisher("rig/control/thrust")
         sent = 0
         end = time.monotonic() + seconds
@@ -49,10 +62,7 @@ def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
         ev = m.Event(header=m.Header(stamp=to_time(now)), source="intruder", level=30, code="foreign.probe",
                      text=f"sent {sent} thrust commands")
         session.put("rig/events", codec.encode(ev), attachment=wire.pack(SRC, 1, now, 0))
-        stats = None
-        for reply in session.get("rig/param/vehicle-plant", timeout=5.0):
-            if reply.ok is not None:
-                stats = json.loads(reply.ok.payload.to_bytes())["stats"].get("rig/control/thrust", {})
+        stats = _plant_thrust_stats(session)
         print(json.dumps({"sent": sent, "plant_thrust_stats": stats}), flush=True)
     return 0 if stats is not None else 1
 

@@ -166,3 +166,19 @@ def test_trajectory_truth_matches_definitions() -> None:
     assert tr.w_instant(0.5) == pytest.approx([0.3 / tr.height(0.5), -0.1 / tr.height(0.5), 0.4], rel=1e-6)
     fr = list(tr.frames(3, imu_rate=400.0))
     assert fr[0].w_true is None and len(fr[1].gyro) == 13
+
+
+def test_the_board_image_is_cached_on_disk_and_rebuilt_when_unreadable(tmp_path: Path, monkeypatch) -> None:
+    from services.camera_renderer import texture as tx
+
+    monkeypatch.setenv("RIG_CACHE_DIR", str(tmp_path))
+    a = tx.random_board(11, size_px=1024, max_square_px=256)
+    files = list((tmp_path / "textures").glob("*.npy"))
+    assert len(files) == 1
+    cached = np.load(files[0])
+    assert np.array_equal(cached, a.levels[0])
+    assert np.array_equal(tx.random_board(11, size_px=1024, max_square_px=256).levels[0], a.levels[0])
+    assert not np.array_equal(tx.random_board(12, size_px=1024, max_square_px=256).levels[0], a.levels[0])
+    files[0].write_bytes(b"not a numpy file")
+    assert np.array_equal(tx.random_board(11, size_px=1024, max_square_px=256).levels[0], a.levels[0])
+    assert np.array_equal(np.load(files[0]), a.levels[0])  # written again

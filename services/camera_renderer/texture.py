@@ -19,7 +19,10 @@ see :meth:`Texture.level_for`).
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
+import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +49,8 @@ class Texture:
     padded: tuple[np.ndarray, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        padded = tuple(np.ascontiguousarray(np.pad(lv, self.pad, mode="wrap")) for lv in self.levels)
+        p = self.pad
+        padded = tuple(cv2.copyMakeBorder(lv, p, p, p, p, cv2.BORDER_WRAP) for lv in self.levels)
         object.__setattr__(self, "padded", padded)
 
     @property
@@ -106,6 +110,39 @@ def random_board(
     """
     if size_px % max_square_px or max_square_px % min_square_px:
         raise ValueError("size_px must be a multiple of max_square_px, itself a multiple of min_square_px")
+    key = f"random_board-v1-{seed}-{size_px}-{min_square_px}-{max_square_px}-{contrast_std!r}"
+    img = _cached(key, lambda: _board_image(seed, size_px, min_square_px, max_square_px, contrast_std))
+    return Texture(build_pyramid(img), metres_per_pixel, name=f"random_board(seed={seed})")
+
+
+def cache_dir() -> Path:
+    """Where generated textures are kept: $RIG_CACHE_DIR, else $XDG_CACHE_HOME/vtol-flow-rig, else
+    ~/.cache/vtol-flow-rig (a restarted camera renderer loads its texture instead of rebuilding it)."""
+    if os.environ.get("RIG_CACHE_DIR"):
+        return Path(os.environ["RIG_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "vtol-flow-rig"
+
+
+def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
+    path = cache_dir() / "textures" / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".npy")
+    try:
+        return np.load(path)
+    except (OSError, ValueError):
+        pass  # not there yet, or unreadable: build it
+    img = build()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
+        np.save(tmp, img)
+        os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
+    except OSError:
+        pass  # a read-only home: build it every time
+    return img
+
+
+def _board_image(seed: int, size_px: int, min_square_px: int, max_square_px: int,
+                 contrast_std: float) -> np.ndarray:
     rng = np.random.default_rng(seed)
     acc = np.zeros((size_px, size_px), np.float32)
     n_oct = 0
@@ -118,13 +155,12 @@ def random_board(
         side *= 2
     # Each octave is uniform on [-0.5, 0.5] (std 1/sqrt(12)); normalise the sum to contrast_std.
     scale = contrast_std / math.sqrt(n_oct / 12.0)
-    img = np.clip(acc * scale + 128.0, 0.0, 255.0).astype(np.uint8)
-    return Texture(build_pyramid(img), metres_per_pixel, name=f"random_board(seed={seed})")
+    return np.clip(acc * scale + 128.0, 0.0, 255.0).astype(np.uint8)
 
 
 @functools.lru_cache(maxsize=4)
 def default_texture(seed: int = 0) -> Texture:
-    """The default random board for ``seed`` (cached: building it takes ~0.5 s)."""
+    """The default random board for ``seed`` (cached in memory, and its image on disk: cache_dir())."""
     return random_board(seed)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol.stamps import to_ns
 from services.ground_station.blueprint import SIM_TIME, WALL_TIME
-from services.ground_station.recording import open_recording
+from services.ground_station.recording import open_recording, writes_footer
 from services.ground_station.scene import Logged, Scene
 
 PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong to
@@ -30,7 +30,8 @@ def setup(node: Any) -> None:
     g = cfg["ground"]
     out = Path(cfg["run"]["out"] or ".")
     rec, where = open_recording(cfg, out / "ground.rrd")
-    node.log.info("ground station: %s (recording %s)", where, out / "ground.rrd")
+    node.log.info("ground station: %s (recording %s, %s)", where, out / "ground.rrd",
+                  "with an RRD footer" if writes_footer(cfg) else "streamed without an RRD footer (long run)")
     scene = Scene(cfg)
     # Scenario time 0: sim time 0 in lockstep, run.epoch_ns in real time. (The node itself runs on
     # the wall clock either way, so node.epoch_ns is not the scenario origin in lockstep.)

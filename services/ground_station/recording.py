@@ -13,6 +13,20 @@ from services.ground_station.blueprint import blueprint
 
 APPLICATION_ID = "flowdeck-rig"
 
+# The RRD footer is a manifest of every chunk (random access for the viewer and the `rerun rrd` tools).
+# To write it at the end, rerun's FileSink keeps each chunk's entry in memory for the whole run: a few
+# kB per chunk, and the batcher makes one chunk per logged entity every 200 ms (~90 chunks/s here), so
+# ~20 MB a minute in a real-time hover (docs/reliability.md, ground-station memory). Runs of at most
+# FOOTER_MAX_S keep it (tens of MB at most); longer ones stream DIR/ground.rrd without it and stay
+# flat. The file is complete either way; `rerun rrd optimize DIR/ground.rrd -o OUT.rrd` writes a
+# compacted copy with a footer.
+FOOTER_MAX_S = 120.0
+
+
+def writes_footer(cfg: dict[str, Any]) -> bool:
+    """Whether DIR/ground.rrd gets an RRD footer: only for runs of at most FOOTER_MAX_S (run.duration)."""
+    return float(cfg["run"]["duration"]) <= FOOTER_MAX_S
+
 
 def open_recording(cfg: dict[str, Any], rrd_path: Path) -> tuple[rr.RecordingStream, str]:
     """A recording stream with its sinks and the blueprint sent; returns it and where to watch it.
@@ -25,7 +39,7 @@ def open_recording(cfg: dict[str, Any], rrd_path: Path) -> tuple[rr.RecordingStr
     g = cfg["ground"]
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
     rrd_path.parent.mkdir(parents=True, exist_ok=True)
-    sinks: list[Any] = [rr.FileSink(rrd_path)]
+    sinks: list[Any] = [rr.FileSink(rrd_path, write_footer=writes_footer(cfg))]
     where = str(rrd_path)
     if g["viewer"] == "serve":
         server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=int(g["grpc_port"]), server_memory_limit="25%")

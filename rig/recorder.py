@@ -9,6 +9,7 @@ publication time carried by the runtime header (sim time in lockstep).
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import threading
@@ -17,17 +18,54 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from protocol import definitions
 from protocol.topics import topic_for
 from rig import wire
+from rig.mcap_tools import ChunkedWriter
 from rig.transport import key_matches
 
 log = logging.getLogger("rig.recorder")
 
 PACKAGES = ("flowdeck-rig", "eclipse-zenoh", "mcap", "mcap-ros2-support", "numpy",
             "opencv-python-headless", "rerun-sdk")
+
+
+M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
+MMAP_THRESHOLD = 64 * 1024  # below an image payload (320x240 mono8: 77 kB)
+TRIM_SECONDS = 5.0
+
+
+class HeapKeeper:
+    """The recorder process's malloc (glibc only; a no-op elsewhere), see docs/reliability.md, section 6.
+
+    glibc raises its mmap threshold to the size of every mmapped block that is freed (up to
+    32 MB): after the first chunk, the chunk-sized buffers allocated and freed every chunk (the
+    chunk, the zstd output: about a MB each) came from the heap arenas, between Zenoh's buffers
+    and the 77 kB image payloads, and the arenas grew with each burst, their free space never
+    given back (mallinfo2: 6 MB in use, 30-45 MB free). Here the threshold stays at 64 kB, so those
+    buffers and the image payloads (referenced by ChunkedWriter until their chunk is written) are
+    mapped and unmapped, and malloc_trim every TRIM_SECONDS gives the arenas' free pages back
+    after a burst."""
+
+    def __init__(self, trim_seconds: float = TRIM_SECONDS) -> None:
+        self.trim_seconds = trim_seconds
+        self._next_trim = time.monotonic() + trim_seconds
+        try:
+            libc: Any = ctypes.CDLL(None)
+            libc.gnu_get_libc_version  # noqa: B018 - glibc only
+            libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+            libc.malloc_trim.argtypes = [ctypes.c_size_t]
+        except (OSError, AttributeError):
+            libc = None
+        self._libc = libc
+        self.active = libc is not None and bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD))
+
+    def tick(self) -> None:
+        if self.active and time.monotonic() >= self._next_trim:
+            self._libc.malloc_trim(0)
+            self._next_trim = time.monotonic() + self.trim_seconds
 
 
 def versions() -> dict[str, str]:
@@ -52,7 +90,7 @@ class McapRecorder:
         compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                        "none": CompressionType.NONE}[rc["compression"]]
         self._file: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=int(rc["chunk_bytes"]), compression=compression)
+        self._writer = ChunkedWriter(self._file, chunk_size=int(rc["chunk_bytes"]), compression=compression)
         self._writer.start(profile="ros2", library="flowdeck-rig")
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
@@ -147,6 +185,9 @@ class McapRecorder:
 
 def setup(node: Any) -> None:
     """Recorder as a rig service: raw subscription to rig/**, flush/close through a queryable."""
+    heap = HeapKeeper()
+    if not heap.active:
+        log.info("malloc not tuned (not glibc)")
     out = Path(node.cfg["run"]["out"])
     out.mkdir(parents=True, exist_ok=True)
     path = out / "rig.mcap"
@@ -182,6 +223,7 @@ def setup(node: Any) -> None:
                        f"in {path.name}; `rig mcap recover {prev} FIXED.mcap` keeps its complete chunks",
                        level=30, previous=prev, file=path.name)
         rec.tick()
+        heap.tick()
 
     node.timer(10.0, tick)
     node.on_shutdown(rec.close)

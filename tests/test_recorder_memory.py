@@ -1,0 +1,102 @@
+"""The recorder's memory (docs/reliability.md, section 6): its chunked writer writes what mcap's Writer
+writes, keeps little per chunk, and the recorder process keeps glibc's mmap threshold fixed."""
+
+from __future__ import annotations
+
+import io
+import random
+import tracemalloc
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from rig.mcap_tools import ChunkedWriter
+from rig.recorder import HeapKeeper
+
+
+def _feed(w: Writer | ChunkedWriter, rng: random.Random) -> None:
+    w.start(profile="ros2", library="test")
+    w.add_metadata("config", {"json": "{}"})
+    sid = w.register_schema("rig_msgs/msg/A", "ros2msg", b"int32 x")
+    a = w.register_channel("rig/a", "cdr", sid)
+    b = 0
+    for i in range(3000):
+        if i == 100:  # a channel registered while a chunk is open
+            b = w.register_channel("rig/b", "cdr", sid)
+        ch = a if i < 100 or i % 3 else b
+        w.add_message(ch, log_time=1000 + (i * 7919) % 5000, data=rng.randbytes(50 * (1 + i % 40)),
+                      publish_time=5 + i, sequence=i)
+        if i % 500 == 499:
+            w.flush()  # the recorder's time bound
+    w.add_metadata("late", {"k": "v"})
+    w.finish()
+
+
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4, CompressionType.NONE])
+def test_chunked_writer_writes_the_bytes_of_mcaps_writer(compression: CompressionType) -> None:
+    out = []
+    for cls in (Writer, ChunkedWriter):
+        buf = io.BytesIO()
+        _feed(cls(buf, chunk_size=20_000, compression=compression), random.Random(1))
+        out.append(buf.getvalue())
+    assert out[0] == out[1]
+    reader = make_reader(io.BytesIO(out[1]))
+    summary = reader.get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == 3000 and summary.statistics.chunk_count > 6
+    assert sum(1 for _ in reader.iter_messages()) == 3000
+
+
+class _Sink(io.RawIOBase):
+    """A file that keeps nothing (its size only)."""
+
+    def __init__(self) -> None:
+        self.size = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, data: bytes) -> int:  # type: ignore[override]
+        self.size += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.size
+
+
+def test_chunked_writer_keeps_little_per_chunk() -> None:
+    """Once written, a chunk of the soak's 18 channels leaves its serialized index (about 300 bytes)."""
+    w = ChunkedWriter(_Sink(), compression=CompressionType.ZSTD)
+    w.start()
+    sid = w.register_schema("rig_msgs/msg/A", "ros2msg", b"int32 x")
+    chans = [w.register_channel(f"rig/t{k}", "cdr", sid) for k in range(18)]
+    payload = bytes(200)
+
+    def chunks(n: int, t0: int) -> None:
+        for c in range(n):
+            for k, ch in enumerate(chans):
+                w.add_message(ch, log_time=t0 + c * 100 + k, data=payload, publish_time=0, sequence=c)
+            w.flush()
+
+    chunks(50, 0)  # warm-up
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        chunks(2000, 10_000)
+        per_chunk = (tracemalloc.get_traced_memory()[0] - before) / 2000
+    finally:
+        tracemalloc.stop()
+    assert per_chunk < 400, per_chunk
+
+
+def test_heap_keeper_on_glibc() -> None:
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).gnu_get_libc_version  # noqa: B018
+    except AttributeError:
+        pytest.skip("not glibc")
+    keeper = HeapKeeper(trim_seconds=0.0)
+    assert keeper.active
+    keeper.tick()  # malloc_trim

@@ -107,6 +107,9 @@ def table(r: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
+MARKER = "<!-- analysis: kept by bench/run_all.py -->"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer samples (a few minutes)")
@@ -120,7 +123,11 @@ def main() -> None:
            f"load average at start {mach['load_average'][0]:.1f}; {mach['date']}.", "",
            "Ratios are measured side by side in the same run; absolute times on a shared machine vary.", "",
            table(res), ""]
-    (ROOT / "docs" / "performance.md").write_text("\n".join(doc))
+    path = ROOT / "docs" / "performance.md"
+    # The analysis below the marker is written by hand and kept; everything above it is this run's.
+    old = path.read_text() if path.exists() else ""
+    tail = old[old.index(MARKER):] if MARKER in old else MARKER + "\n"
+    path.write_text("\n".join(doc) + "\n" + tail)
     print("\n".join(doc))
 
 

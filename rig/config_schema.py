@@ -100,10 +100,11 @@ SCHEMA: dict[str, Any] = {
                             "publisher within run.startup_timeout after start-up (a service left out with "
                             "--without and no adapter) fails the run (fail), is only reported (warn), or is "
                             "not checked (off).", ("fail", "warn", "off")),
-        "switch_interval_ms": F(0.5, "Interpreter lock switch interval of every service process (ms, "
-                                "sys.setswitchinterval): the longest a Zenoh thread with a message waits "
+        "switch_interval_ms": F(0.5, "Real time: interpreter lock switch interval of every rig process (ms, "
+                                "sys.setswitchinterval), the longest a Zenoh thread with a message waits "
                                 "for a thread busy in Python; Python's default, 5 ms, adds milliseconds to "
-                                "every hop of the control loop.", min=0.01),
+                                "every hop of the control loop. Lockstep keeps the default (15-20 % faster).",
+                                min=0.01),
     },
     "zenoh": {
         "endpoint": S("tcp/127.0.0.1:7447", "Endpoint of the rig: the supervisor listens here, services "

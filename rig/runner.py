@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         cfg = loads_resolved(Path(args.config).read_text())
     setup_logging(args.service)
-    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
+    if cfg["run"]["clock"] == "realtime":  # lockstep runs faster with Python's default (fewer switches)
+        sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:

@@ -143,7 +143,8 @@ class Supervisor:
 
     # ------------------------------------------------------------------ run
     def run(self) -> int:
-        sys.setswitchinterval(float(self.cfg["run"]["switch_interval_ms"]) / 1e3)  # as in every service
+        if not self.lockstep:  # as in every service
+            sys.setswitchinterval(float(self.cfg["run"]["switch_interval_ms"]) / 1e3)
         self.out.mkdir(parents=True, exist_ok=True)
         # The run owns its folder: outputs of an earlier run there would be mistaken for this one's.
         for stale in [*self.out.glob("rig*.mcap"), self.out / "summary.json", self.out / "ground.rrd",

@@ -144,6 +144,14 @@ def test_fig3_with_latency_oscillates_and_the_detector_starts_the_final_approach
     online = r["online_detection"]
     assert online is not None and on["time_s"] < online["time_s"] < r["touchdown_s"]
     events = [e for e in messages(out / "latency" / "rig.mcap", "rig/events") if e.code == "landing.final_approach"]
-    assert len(events) == 1 and stamp_s(events[0]) == pytest.approx(online["time_s"] + 1.0 / 15.0)
+    assert len(events) == 1
+    # The first controller step after the detection at which the flow says the vehicle descends
+    # (w_z > 0): never at the bottom of a kick, from which the open-loop descent would fall.
+    t_final, first = stamp_s(events[0]), online["time_s"] + 1.0 / 15.0
+    steps = [(stamp_s(st), st.w_measured.z) for st in messages(out / "latency" / "rig.mcap", "rig/controller/status")
+             if first - 1e-6 <= stamp_s(st) <= t_final + 1e-6]
+    assert steps and steps[-1][0] == pytest.approx(t_final) and steps[-1][1] > 0.0
+    assert all(wz <= 0.0 for _t, wz in steps[:-1])
+    assert t_final - first < 1.0 / r["predicted_oscillation_hz"]  # within one oscillation
     assert r["rebounds"] == 0  # the open-loop final approach does not climb back
     assert (out / "fig3.png").stat().st_size > 10_000 and (out / "fig3_landing.png").stat().st_size > 10_000

@@ -343,7 +343,6 @@ ML_ID = {"HIGHRES_IMU": 105, "ATTITUDE_QUATERNION": 31, "OPTICAL_FLOW_RAD": 106,
 
 
 # ------------------------------------------------------------------ the rig flies a MAVLink vehicle
-@pytest.mark.unsteady
 def test_rig_controller_lands_a_vehicle_that_exists_only_on_the_mavlink_side(tmp_path: Path) -> None:
     port = free_udp_port()
     height = 1.2

@@ -114,7 +114,6 @@ def test_replay_with_a_replaced_flow_estimator_reproduces_the_recorded_flow(reco
     assert {f.source for f in messages(new, "rig/flow")} == {"vision"}
 
 
-@pytest.mark.unsteady
 def test_replay_into_a_running_rig_republishes_the_payloads(recorded: Path, tmp_path: Path) -> None:
     rig = RigProcess(tmp_path / "sink", "--clock", "realtime", "--duration", "60",
                      "--without", "moving-deck,vehicle-plant,camera-renderer,flow-estimator,controller,ground-station")

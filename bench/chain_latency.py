@@ -10,7 +10,12 @@ queueing, executor); the bench reads them from `rig/param/<service>` at the end:
     flow estimator (compute)  --flow hop-->  controller, waits for its 15 Hz tick (the loop's design)
     --timer lateness--> control law (compute)  --thrust hop-->  plant
 
-rig-added = camera timer lateness + image hop + flow hop + controller timer lateness + thrust hop.
+The header's publication time is the producer's trigger (its timer's due time, or the arrival of
+the input it answers), so a hop also holds the producer's own work up to its put; every publisher
+measures that (publish lag, the compute) and the bench takes its median off the hop's:
+
+rig-added = camera timer lateness + controller timer lateness
+            + sum over the image, flow and thrust hops of (hop median - producer's work median).
 The end-to-end age of the flow a command uses (ControllerStatus.flow_age, recorded) is printed
 next to it: it also holds the compute and the wait for the controller's tick.
 
@@ -33,6 +38,7 @@ from bench.rigrun import RigRun
 
 HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
         ("controller", None), ("vehicle-plant", "rig/control/thrust"))
+PRODUCER = {"rig/camera/image": "camera-renderer", "rig/flow": "flow-estimator", "rig/control/thrust": "controller"}
 
 
 def params(rig: RigRun, service: str) -> dict[str, Any]:
@@ -58,20 +64,28 @@ def run(seconds: float = 20.0, out: Path | None = None) -> dict[str, Any]:
     try:
         rig.wait_ready()
         time.sleep(seconds)  # the rig runs on its own: the bench only samples its counters at the end
-        stats = {svc: params(rig, svc) for svc in {s for s, _ in HOPS}}
+        stats = {svc: params(rig, svc) for svc in {s for s, _ in HOPS} | set(PRODUCER.values())}
     finally:
         rig.close()
     hops = []
     for svc, topic in HOPS:
         p = stats[svc]
-        row = p["timer_lateness"] if topic is None else p["stats"].get(topic, {}).get("latency", {"n": 0})
-        hops.append({"service": svc, "what": "timer lateness" if topic is None else topic, **row})
+        if topic is None:
+            hops.append({"service": svc, "what": "timer lateness", **p["timer_lateness"],
+                         "rig_us": p["timer_lateness"].get("median_us", math.nan)})
+            continue
+        row = p["stats"].get(topic, {}).get("latency", {"n": 0})
+        # The header's publication time is the producer's trigger (its timer or its input): the hop
+        # holds the producer's own work until its put; that is compute, measured there and taken off.
+        lag = stats[PRODUCER[topic]]["stats"].get(topic, {}).get("publish_lag", {"n": 0})
+        hops.append({"service": svc, "what": topic, **row, "producer_work_median_us": lag.get("median_us", math.nan),
+                     "rig_us": row.get("median_us", math.nan) - lag.get("median_us", math.nan)})
     ok = all(h["n"] > 0 for h in hops)
     ages = flow_ages(out / "rig.mcap")
     res = {
         "seconds": seconds,
         "hops": hops,
-        "rig_added_median_ms": sum(h.get("median_us", math.nan) for h in hops) / 1e3 if ok else math.nan,
+        "rig_added_median_ms": sum(h["rig_us"] for h in hops) / 1e3 if ok else math.nan,
         "rig_added_p99_sum_ms": sum(h.get("p99_us", math.nan) for h in hops) / 1e3 if ok else math.nan,
         "flow_age_median_ms": ages[len(ages) // 2] if ages else math.nan,
         "flow_age_n": len(ages),
@@ -87,7 +101,9 @@ def main() -> None:
     res = run(args.seconds, args.out)
     for h in res["hops"]:
         print(f"{h['service']:16s} {h['what']:22s} n={h['n']:5d} median {h.get('median_us', math.nan):8.1f} µs "
-              f"p99 {h.get('p99_us', math.nan):8.1f} µs")
+              f"p99 {h.get('p99_us', math.nan):8.1f} µs, producer's work "
+              f"{h.get('producer_work_median_us', 0):8.1f} µs, "
+              f"rig {h['rig_us']:8.1f} µs")
     print(f"rig-added, exposure -> thrust at the plant: median {res['rig_added_median_ms']:.2f} ms "
           f"(sum of p99s {res['rig_added_p99_sum_ms']:.2f} ms); flow age of the commands "
           f"(with compute and the 15 Hz tick): median {res['flow_age_median_ms']:.1f} ms")

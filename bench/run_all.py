@@ -96,9 +96,12 @@ def table(r: dict[str, Any]) -> str:
     out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     out += ["", "Chain latency hops (real-time hover with vision, every service; publication -> callback, "
-            "timer due -> fired):", "", "| service | what | n | median (µs) | p99 (µs) |", "|---|---|---|---|---|"]
+            "timer due -> fired; the producer's work, its trigger -> its put, is compute and not the rig's):", "",
+            "| service | what | n | median (µs) | p99 (µs) | producer's work, median (µs) | rig (µs) |",
+            "|---|---|---|---|---|---|---|"]
     out += [f"| {h['service']} | {h['what']} | {h['n']} | {h.get('median_us', float('nan')):.0f} | "
-            f"{h.get('p99_us', float('nan')):.0f} |" for h in ch["hops"]]
+            f"{h.get('p99_us', float('nan')):.0f} | {h.get('producer_work_median_us', float('nan')):.0f} | "
+            f"{h['rig_us']:.0f} |" for h in ch["hops"]]
     out += ["", "Codec, every message type (encode + decode of a typical message, median):", "",
             "| type | ours (µs) | mcap_ros2 (µs) | speed-up |", "|---|---|---|---|"]
     for name, c in sorted(r["codec"]["types"].items()):

@@ -112,6 +112,9 @@ class TopicStats:
     by_source: dict[str, int] = field(default_factory=dict)  # arrivals per publishing node (wire header)
     # Real time: publication (wire header) -> the callback, ns, for the latest deliveries.
     latency_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
+    # Real time, published topics: the header's publication time (the node's time: the timer's due
+    # time or the input's arrival) -> the put, ns: the work of the callback that published.
+    publish_lag_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
 
 
 def percentiles_us(samples: Any) -> dict[str, float | int]:
@@ -142,9 +145,12 @@ class Publisher:
         now = node.now_ns()
         flags = wire.MANAGED if node.lockstep else 0
         node.bus.put(self.key, payload, wire.pack(self._src, self.seq, now, flags))
-        node.stats_for(self.key).published += 1
+        st = node.stats_for(self.key)
+        st.published += 1
         if node.lockstep:
             node._outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
+        else:
+            st.publish_lag_ns.append(time.time_ns() - now)
 
 
 class Node:
@@ -404,7 +410,8 @@ class Node:
                 "stats": {k: {"received": s.received, "delivered": s.delivered,
                               "published": s.published, "rejected": s.rejected,
                               "by_source": dict(s.by_source),
-                              "latency": percentiles_us(list(s.latency_ns))}
+                              "latency": percentiles_us(list(s.latency_ns)),
+                              "publish_lag": percentiles_us(list(s.publish_lag_ns))}
                           for k, s in list(self._stats.items())},
                 "timer_lateness": percentiles_us(list(self._timer_lateness)),
                 "links": self.links.statuses()}

@@ -254,6 +254,11 @@ def test_delivery_latency_is_measured_from_the_publication_time_in_the_header() 
     lat = json.loads(h.node._on_param_query("", None))["stats"]["rig/flow"]["latency"]
     assert lat["n"] == 10
     assert 10_000 <= lat["median_us"] < 1_000_000 and lat["p99_us"] >= 14_000
+    # The publisher side: its time (the executor's, 3 ms ago) -> the put.
+    h.node._now = time.time_ns() - 3_000_000
+    h.node.publisher("rig/controller/status").publish(m.ControllerStatus())
+    lag = json.loads(h.node._on_param_query("", None))["stats"]["rig/controller/status"]["publish_lag"]
+    assert lag["n"] == 1 and 3_000 <= lag["median_us"] < 1_000_000
 
 
 def test_lockstep_deliveries_are_not_filtered_for_duplicates() -> None:

@@ -95,8 +95,11 @@ def test_heap_keeper_on_glibc() -> None:
 
     try:
         ctypes.CDLL(None).gnu_get_libc_version  # noqa: B018
+        glibc = True
     except AttributeError:
-        pytest.skip("not glibc")
+        glibc = False
     keeper = HeapKeeper(trim_seconds=0.0)
-    assert keeper.active
+    assert keeper.active == glibc  # elsewhere it does nothing, and says so
+    if not glibc:
+        return
     keeper.tick()  # malloc_trim

@@ -144,7 +144,11 @@ class Publisher:
         self.seq += 1
         now = node.now_ns()
         flags = wire.MANAGED if node.lockstep else 0
-        node.bus.put(self.key, payload, wire.pack(self._src, self.seq, now, flags))
+        att = wire.pack(self._src, self.seq, now, flags)
+        if node._deferred is not None:
+            node._deferred.append((self.key, payload, att))
+        else:
+            node.bus.put(self.key, payload, att)
         st = node.stats_for(self.key)
         st.published += 1
         if node.lockstep:
@@ -169,6 +173,11 @@ class Node:
         self._pubs: dict[str, Publisher] = {}
         self._stats: dict[str, TopicStats] = {}
         self._outbox: list[Any] = []
+        # Lockstep: a step's publications are put together at its end, before the acknowledgement.
+        # Subscribers act on them only when the master delivers them, so their wall-clock order does
+        # not matter, and Zenoh sends a burst for a fraction of what it charges for a put on an idle
+        # link (about 2 against 35 us each here, bench/put_burst.py).
+        self._deferred: list[tuple[str, bytes, bytes]] | None = None
         self._stop_request: str | None = None
         self._command_handler: Callable[[str, dict[str, str]], tuple[bool, str] | None] | None = None
         self._param_getter: Callable[[], dict[str, Any]] | None = None
@@ -565,6 +574,28 @@ class Node:
                     tm.advance()
             actions.sort(key=lambda a: (a[0], a[1], a[2]))
         self._outbox = []
+        self._deferred = []
+        try:
+            self._run_actions(actions)
+        finally:
+            deferred, self._deferred = self._deferred, None
+            for key, payload, att in deferred:
+                self.bus.put(key, payload, att)
+        next_timer = min((tm.next_ns for tm in self._timers), default=-1)
+        subs: list[str] = []
+        pubs: list[str] = []
+        if first:
+            subs = [k + ("!" if any(s.reactive for s in v) else "") for k, v in sorted(self._subs.items())]
+            subs += [k for k in CONTROL_KEYS if k not in self._subs]
+            pubs = sorted(self._pubs)
+        ack = m.LockstepAck(step=step.step, service=self.name, next_timer_ns=next_timer,
+                            published=self._outbox, subscriptions=subs, publications=pubs,
+                            request_stop=self._stop_request is not None,
+                            stop_reason=self._stop_request or "")
+        self._outbox = []
+        return ack
+
+    def _run_actions(self, actions: list[tuple[int, int, int, Any]]) -> None:
         for when, _kind, _i, action in actions:
             self._now = max(self._now, when)
             if action[0] == "delivery":
@@ -586,19 +617,6 @@ class Node:
                     self._control(key, payload)
                 if key in self._subs:
                     self._deliver(key, payload, meta)
-        next_timer = min((tm.next_ns for tm in self._timers), default=-1)
-        subs: list[str] = []
-        pubs: list[str] = []
-        if first:
-            subs = [k + ("!" if any(s.reactive for s in v) else "") for k, v in sorted(self._subs.items())]
-            subs += [k for k in CONTROL_KEYS if k not in self._subs]
-            pubs = sorted(self._pubs)
-        ack = m.LockstepAck(step=step.step, service=self.name, next_timer_ns=next_timer,
-                            published=self._outbox, subscriptions=subs, publications=pubs,
-                            request_stop=self._stop_request is not None,
-                            stop_reason=self._stop_request or "")
-        self._outbox = []
-        return ack
 
     def _wait_buffered(self, topic: str, src: str, seq: int, timeout: float = 30.0) -> bytes:
         key = (topic, src, seq)

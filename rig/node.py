@@ -173,7 +173,7 @@ class Node:
         self._pubs: dict[str, Publisher] = {}
         self._stats: dict[str, TopicStats] = {}
         self._outbox: list[Any] = []
-        # Lockstep: a step's publications are put together at its end, before the acknowledgement.
+        # Lockstep: a step's publications are put together at its end, after the acknowledgement.
         # Subscribers act on them only when the master delivers them, so their wall-clock order does
         # not matter, and Zenoh sends a burst for a fraction of what it charges for a put on an idle
         # link (about 2 against 35 us each here, bench/put_burst.py).
@@ -577,10 +577,9 @@ class Node:
         self._deferred = []
         try:
             self._run_actions(actions)
-        finally:
-            deferred, self._deferred = self._deferred, None
-            for key, payload, att in deferred:
-                self.bus.put(key, payload, att)
+        except BaseException:
+            self._put_deferred()
+            raise
         next_timer = min((tm.next_ns for tm in self._timers), default=-1)
         subs: list[str] = []
         pubs: list[str] = []
@@ -594,6 +593,11 @@ class Node:
                             stop_reason=self._stop_request or "")
         self._outbox = []
         return ack
+
+    def _put_deferred(self) -> None:
+        deferred, self._deferred = self._deferred, None
+        for key, payload, att in deferred or ():
+            self.bus.put(key, payload, att)
 
     def _run_actions(self, actions: list[tuple[int, int, int, Any]]) -> None:
         for when, _kind, _i, action in actions:
@@ -632,7 +636,10 @@ class Node:
 
     def step_inline(self, step: Any) -> Any:
         """In-process lockstep: the master calls the node directly."""
-        return self._handle_step(step)
+        try:
+            return self._handle_step(step)
+        finally:
+            self._put_deferred()
 
     def run_lockstep(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -642,8 +649,13 @@ class Node:
                 if stop.is_set():
                     return
                 step = self._steps.pop(0)
-            ack = self._handle_step(step)
-            self.bus.put(ACK_KEY + self.name, codec.encode(ack))
+            try:
+                ack = self._handle_step(step)
+                # The acknowledgement first: the master can send the next step while the data is on
+                # its way (a subscriber waits for the messages it is told to deliver).
+                self.bus.put(ACK_KEY + self.name, codec.encode(ack))
+            finally:
+                self._put_deferred()
             if step.stop:
                 return
 

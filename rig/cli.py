@@ -55,6 +55,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             cfg["run"]["clock"] = args.clock
         if args.seed is not None:
             cfg["run"]["seed"] = int(args.seed)
+        if args.trace_steps:
+            cfg["lockstep"]["trace"] = True
         from rig.hil import apply_without
 
         apply_without(cfg, [n for n in (args.without or "").split(",") if n])
@@ -231,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "or another process provides their topics)")
     up.add_argument("--in-process", action="store_true", help="all services in one process over an "
                     "in-memory bus (tests, performance baseline)")
+    up.add_argument("--trace-steps", action="store_true", help="lockstep: time every step's phases "
+                    "(transit, work, acknowledgement) and write lockstep_profile.json (lockstep.trace)")
     up.add_argument("--latency", action="append", default=[], metavar="TOPIC[@SUB]=MS",
                     help="inject latency on a topic (repeatable)")
     up.add_argument("--rate", action="append", default=[], metavar="TOPIC[@SUB]=HZ",

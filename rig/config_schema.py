@@ -127,6 +127,9 @@ SCHEMA: dict[str, Any] = {
                     "count what was routed so far, a source's lead included).", min=1e-6),
         "ack_timeout": F(30.0, "Seconds the clock master waits for a step acknowledgement.", min=0.1),
         "clock_hz": F(100.0, "Rate at which rig/clock is published (sim Hz).", min=0.0),
+        "trace": B(False, "Time every step on the host's monotonic clock (the master's put, the transit, "
+                   "the service's work, its acknowledgement, the way back) and write the breakdown to "
+                   "lockstep_profile.json (one host; `rig up --trace-steps`)."),
     },
     "services": {name: Key("table", None, f"Process settings of {name}.", schema=SERVICE)
                  for name in SERVICES},

@@ -86,20 +86,33 @@ class ZenohStepper:
         self.timeout = timeout
         self.alive = alive
         self._acks: dict[str, Any] = {}
+        self._ack_ns: dict[str, int] = {}
         self._cv = threading.Condition()
+        # lockstep.trace: [service, step, put began, put ended, ack received, master resumed] (ns)
+        self.trace: list[list[Any]] | None = None
         bus.subscribe(ACK_KEY + "*", self._on_ack)
 
     def _on_ack(self, key: str, payload: bytes, att: bytes | None) -> None:
+        t = time.perf_counter_ns()
         ack = codec.decode(m.LockstepAck, payload)
         with self._cv:
             self._acks[ack.service] = ack
+            self._ack_ns[ack.service] = t
             self._cv.notify_all()
 
     def step(self, name: str, step: Any, retry_s: float | None = None) -> Any:
         payload = codec.encode(step)
         with self._cv:
             self._acks.pop(name, None)
+        t0 = time.perf_counter_ns()
         self.bus.put(STEP_KEY + name, payload)
+        t1 = time.perf_counter_ns()
+        ack = self._wait(name, step, payload, retry_s)
+        if self.trace is not None:
+            self.trace.append([name, step.step, t0, t1, self._ack_ns.get(name, 0), time.perf_counter_ns()])
+        return ack
+
+    def _wait(self, name: str, step: Any, payload: bytes, retry_s: float | None) -> Any:
         deadline = time.monotonic() + self.timeout
         last_send = time.monotonic()
         with self._cv:
@@ -130,9 +143,15 @@ class InlineStepper:
 
     def __init__(self, nodes: dict[str, Any]) -> None:
         self.nodes = nodes
+        self.trace: list[list[Any]] | None = None
 
     def step(self, name: str, step: Any, retry_s: float | None = None) -> Any:
-        return self.nodes[name].step_inline(step)
+        t0 = time.perf_counter_ns()
+        ack = self.nodes[name].step_inline(step)
+        if self.trace is not None:
+            t1 = time.perf_counter_ns()
+            self.trace.append([name, step.step, t0, t0, t1, t1])
+        return ack
 
 
 @dataclass

@@ -25,6 +25,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 from protocol import codec
@@ -38,6 +39,7 @@ from rig.validation import DuplicateFilter, Validator, limits_from_config
 log = logging.getLogger("rig.node")
 
 STEP_KEY = "rig/lockstep/step/"
+TRACE_FIELDS = ["step", "received_ns", "began_ns", "ended_ns", "acknowledged_ns"]
 ACK_KEY = "rig/lockstep/ack/"
 CONTROL_KEYS = ("rig/ground/command",)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
@@ -190,6 +192,8 @@ class Node:
         self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
         self._external: list[tuple[str, bytes, wire.Meta | None]] = []
         self._steps: list[Any] = []
+        # lockstep.trace: per step [step, received, began, ended, acknowledged] (perf_counter ns)
+        self._trace: list[list[int]] | None = [] if lockstep and cfg["lockstep"].get("trace") else None
         self._calls: list[Callable[[], None]] = []
         # real-time executor queue
         self._heap: list[tuple[int, int, int, Any]] = []
@@ -397,6 +401,8 @@ class Node:
             self.log.error("bad lockstep step: %s", exc)
             return
         with self._cv:
+            if self._trace is not None:
+                self._trace.append([step.step, time.perf_counter_ns(), 0, 0, 0])
             self._steps.append(step)
             self._cv.notify_all()
 
@@ -636,10 +642,16 @@ class Node:
 
     def step_inline(self, step: Any) -> Any:
         """In-process lockstep: the master calls the node directly."""
+        row = [step.step, 0, time.perf_counter_ns(), 0, 0] if self._trace is not None else None
         try:
             return self._handle_step(step)
         finally:
             self._put_deferred()
+            if row is not None:
+                row[3] = row[4] = time.perf_counter_ns()
+                self._trace.append(row)  # type: ignore[union-attr]
+                if step.stop:
+                    self._write_trace()
 
     def run_lockstep(self, stop: threading.Event) -> None:
         while not stop.is_set():
@@ -649,15 +661,41 @@ class Node:
                 if stop.is_set():
                     return
                 step = self._steps.pop(0)
+            row = self._trace_row(step.step)
+            if row is not None:
+                row[2] = time.perf_counter_ns()
             try:
                 ack = self._handle_step(step)
+                if row is not None:
+                    row[3] = time.perf_counter_ns()
+                if step.stop:
+                    self._write_trace()  # before the acknowledgement, after which the master reads it
                 # The acknowledgement first: the master can send the next step while the data is on
                 # its way (a subscriber waits for the messages it is told to deliver).
                 self.bus.put(ACK_KEY + self.name, codec.encode(ack))
+                if row is not None:
+                    row[4] = time.perf_counter_ns()
             finally:
                 self._put_deferred()
             if step.stop:
                 return
+
+    def _trace_row(self, step_no: int) -> list[int] | None:
+        if self._trace is None:
+            return None
+        with self._cv:
+            for row in reversed(self._trace):
+                if row[0] == step_no:
+                    return row
+        return None
+
+    def _write_trace(self) -> None:
+        """lockstep.trace: this node's step times (rig.lockstep_profile reads them)."""
+        if self._trace is None or not self.cfg["run"].get("out"):
+            return
+        path = Path(self.cfg["run"]["out"]) / "logs" / f"{self.name}.steps.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"service": self.name, "fields": TRACE_FIELDS, "rows": self._trace}))
 
     # ---------------------------------------------------------------- real-time loop
     def _push(self, due: int, action: Any) -> None:

@@ -203,14 +203,29 @@ class Supervisor:
                 master = Master(self.cfg, self.participants, stepper, self.bus)
                 watcher = threading.Thread(target=self._watch_lockstep, daemon=True)
                 watcher.start()
+                self._trace_steps(stepper)
                 self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
                 self.stop_reason = self.result.stop_reason
+                self._write_step_profile(stepper)
                 self._flush_recorder(self.result.watermarks)
             else:
                 self._run_realtime()
         finally:
             self._stop_all()
             self.bus.close()
+
+    def _trace_steps(self, stepper: Any) -> None:
+        if self.cfg["lockstep"]["trace"]:
+            stepper.trace = []
+
+    def _write_step_profile(self, stepper: Any) -> None:
+        if stepper.trace is None or self.result is None:
+            return
+        from rig import lockstep_profile
+
+        result = lockstep_profile.write(self.out, stepper.trace, self.result.wall_s)
+        log.info("lockstep profile (median us / sum ms per phase), %s:\n%s",
+                 self.out / "lockstep_profile.json", lockstep_profile.table(result))
 
     def _start_stages(self) -> list[list[str]]:
         """Real time: the recorder first, the controller last, the rest in between, each stage once the
@@ -410,9 +425,12 @@ class Supervisor:
                     th.start()
                     threads.append(th)
             if self.lockstep:
-                master = Master(self.cfg, self.participants, InlineStepper(nodes), self.bus)
+                inline = InlineStepper(nodes)
+                master = Master(self.cfg, self.participants, inline, self.bus)
+                self._trace_steps(inline)
                 self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
                 self.stop_reason = self.result.stop_reason
+                self._write_step_profile(inline)
             else:
                 self._wait_in_process_realtime(nodes)
         finally:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -115,3 +116,28 @@ def test_the_window_changes_the_number_of_steps_not_the_stream(tmp_path: Path) -
     assert "rig/deck/odom" in d_small and "rig/control/thrust" in d_small
     assert d_small == d_large
     assert steps_large < steps_small  # the deck (no inputs) is stepped every few periods, not every one
+
+
+def test_step_trace_accounts_for_the_wall_time_and_changes_no_byte(tmp_path: Path) -> None:
+    traced, plain, inproc = tmp_path / "traced", tmp_path / "plain", tmp_path / "inproc"
+    for out, extra in ((traced, ["--trace-steps"]), (plain, []), (inproc, ["--trace-steps", "--in-process"])):
+        proc = run_rig(out, *NOISY, *extra)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    assert topic_digests(traced / "rig.mcap") == topic_digests(plain / "rig.mcap")
+    assert not (plain / "lockstep_profile.json").exists()
+    prof = json.loads((traced / "lockstep_profile.json").read_text())
+    run = summary(traced)["run"]
+    assert set(prof["services"]) == {"moving-deck", "vehicle-plant", "flow-estimator", "controller"}
+    ctl = prof["services"]["controller"]
+    assert ctl["steps"] >= 55  # 15 Hz for 4 s, one step each
+    for phase in ("master put", "transit", "hand-off to service", "service work", "ack put", "ack transit",
+                  "hand-off to master", "master work"):
+        assert ctl[phase]["median_us"] > 0 and ctl[phase]["sum_ms"] > 0, phase
+    # The phases follow one another: together they are the lockstep loop's wall time, less the
+    # registration and the stop steps.
+    total_s = sum(prof["total_ms"].values()) / 1e3
+    assert 0.7 * run["wall_s"] <= total_s <= run["wall_s"] * 1.01
+    # In-process, the steps are calls: work only.
+    ip = json.loads((inproc / "lockstep_profile.json").read_text())
+    assert set(ip["total_ms"]) == {"service work", "master work"}
+    assert ip["services"]["vehicle-plant"]["service work"]["sum_ms"] > 0

@@ -24,9 +24,10 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
+from rig import wire
 from rig.config import load
 from rig.node import Node
-from rig.transport import ZenohBus, zenoh_config
+from rig.transport import MemoryBus, MemoryHub, ZenohBus, zenoh_config
 
 KINDS = ("small", "image")
 # The rig's publishers block rather than drop (lockstep must not lose a message): the raw baseline
@@ -76,13 +77,61 @@ def echo(endpoint: str) -> None:
         bus.close()
 
 
-def run(n: int = 2000) -> dict[str, Any]:
+def _register_topics() -> None:
     from protocol import topics
 
     for kind in KINDS:  # bench topics, typed like the rig topics they stand for
         for side in ("ping", "pong"):
             key = f"bench/typed/{kind}/{side}"
             topics.BY_KEY[key] = topics.Topic(key, sample(kind).__msgtype__, "bench", 0, "-", "benchmark")
+
+
+class _InlineBus(MemoryBus):
+    direct_delivery = True  # as ZenohBus: a due message is delivered in the receiving thread
+
+
+def runtime_hop(n: int = 3000) -> dict[str, Any]:
+    """The runtime's own work for one hop of the echo, without a transport: header, link shaper,
+    duplicate filter, decode, validation, callback, encode, header, put (into an in-memory bus with
+    no subscriber). Hot: back to back. Cold: with 8 MB of memory and some unrelated Python run
+    between two hops, as a process between two messages goes through Zenoh's code and other
+    processes take the core, which evicts the interpreter's working set from the caches."""
+    _register_topics()
+    cfg = load(None, ["run.clock=realtime"])
+    node = Node("controller", cfg, _InlineBus(MemoryHub()), lockstep=False)
+    for kind in KINDS:
+        pub = node.publisher(f"bench/typed/{kind}/pong")
+        node.subscribe(f"bench/typed/{kind}/ping", lambda msg, p=pub: p.publish(msg))
+    node.start()
+    node._rt_running = True  # deliver in this thread, as run_realtime's node does on Zenoh's threads
+    junk = np.ones(1 << 20)
+    seq = 0
+
+    def evict() -> None:
+        junk.sum()
+        scratch = {i: str(i) for i in range(3000)}
+        del scratch
+
+    out: dict[str, Any] = {}
+    for kind in KINDS:
+        payload = codec.encode(sample(kind))
+        key = f"bench/typed/{kind}/ping"
+        for label, between in (("hot", None), ("cold", evict)):
+            times = []
+            for _ in range(n):
+                if between is not None:
+                    between()
+                seq += 1
+                att = wire.pack(b"flow-estimator", seq, time.time_ns(), 0)
+                t0 = time.perf_counter_ns()
+                node._on_data(key, payload, att)
+                times.append(time.perf_counter_ns() - t0)
+            out[f"{kind}_{label}_us"] = float(np.median(times)) / 1e3
+    return out
+
+
+def run(n: int = 2000) -> dict[str, Any]:
+    _register_topics()
     endpoint = f"tcp/127.0.0.1:{_port()}"
     cfg = _cfg(endpoint)
     router = ZenohBus(zenoh_config(cfg, listen=True))
@@ -133,6 +182,10 @@ def run(n: int = 2000) -> dict[str, Any]:
             results[kind] = {"typed_us": med["typed"], "raw_us": med["raw"], "ratio": med["typed"] / med["raw"],
                              "p90_typed_us": float(np.percentile(times["typed"], 90)) * 1e6,
                              "p90_raw_us": float(np.percentile(times["raw"], 90)) * 1e6, "n": n}
+        hop = runtime_hop()
+        for kind in KINDS:
+            results[kind]["runtime_hop_hot_us"] = hop[f"{kind}_hot_us"]
+            results[kind]["runtime_hop_cold_us"] = hop[f"{kind}_cold_us"]
     finally:
         stop.set()
         child.kill()
@@ -150,12 +203,7 @@ def main() -> None:
     ap.add_argument("--endpoint")
     args = ap.parse_args()
     if args.role == "echo":
-        from protocol import topics
-
-        for kind in KINDS:
-            for side in ("ping", "pong"):
-                key = f"bench/typed/{kind}/{side}"
-                topics.BY_KEY[key] = topics.Topic(key, sample(kind).__msgtype__, "bench", 0, "-", "benchmark")
+        _register_topics()
         echo(args.endpoint)
         return
     print(json.dumps(run(args.n), indent=2))

@@ -26,16 +26,21 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def one(mode: str, in_process: bool, out: Path) -> dict[str, Any]:
+def one(mode: str, in_process: bool, out: Path, trace: bool = False) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "rig.cli", "up", "--out", str(out), "--set", f"flow.mode={mode}",
            "--set", f'zenoh.endpoint="tcp/127.0.0.1:{_port()}"', "--duration", "30"]
     if in_process:
         cmd.append("--in-process")
+    if trace:
+        cmd.append("--trace-steps")
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
     if proc.returncode != 0:
         raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
     run = json.loads((out / "summary.json").read_text())["run"]
-    return {"rtf": run["real_time_factor"], "steps": run["steps"], "sim_s": run["sim_end_s"], "wall_s": run["wall_s"]}
+    res = {"rtf": run["real_time_factor"], "steps": run["steps"], "sim_s": run["sim_end_s"], "wall_s": run["wall_s"]}
+    if trace:
+        res["profile"] = json.loads((out / "lockstep_profile.json").read_text())
+    return res
 
 
 def run(repeat: int = 2) -> dict[str, Any]:
@@ -51,8 +56,11 @@ def run(repeat: int = 2) -> dict[str, Any]:
                     rtf[label].append(r["rtf"])
                     steps = r["steps"]
             d, p = statistics.median(rtf["distributed"]), statistics.median(rtf["in_process"])
+            # Where the time goes: one more run of each with every step timed (lockstep_profile.py).
+            profiles = {label: one(mode, inproc, Path(tmp) / f"{mode}-{label}-trace", trace=True)["profile"]
+                        for label, inproc in (("distributed", False), ("in_process", True))}
             results[mode] = {"distributed_rtf": d, "in_process_rtf": p, "ratio": d / p,
-                             "steps_per_run": steps, "runs": rtf}
+                             "steps_per_run": steps, "runs": rtf, "profile": profiles}
     return results
 
 

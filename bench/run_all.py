@@ -74,6 +74,9 @@ def table(r: dict[str, Any]) -> str:
         ("typed round trip, 320x240 image",
          f"{rt['image']['typed_us']:.0f} µs vs raw {rt['image']['raw_us']:.0f} µs", f"{rt['image']['ratio']:.2f}x",
          "<= 1.15x"),
+        ("runtime's own work per hop, no transport (small / image)",
+         f"hot {rt['small']['runtime_hop_hot_us']:.1f} / {rt['image']['runtime_hop_hot_us']:.1f} µs, cache-cold "
+         f"{rt['small']['runtime_hop_cold_us']:.1f} / {rt['image']['runtime_hop_cold_us']:.1f} µs", "", ""),
         ("codec Imu encode+decode", f"{imu.get('ours_us', float('nan')):.1f} µs vs mcap_ros2 "
          f"{imu.get('mcap_ros2_us', float('nan')):.1f} µs", f"{imu.get('speedup', float('nan')):.1f}x faster",
          "<= 10 µs"),
@@ -95,6 +98,16 @@ def table(r: dict[str, Any]) -> str:
     ]
     out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    out += ["", "Lockstep, where the wall time goes (one more run of each, every step timed by `rig up "
+            "--trace-steps`; sums over the run in ms, phases in sequence, see rig/lockstep_profile.py):", ""]
+    from rig.lockstep_profile import PHASES
+
+    out += ["| run | wall (ms) | " + " | ".join(PHASES) + " |", "|---|---|" + "---|" * len(PHASES)]
+    for mode in ("oracle", "vision"):
+        for label, prof in ls[mode].get("profile", {}).items():
+            tot = prof["total_ms"]
+            out.append(f"| {mode}, {label.replace('_', '-')} | {prof['wall_s'] * 1e3:.0f} | "
+                       + " | ".join(f"{tot[k]:.0f}" if k in tot else "" for k in PHASES) + " |")
     out += ["", "Chain latency hops (real-time hover with vision, every service; publication -> callback, "
             "timer due -> fired; the producer's work, its trigger -> its put, is compute and not the rig's):", "",
             "| service | what | n | median (µs) | p99 (µs) | producer's work, median (µs) | rig (µs) |",

@@ -10,6 +10,8 @@ make as many chunks as minutes of a real run.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import re
 import subprocess
 import time
@@ -28,10 +30,15 @@ from rig.node import Node
 from rig.services import setup_function as service_setup
 from rig.transport import MemoryBus, MemoryHub
 from rig.view import rerun_executable
-from services.ground_station.recording import FOOTER_MAX_S
+from services.ground_station import node as ground_station_node
+from services.ground_station.recording import FOOTER_MAX_S, open_recording
 
 
 def rss_bytes() -> int:
+    """Resident memory once glibc has given its arenas' free pages back (malloc_trim): what is still
+    held, not what the allocator happens to keep after a burst."""
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: the allocator's noise stays in
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) * 1024
@@ -83,19 +90,41 @@ def num_chunks(rrd: Path) -> int:
 def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Path,
                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("RERUN_FLUSH_TICK_SECS", "0.002")  # ~100 times the chunks per second of a real run
+    streams: list[Any] = []
+
+    def keep(*args: Any) -> Any:  # the service's own recording stream, to flush it before measuring
+        rec, where = open_recording(*args)
+        streams.append(rec)
+        return rec, where
+
+    monkeypatch.setattr(ground_station_node, "open_recording", keep)
     gs = GroundStation(tmp_path, duration=600.0)
+    rrd = tmp_path / "ground.rrd"
     t0 = time.monotonic()
     warm = None
+    check_bytes = 5000 * 1700  # these chunks take 1.7-1.9 kB each in the file
     try:
-        while time.monotonic() - t0 < 7.0:
+        # Until the stream holds as many chunks as ~1 min of a real-time hover, for the per-chunk bound
+        # below to mean something: the batcher made 2,300 to 13,600 of them in 12 s on this machine.
+        # The file's size says when to count them (a count is a `rerun rrd stats` process).
+        while True:
             gs.step()
-            if warm is None and time.monotonic() - t0 > 1.5:
+            elapsed = time.monotonic() - t0
+            if warm is None and elapsed > 1.5:
+                streams[0].flush()
                 warm = rss_bytes()
+            if elapsed > 90.0:
+                break
+            if elapsed > 7.0 and rrd.exists() and rrd.stat().st_size >= check_bytes:
+                if num_chunks(rrd) > 5000:
+                    break
+                check_bytes = int(rrd.stat().st_size * 1.3)
+        # Flushed: this loop logs faster than the sink writes, and the backlog is not what is measured.
+        streams[0].flush()
         end = rss_bytes()
         delivered = gs.node.stats_for("rig/controller/status").delivered
     finally:
         gs.close()
-    rrd = tmp_path / "ground.rrd"
     assert delivered > 1000, delivered
     assert not rerun_bindings.check_for_rrd_footer(str(rrd))
     chunks = num_chunks(rrd)

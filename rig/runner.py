@@ -16,6 +16,23 @@ from rig.node import Node
 from rig.services import setup_function
 from rig.transport import ZenohBus, zenoh_config
 
+PARENT_POLL_S = 0.5
+
+
+def _end_with_parent(stop: threading.Event) -> None:
+    """Started by a supervisor: stop, as on SIGTERM, when it is gone (killed, crashed), rather than
+    run on as an orphan with a liveliness token and a recording of its own. A dead parent's children
+    are handed to another process, so the parent's pid changes."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(PARENT_POLL_S):
+            if os.getppid() != parent:
+                logging.getLogger("rig").warning("the supervisor (pid %d) is gone: stopping", parent)
+                stop.set()
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rig-service", description=__doc__)
@@ -39,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if not args.config.endswith(".toml"):
+        _end_with_parent(stop)
     lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
     setup = setup_function(args.service)
     bus = ZenohBus(zenoh_config(cfg, service=args.service))

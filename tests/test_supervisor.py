@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 from mcap.reader import make_reader
 
@@ -171,3 +172,29 @@ def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
     s = summary(out)
     assert s["run"]["stop_reason"] == "touchdown"
     assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] < 0.6
+
+
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_services_end_when_the_supervisor_is_killed(tmp_path: Path, clock: str) -> None:
+    # SIGKILL leaves the supervisor no chance to stop them: each service sees its parent go.
+    args = ["--clock", clock, "--set", "scenario.land_at=-1", "--duration", "600", "--set", "flow.mode=oracle"]
+    rig = RigProcess(tmp_path / "run", *args)
+    try:
+        rig.wait_ready()
+        pids = rig.pids()
+        assert len(pids) >= 6, pids
+        t0 = time.monotonic()
+        rig.proc.kill()
+        rig.proc.wait()
+        while any(pid_alive(p) for p in pids.values()) and time.monotonic() - t0 < 15.0:
+            time.sleep(0.05)  # polling the processes: nothing to wait on for another process's exit
+        left = {name: pid for name, pid in pids.items() if pid_alive(pid)}
+        elapsed = time.monotonic() - t0
+    finally:
+        for pid in rig.pids().values():
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        rig.close()
+    print(f"{clock}: {len(pids) - len(left)} of {len(pids)} services ended within {elapsed:.2f} s "
+          "of the supervisor's kill -9")
+    assert not left, f"still running {elapsed:.1f} s after the supervisor died: {left}"

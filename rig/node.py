@@ -39,8 +39,8 @@ from rig.validation import DuplicateFilter, Validator, limits_from_config
 log = logging.getLogger("rig.node")
 
 STEP_KEY = "rig/lockstep/step/"
-TRACE_FIELDS = ["step", "received_ns", "began_ns", "ended_ns", "acknowledged_ns"]
 ACK_KEY = "rig/lockstep/ack/"
+TRACE_FIELDS = ["step", "received_ns", "began_ns", "ended_ns", "acknowledged_ns"]
 CONTROL_KEYS = ("rig/ground/command",)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
 OTHER_SOURCES = "(other)"
@@ -191,7 +191,7 @@ class Node:
         self._cv = threading.Condition()
         self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
         self._external: list[tuple[str, bytes, wire.Meta | None]] = []
-        self._steps: list[Any] = []
+        self._steps: list[tuple[Any, list[int] | None]] = []  # with its trace row (lockstep.trace)
         # lockstep.trace: per step [step, received, began, ended, acknowledged] (perf_counter ns)
         self._trace: list[list[int]] | None = [] if lockstep and cfg["lockstep"].get("trace") else None
         self._calls: list[Callable[[], None]] = []
@@ -400,10 +400,11 @@ class Node:
         except codec.DecodeError as exc:
             self.log.error("bad lockstep step: %s", exc)
             return
+        row = [step.step, time.perf_counter_ns(), 0, 0, 0] if self._trace is not None else None
         with self._cv:
-            if self._trace is not None:
-                self._trace.append([step.step, time.perf_counter_ns(), 0, 0, 0])
-            self._steps.append(step)
+            if row is not None:
+                self._trace.append(row)  # type: ignore[union-attr]
+            self._steps.append((step, row))
             self._cv.notify_all()
 
     def _on_param_query(self, params: str, payload: bytes | None) -> bytes:
@@ -660,8 +661,7 @@ class Node:
                     self._cv.wait(0.2)
                 if stop.is_set():
                     return
-                step = self._steps.pop(0)
-            row = self._trace_row(step.step)
+                step, row = self._steps.pop(0)
             if row is not None:
                 row[2] = time.perf_counter_ns()
             try:
@@ -679,15 +679,6 @@ class Node:
                 self._put_deferred()
             if step.stop:
                 return
-
-    def _trace_row(self, step_no: int) -> list[int] | None:
-        if self._trace is None:
-            return None
-        with self._cv:
-            for row in reversed(self._trace):
-                if row[0] == step_no:
-                    return row
-        return None
 
     def _write_trace(self) -> None:
         """lockstep.trace: this node's step times (rig.lockstep_profile reads them)."""

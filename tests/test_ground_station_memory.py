@@ -3,7 +3,7 @@
 rerun's FileSink writes an RRD footer (a manifest of every chunk) at the end and keeps each chunk's
 entry in memory until then: in a real-time hover that was ~20 MB a minute (docs/reliability.md). Long
 runs stream DIR/ground.rrd without the footer; short ones keep it (services/ground_station/recording.py).
-The ground station runs here in process, on the real node runtime and an in-memory bus, with a fast
+The ground station runs in a fresh interpreter, on the real node runtime and an in-memory bus, with a fast
 batcher tick (RERUN_FLUSH_TICK_SECS, read when the recording stream is created) so that a few seconds
 make as many chunks as minutes of a real run.
 """
@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import json
 import re
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import pytest
 import rerun_bindings
 
 from protocol import codec
@@ -32,6 +33,7 @@ from rig.transport import MemoryBus, MemoryHub
 from rig.view import rerun_executable
 from services.ground_station import node as ground_station_node
 from services.ground_station.recording import FOOTER_MAX_S, open_recording
+from tests.conftest import ROOT, rig_env
 
 
 def rss_bytes() -> int:
@@ -87,9 +89,11 @@ def num_chunks(rrd: Path) -> int:
     return int(re.sub(r"\D", "", re.search(r"num_chunks = (.*)", stats.stdout).group(1)))
 
 
-def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Path,
-                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("RERUN_FLUSH_TICK_SECS", "0.002")  # ~100 times the chunks per second of a real run
+def measure_long_run(out: Path) -> dict[str, Any]:
+    """The ground station streaming a long run into out/ground.rrd: RSS after warm-up and at the end
+    (both flushed), and what it delivered. Run by the test in a fresh interpreter (__main__ below):
+    the test process holds whatever earlier tests left (600 MB or more in a full `make test`), whose
+    allocator noise would drown the figure."""
     streams: list[Any] = []
 
     def keep(*args: Any) -> Any:  # the service's own recording stream, to flush it before measuring
@@ -97,9 +101,9 @@ def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Pa
         streams.append(rec)
         return rec, where
 
-    monkeypatch.setattr(ground_station_node, "open_recording", keep)
-    gs = GroundStation(tmp_path, duration=600.0)
-    rrd = tmp_path / "ground.rrd"
+    ground_station_node.open_recording = keep
+    gs = GroundStation(out, duration=600.0)
+    rrd = out / "ground.rrd"
     t0 = time.monotonic()
     warm = None
     check_bytes = 5000 * 1700  # these chunks take 1.7-1.9 kB each in the file
@@ -125,6 +129,17 @@ def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Pa
         delivered = gs.node.stats_for("rig/controller/status").delivered
     finally:
         gs.close()
+    return {"warm": warm, "end": end, "delivered": delivered}
+
+
+def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Path) -> None:
+    env = {**rig_env(), "RERUN_FLUSH_TICK_SECS": "0.002"}  # ~100 times the chunks per second of a real run
+    proc = subprocess.run([sys.executable, "-m", "tests.test_ground_station_memory", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    warm, end, delivered = res["warm"], res["end"], res["delivered"]
+    rrd = tmp_path / "ground.rrd"
     assert delivered > 1000, delivered
     assert not rerun_bindings.check_for_rrd_footer(str(rrd))
     chunks = num_chunks(rrd)
@@ -150,3 +165,7 @@ def test_a_short_run_keeps_the_rrd_footer(tmp_path: Path) -> None:
     assert rerun_bindings.check_for_rrd_footer(str(rrd))
     verify = rerun("rrd", "verify", str(rrd))
     assert verify.returncode == 0 and "verified without error" in verify.stdout + verify.stderr, verify.stderr
+
+
+if __name__ == "__main__":
+    print(json.dumps(measure_long_run(Path(sys.argv[1]))))

@@ -89,11 +89,16 @@ def num_chunks(rrd: Path) -> int:
     return int(re.sub(r"\D", "", re.search(r"num_chunks = (.*)", stats.stdout).group(1)))
 
 
-def measure_long_run(out: Path) -> dict[str, Any]:
-    """The ground station streaming a long run into out/ground.rrd: RSS after warm-up and at the end
-    (both flushed), and what it delivered. Run by the test in a fresh interpreter (__main__ below):
-    the test process holds whatever earlier tests left (600 MB or more in a full `make test`), whose
-    allocator noise would drown the figure."""
+CHUNKS = 15000  # as many as several minutes of a real-time hover
+PERIOD_S = 0.002  # one round of messages per batcher tick, as a run paces them (no backlog)
+
+
+def measure_long_run(out: Path, seconds: float = 8.0) -> dict[str, Any]:
+    """The ground station streaming a paced long run into out/ground.rrd: RSS after warm-up and at
+    the end, both with the stream flushed, and what it delivered. Paced: a loop that logs as fast as
+    it can builds a backlog in the batcher, whose high-water mark (tens of MB, kept by the allocator)
+    drowns what is measured here; paced, 8 s make 30,000-50,000 chunks. Run by the test in a fresh
+    interpreter (__main__ below), away from what earlier tests left in the test process."""
     streams: list[Any] = []
 
     def keep(*args: Any) -> Any:  # the service's own recording stream, to flush it before measuring
@@ -103,27 +108,19 @@ def measure_long_run(out: Path) -> dict[str, Any]:
 
     ground_station_node.open_recording = keep
     gs = GroundStation(out, duration=600.0)
-    rrd = out / "ground.rrd"
     t0 = time.monotonic()
+    due = t0
     warm = None
-    check_bytes = 5000 * 1700  # these chunks take 1.7-1.9 kB each in the file
     try:
-        # Until the stream holds as many chunks as ~1 min of a real-time hover, for the per-chunk bound
-        # below to mean something: the batcher made 2,300 to 13,600 of them in 12 s on this machine.
-        # The file's size says when to count them (a count is a `rerun rrd stats` process).
-        while True:
+        while time.monotonic() - t0 < seconds:
             gs.step()
-            elapsed = time.monotonic() - t0
-            if warm is None and elapsed > 1.5:
+            if warm is None and time.monotonic() - t0 > 1.5:
                 streams[0].flush()
                 warm = rss_bytes()
-            if elapsed > 90.0:
-                break
-            if elapsed > 7.0 and rrd.exists() and rrd.stat().st_size >= check_bytes:
-                if num_chunks(rrd) > 5000:
-                    break
-                check_bytes = int(rrd.stat().st_size * 1.3)
-        # Flushed: this loop logs faster than the sink writes, and the backlog is not what is measured.
+            due += PERIOD_S
+            ahead = due - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)  # the pace of the messages, not a synchronisation
         streams[0].flush()
         end = rss_bytes()
         delivered = gs.node.stats_for("rig/controller/status").delivered
@@ -143,10 +140,10 @@ def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Pa
     assert delivered > 1000, delivered
     assert not rerun_bindings.check_for_rrd_footer(str(rrd))
     chunks = num_chunks(rrd)
-    assert chunks > 5000, chunks  # as many as ~1 min of a real-time hover
-    # With the footer's manifest the sink kept 2.7-3.1 kB per chunk of these (+30 MB over ~10,000
-    # chunks); streamed, 0.2-0.9 kB per chunk (the allocator's noise, no trend).
-    assert end - warm < 1500 * chunks, f"RSS {warm >> 20} -> {end >> 20} MB over {chunks} chunks"
+    assert chunks > CHUNKS, chunks
+    # Paced, 8 s (about 38,000 chunks): with the footer's manifest the sink kept 1.6 kB per chunk
+    # (+58 MB); streamed, 50 B per chunk (+1 MB).
+    assert end - warm < 500 * chunks, f"RSS {warm >> 20} -> {end >> 20} MB over {chunks} chunks"
     verify = rerun("rrd", "verify", "--check-footers", "false", str(rrd))
     assert verify.returncode == 0, verify.stderr[-2000:]
     rows = rerun("rrd", "print", str(rrd))

@@ -46,10 +46,15 @@ MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); th
 OTHER_SOURCES = "(other)"
 LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
+STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
 
 
 class StopNode(Exception):
     """Raised inside the executor to end the node's run loop."""
+
+
+class StepInterrupted(Exception):
+    """Lockstep: the node was stopped while a step waited for a message the master announced."""
 
 
 @dataclass(slots=True)
@@ -195,6 +200,7 @@ class Node:
         # lockstep.trace: per step [step, received, began, ended, acknowledged] (perf_counter ns)
         self._trace: list[list[int]] | None = [] if lockstep and cfg["lockstep"].get("trace") else None
         self._calls: list[Callable[[], None]] = []
+        self._lockstep_stop: threading.Event | None = None  # run_lockstep's: ends a wait for a message
         # real-time executor queue
         self._heap: list[tuple[int, int, int, Any]] = []
         self._exec_lock = threading.RLock()  # real time: callbacks run one at a time, in any thread
@@ -634,10 +640,13 @@ class Node:
         with self._cv:
             deadline = time.monotonic() + timeout
             while key not in self._buffer:
+                stop = self._lockstep_stop
+                if stop is not None and stop.is_set():  # SIGTERM, or the supervisor is gone
+                    raise StepInterrupted(f"{self.name}: stopped while waiting for {topic} #{seq} from {src}")
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise RuntimeError(f"{self.name}: message {topic} #{seq} from {src} never arrived")
-                self._cv.wait(left)
+                self._cv.wait(min(left, STOP_POLL_S))
             payload, _meta = self._buffer.pop(key)
         return payload
 
@@ -655,6 +664,7 @@ class Node:
                     self._write_trace()
 
     def run_lockstep(self, stop: threading.Event) -> None:
+        self._lockstep_stop = stop
         while not stop.is_set():
             with self._cv:
                 while not self._steps and not stop.is_set():
@@ -665,7 +675,11 @@ class Node:
             if row is not None:
                 row[2] = time.perf_counter_ns()
             try:
-                ack = self._handle_step(step)
+                try:
+                    ack = self._handle_step(step)
+                except StepInterrupted as exc:
+                    self.log.info("%s (step %d): no acknowledgement", exc, step.step)
+                    return
                 if row is not None:
                     row[3] = time.perf_counter_ns()
                 if step.stop:

@@ -59,3 +59,33 @@ def test_a_step_that_fails_still_sends_what_it_published() -> None:
     assert got == ["before"]
     pub.publish(m.Event(code="after"))  # and the node is not left deferring
     assert got == ["before", "after"]
+
+
+def test_a_stop_ends_a_step_waiting_for_a_message_that_never_comes() -> None:
+    """SIGTERM or a dead supervisor sets the stop event: a step told to deliver a message that is
+    not there (its producer died) ends then, without an acknowledgement, not after the 30 s wait."""
+    import threading
+    import time
+
+    from rig.node import ACK_KEY, STEP_KEY
+
+    hub = MemoryHub()
+    node = Node("t", defaults(), MemoryBus(hub), lockstep=True)
+    node.subscribe("rig/events", lambda msg: None)
+    node.start()
+    master = MemoryBus(hub)
+    acks: list[int] = []
+    master.subscribe(ACK_KEY + "t", lambda k, p, a: acks.append(codec.decode(m.LockstepAck, p).step))
+    stop = threading.Event()
+    runner = threading.Thread(target=node.run_lockstep, args=(stop,))
+    runner.start()
+    master.put(STEP_KEY + "t", codec.encode(m.LockstepStep(step=0, time_ns=0, services=["t"])))
+    lost = m.Delivery(target="t", topic="rig/events", src="gone", seq=1, due_ns=1)
+    master.put(STEP_KEY + "t", codec.encode(m.LockstepStep(step=1, time_ns=10, services=["t"], deliveries=[lost])))
+    runner.join(0.5)
+    assert runner.is_alive()  # waiting for the message
+    t0 = time.monotonic()
+    stop.set()
+    runner.join(5.0)
+    assert not runner.is_alive() and time.monotonic() - t0 < 1.0
+    assert acks == [0]

@@ -211,11 +211,14 @@ SCHEMA: dict[str, Any] = {
             "omega_star": F(0.3, "Set-point omega* of eq 25 (1/s); the simulation used 0.5, the experiment 0.1.",
                             min=1e-6),
             "disturbance_bound": F(0.5, "|Delta_z|max (N) assumed in the gain condition eq 26.", min=0.0),
-            "final_height": F(0.25, "Estimated height (gamma h0, eq 35) below which the vertical law hands "
-                              "over to an open-loop slow descent (m), entered only while descending (w_z > 0); "
-                              "0 = never (pure eq 25).", min=0.0),
-            "final_descent_fraction": F(0.03, "Final approach thrust u_z = m g (1 - this).", min=0.0,
-                                        max=0.99),
+            "final_height": F(0.25, "Estimated height h_est (gamma h0, eq 35) below which the vertical law "
+                              "hands over to the final approach, a slow descent (m), entered only while "
+                              "descending (w_z > 0); 0 = never (pure eq 25).", min=0.0),
+            "final_descent_fraction": F(0.06, "Final approach thrust u_z = m g (1 - this) + m final_speed_gain "
+                                        "w_z h_est.", min=0.0, max=0.99),
+            "final_speed_gain": F(4.0, "Final approach: gain (1/s) on the estimated descent rate w_z h_est; "
+                                  "the descent settles at g final_descent_fraction / this (0.15 m/s). "
+                                  "0 = open loop (a constant thrust deficit).", min=0.0),
         },
         "limits": {
             "max_thrust": F(18.0, "Maximum |u| (N).", min=1e-3),

@@ -128,7 +128,9 @@ class ScriptedAutopilot(threading.Thread):
         self.on_ground = False
         self.landed_at: float | None = None
         self.disarmed_at: float | None = None
-        self.touchdown_velocity: tuple[float, float, float] | None = None
+        self.touchdown_velocity: tuple[float, float, float] | None = None  # at the first contact
+        self.contacts = 0  # ground contacts: more than one is a hop
+        self.rebound_height = 0.0  # highest point above the gear after the first contact (m)
         self.max_height = height
         # what the bridge did
         self.intervals: dict[int, float] = {}  # msg id -> interval (s)
@@ -359,9 +361,13 @@ class ScriptedAutopilot(threading.Thread):
                 self.v = [self.v[i] + a[i] * dt for i in range(3)]
                 self.p = [self.p[i] + self.v[i] * dt for i in range(3)]
         self.max_height = max(self.max_height, -self.p[2])
+        if self.touchdown_velocity is not None:
+            self.rebound_height = max(self.rebound_height, -self.p[2] - self.gear)
         if not self.on_ground and -self.p[2] <= self.gear and self.v[2] >= 0:
             self.on_ground, self.landed_at = True, now
-            self.touchdown_velocity = (self.v[0], self.v[1], self.v[2])
+            self.contacts += 1
+            if self.touchdown_velocity is None:  # the first contact is the touchdown
+                self.touchdown_velocity = (self.v[0], self.v[1], self.v[2])
             self.p[2] = -self.gear
             self.v = [0.0, 0.0, 0.0]
             a = (0.0, 0.0, 0.0)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 
@@ -229,10 +230,34 @@ def test_online_detector_reports_in_status_and_triggers_the_final_approach() -> 
     final = [(t, o) for t, _, o in trig if "final approach" in o.status.alarm]
     # Same loop up to the first detection; the final approach starts at the next step.
     assert final and final[0][0] == pytest.approx(t_det + 1.0 / 15.0)
-    mg = 0.85 * 9.81
-    assert all(o.u[2] == pytest.approx(mg * (1 - 0.03)) for _, o in final)
+    # Final approach thrust: the deficit m g f less the speed term m k_f w_z h_est (h_est = gamma h0, eq 35).
+    m, f, k_f = 0.85, 0.06, 4.0
+    assert all(o.u[2] == pytest.approx(m * (9.81 * (1 - f) + k_f * o.status.w_measured[2] * o.status.gamma * 1.0))
+               for _, o in final)
+    assert any(o.u[2] > m * 9.81 for _, o in final)  # it brakes a fast phase of the oscillation
     # It went down to the deck (the loop stops at h <= 0.02) instead of oscillating for 25 s.
     assert len(trig) < len(plain) and trig[-1][1] < 0.1 and min(h for _, h, _ in plain) > 0.2
+
+
+def test_final_approach_speed_loop_settles_where_the_open_loop_keeps_accelerating() -> None:
+    """Below final_height = 0.5 m with 100 ms of flow latency (the loop oscillates there): the speed
+    loop on w_z h_est brakes the fast phases and settles at g f / k_f; gain 0 (open loop) keeps
+    the entry speed and adds g f of acceleration all the way down."""
+    base = {"k": 6.0, "omega_star": 0.3, "h0": 1.0, "xi0": (0.0, 0.0, -1.0), "autostart": True, "land_at": 0.5,
+            "deck_accel_bound": 0.0, "disturbance_bound_z": 0.5, "final_height": 0.5}
+
+    def touchdown_speed(gain: float) -> tuple[float, float]:
+        run = closed_loop(ControllerConfig(**base, final_speed_gain=gain), latency=0.1)  # type: ignore[arg-type]
+        entry = next(i for i, (_, _, o) in enumerate(run) if "final approach" in o.status.alarm)
+        hs = [h for _, h, _ in run[entry:]]
+        assert all(b < a for a, b in itertools.pairwise(hs))  # never climbs back
+        return (hs[-2] - hs[-1]) * 15.0, (hs[0] - hs[1]) * 15.0
+
+    closed, closed_entry = touchdown_speed(4.0)
+    open_, open_entry = touchdown_speed(0.0)
+    settled = 9.81 * 0.06 / 4.0
+    assert closed == pytest.approx(settled, rel=0.2) and closed < closed_entry
+    assert open_ > 1.5 * closed and open_ > 2.0 * open_entry
 
 
 def test_trigger_final_config_key_reaches_the_controller() -> None:

@@ -85,10 +85,14 @@ class ControllerConfig:
     abort_duration: float = 2.0  # (s) h grows by about exp(abort_omega abort_duration)
     touchdown_thrust: float = 0.0  # (N) u_z after contact (limits not applied)
     # Final approach: below final_height (estimated, gamma h0 of eq 35) the vertical law hands over
-    # to an open-loop slow descent u_z = m g (1 - final_descent_fraction), as flow-landing
-    # autopilots do once the divergence loop nears its delay limit (docs/theory.md). 0 = off.
+    # to a slow descent, as flow-landing autopilots do once the divergence loop nears its delay
+    # limit (docs/theory.md). 0 = off. Its thrust u_z = m g (1 - final_descent_fraction)
+    # + m final_speed_gain w_z h_est is a speed loop on the estimated descent rate w_z h_est, whose
+    # gain, unlike eq 25's k / h, does not grow as h shrinks; it settles at
+    # g final_descent_fraction / final_speed_gain (0.15 m/s by default). Gain 0: open loop.
     final_height: float = 0.0  # (m)
-    final_descent_fraction: float = 0.03
+    final_descent_fraction: float = 0.06
+    final_speed_gain: float = 4.0  # (1/s)
     final_on_oscillation: bool = False  # also enter it when the oscillation detector fires
     # Loop.
     rate_hz: float = 15.0  # (Hz) controller rate, the experiment's outer loop
@@ -126,6 +130,8 @@ class ControllerConfig:
                              f"got {self.failsafe_behaviour!r}")
         if not (math.isfinite(self.final_height) and self.final_height >= 0.0):
             raise ValueError(f"final_height must be finite and >= 0, got {self.final_height!r}")
+        if not (math.isfinite(self.final_speed_gain) and self.final_speed_gain >= 0.0):
+            raise ValueError(f"final_speed_gain must be finite and >= 0, got {self.final_speed_gain!r}")
         for name in ("descent_fraction", "climb_fraction", "final_descent_fraction"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)!r}")
@@ -369,7 +375,7 @@ class Controller:
                     self._emit(t, INFO, "landing.final_approach",
                                f"final approach at estimated h = {self._estimator.height:.3f} m")
                 if self._final:
-                    u = cfg.limits.apply((u[0], u[1], cfg.mass * cfg.gravity * (1.0 - cfg.final_descent_fraction)))
+                    u = cfg.limits.apply((u[0], u[1], self._final_thrust(sample.w[2])))
             else:
                 u = self._landing.update(sample.w, sample.stamp, omega_star=-cfg.abort_omega).u  # eq 25
                 w_set = (0.0, 0.0, -cfg.abort_omega)
@@ -393,6 +399,12 @@ class Controller:
                           events=tuple(self.pop_events()))
 
     # -- internals -------------------------------------------------------------------------------------
+    def _final_thrust(self, w_z: float) -> float:
+        """u_z of the final approach: the deficit m g f, less the speed term m k_f (w_z h_est)."""
+        cfg = self._cfg
+        descent_rate = w_z * self._estimator.height  # -hdot = w_z h (eq 23), h from eq 35
+        return cfg.mass * (cfg.gravity * (1.0 - cfg.final_descent_fraction) + cfg.final_speed_gain * descent_rate)
+
     def _final_due(self) -> bool:
         cfg = self._cfg
         if self._flow is None or not self._flow.w[2] > 0.0:

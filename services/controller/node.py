@@ -42,6 +42,7 @@ def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
         abort_omega=c["abort"]["omega"], abort_duration=c["abort"]["duration"],
         final_height=c["landing"]["final_height"],
         final_descent_fraction=c["landing"]["final_descent_fraction"],
+        final_speed_gain=c["landing"]["final_speed_gain"],
         final_on_oscillation=c["oscillation"]["trigger_final"],
         rate_hz=c["rate_hz"], yaw=c["yaw"], h0=max(h0, 1e-6), xi0=xi0, autostart=c["autostart"],
         land_at=land_at if land_at >= 0 else None,

@@ -95,6 +95,8 @@ SCHEMA: dict[str, Any] = {
                               "process runs is killed and handled by its restart policy (s).", min=0.0),
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
                       "shared by every service; 0 in lockstep.", min=0),
+        "supervisor": S("", "Set by the supervisor: its process (boot id, pid, start time); the services it "
+                        "starts stop when that process is gone, also behind a command prefix such as sudo."),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
         "missing_topics": S("fail", "Real time: a topic that a running service consumes and that had no "
                             "publisher within run.startup_timeout after start-up (a service left out with "

@@ -10,6 +10,7 @@ import sys
 import threading
 from pathlib import Path
 
+from rig import process_identity
 from rig.config import loads_resolved
 from rig.logs import setup_logging
 from rig.node import Node
@@ -19,19 +20,26 @@ from rig.transport import ZenohBus, zenoh_config
 PARENT_POLL_S = 0.5
 
 
-def _end_with_parent(stop: threading.Event) -> None:
+def _end_with_supervisor(stop: threading.Event, supervisor: str) -> None:
     """Started by a supervisor: stop, as on SIGTERM, when it is gone (killed, crashed), rather than
-    run on as an orphan with a liveliness token and a recording of its own. A dead parent's children
-    are handed to another process, so the parent's pid changes."""
+    run on as an orphan with a liveliness token and a recording of its own. Two signs: the parent
+    changes (a dead parent's children are handed to another process), or the supervisor named by
+    run.supervisor (rig.process_identity) has exited, which also holds behind a command prefix that
+    stays in between, such as sudo or a wrapper script."""
     parent = os.getppid()
+    watched = supervisor if process_identity.resolve(supervisor) is not None else ""
+    log = logging.getLogger("rig")
 
     def watch() -> None:
         while not stop.wait(PARENT_POLL_S):
             if os.getppid() != parent:
-                logging.getLogger("rig").warning("the supervisor (pid %d) is gone: stopping", parent)
+                log.warning("the supervisor (parent pid %d) is gone: stopping", parent)
+                stop.set()
+            elif watched and not process_identity.alive(watched):
+                log.warning("the supervisor (%s) is gone: stopping", watched.rsplit(":", 2)[1])
                 stop.set()
 
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+    threading.Thread(target=watch, daemon=True, name="supervisor-watch").start()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     if not args.config.endswith(".toml"):
-        _end_with_parent(stop)
+        _end_with_supervisor(stop, str(cfg["run"].get("supervisor") or ""))
     lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
     setup = setup_function(args.service)
     bus = ZenohBus(zenoh_config(cfg, service=args.service))

@@ -24,7 +24,7 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig import wire
+from rig import process_identity, wire
 from rig.config import dumps
 from rig.lockstep import InlineStepper, LockstepError, Master, ZenohStepper
 from rig.services import needed, setup_function
@@ -152,6 +152,7 @@ class Supervisor:
             stale.unlink(missing_ok=True)
         self.cfg["run"]["out"] = str(self.out)
         self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
+        self.cfg["run"]["supervisor"] = process_identity.identity(os.getpid())
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
         try:
             if self.in_process:

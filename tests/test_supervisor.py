@@ -176,8 +176,12 @@ def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])
 def test_services_end_when_the_supervisor_is_killed(tmp_path: Path, clock: str) -> None:
-    # SIGKILL leaves the supervisor no chance to stop them: each service sees its parent go.
-    args = ["--clock", clock, "--set", "scenario.land_at=-1", "--duration", "600", "--set", "flow.mode=oracle"]
+    # SIGKILL leaves the supervisor no chance to stop them: each service sees its parent go. Two run
+    # behind a wrapper shell that stays their parent and outlives the supervisor (as sudo does):
+    # they watch the supervisor's own process (run.supervisor).
+    wrapper = '["sh", "-c", "\\"$@\\"; exit $?", "sh"]'
+    args = ["--clock", clock, "--set", "scenario.land_at=-1", "--duration", "600", "--set", "flow.mode=oracle",
+            "--set", f"services.controller.command={wrapper}", "--set", f"services.recorder.command={wrapper}"]
     rig = RigProcess(tmp_path / "run", *args)
     try:
         rig.wait_ready()

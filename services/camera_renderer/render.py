@@ -187,14 +187,13 @@ class Renderer:
             img = np.where(mask, img, ground)
         if self.blur_sigma_px > 0.0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
+        noise: np.ndarray | float = 0.0
         if self.noise_std > 0.0:
             cv2.setRNGSeed(self._noise_seed(frame_index))
-            cv2.randn(self._noise, 0.0, self.noise_std)
-        else:
-            self._noise.fill(0.0)
+            noise = cv2.randn(self._noise, 0.0, self.noise_std)
         # One pass: the sum, rounded to nearest and saturated to 0..255 (a separate clip and cast
         # cost nine times as much, 136 against 15 us at 320x240).
-        return cv2.add(img, self._noise, dtype=cv2.CV_8U)
+        return cv2.add(img, noise, dtype=cv2.CV_8U)
 
     def _noise_seed(self, frame_index: int) -> int:
         key = f"{self.seed}:{int(frame_index)}".encode()

@@ -400,7 +400,7 @@ class Controller:
 
     # -- internals -------------------------------------------------------------------------------------
     def _final_thrust(self, w_z: float) -> float:
-        """u_z of the final approach: the deficit m g f, less the speed term m k_f (w_z h_est)."""
+        """u_z of the final approach: m g less the deficit m g f, plus the speed term m k_f (w_z h_est)."""
         cfg = self._cfg
         descent_rate = w_z * self._estimator.height  # -hdot = w_z h (eq 23), h from eq 35
         return cfg.mass * (cfg.gravity * (1.0 - cfg.final_descent_fraction) + cfg.final_speed_gain * descent_rate)

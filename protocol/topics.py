@@ -59,6 +59,10 @@ TOPICS: tuple[Topic, ...] = (
     Topic("rig/diagnostics", "rig_msgs/msg/InputStats", "*", 1, "-",
           "Input validation counters of each service: messages received, delivered and rejected per "
           "topic and reason."),
+    Topic("rig/rejected", "rig_msgs/msg/Rejected", "recorder", 0, "-",
+          "Written by the recorder into rig.mcap, not published: every payload that does not decode with "
+          "its topic's schema (or whose topic is not in this table), raw, with its topic, publisher and "
+          "reason. The typed channels hold only messages that decode."),
     Topic("rig/lockstep/step/*", "rig_msgs/msg/LockstepStep", "supervisor", 0, "-",
           "Lockstep: the clock master lets services act at a sim time.", internal=True),
     Topic("rig/lockstep/ack/*", "rig_msgs/msg/LockstepAck", "*", 0, "-",

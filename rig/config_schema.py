@@ -267,7 +267,11 @@ SCHEMA: dict[str, Any] = {
     "recorder": {
         "chunk_seconds": F(0.5, "Upper bound on the time a chunk stays open (s): a SIGKILL loses at "
                            "most this much.", min=0.01),
-        "chunk_bytes": I(4_000_000, "Upper bound on the uncompressed size of a chunk.", min=1024),
+        "chunk_bytes": I(4_000_000, "Upper bound on the uncompressed size of a chunk (and on the payloads "
+                         "held in the reorder buffer).", min=1024),
+        "reorder_seconds": F(0.05, "Real time: messages are written in log-time order once the newest log "
+                             "time is this far past them (lockstep: 2 x lockstep.window of sim time, so that "
+                             "equal-time messages are always written in the same order).", min=0.0, max=10.0),
         "exclude": Key("strs", ["rig/lockstep/**"], "Key expressions not recorded."),
         "compression": S("zstd", "Chunk compression.", ("zstd", "lz4", "none")),
     },

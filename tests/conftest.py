@@ -62,6 +62,17 @@ def topic_digests(mcap: Path) -> dict[str, str]:
     return out
 
 
+def file_order(mcap: Path) -> dict[str, list[tuple[int, bytes]]]:
+    """Per topic, (log time, payload) of every message in the order the file holds them."""
+    from mcap.reader import make_reader
+
+    per: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    with open(mcap, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            per[channel.topic].append((message.log_time, message.data))
+    return dict(per)
+
+
 @pytest.fixture
 def rig_root() -> Path:
     return ROOT

@@ -9,7 +9,7 @@ import numpy as np
 
 from protocol.stamps import to_ns
 from rig.analysis import messages, stamp_s
-from tests.conftest import run_rig, summary, topic_digests
+from tests.conftest import file_order, run_rig, summary, topic_digests
 
 # Sensor noise on, so that a wrong ordering or a missed input changes the bytes.
 NOISY = ["--set", "flow.mode=oracle", "--set", "flow.noise=0.02", "--set", "vehicle.imu.gyro_noise=0.01",
@@ -25,6 +25,12 @@ def test_same_config_and_seed_give_the_same_stream(tmp_path: Path) -> None:
     for topic in ("rig/vehicle/odom", "rig/vehicle/imu", "rig/flow", "rig/control/thrust", "rig/controller/status"):
         assert topic in da
     assert da == db
+    # The file itself is the same: per topic, the same messages in the same order (equal log times,
+    # such as every service's rig/diagnostics at each whole second, included).
+    fa, fb = file_order(a / "rig.mcap"), file_order(b / "rig.mcap")
+    assert set(fa) == set(da) and len(fa["rig/diagnostics"]) >= 3 * 4
+    for topic in fa:
+        assert fa[topic] == fb[topic], topic
     # Another seed changes the noisy topics (the digests are not trivially equal).
     assert da["rig/flow"] != dc["rig/flow"] and da["rig/vehicle/imu"] != dc["rig/vehicle/imu"]
 

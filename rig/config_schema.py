@@ -221,6 +221,16 @@ SCHEMA: dict[str, Any] = {
             "final_speed_gain": F(4.0, "Final approach: gain (1/s) on the estimated descent rate w_z h_est; "
                                   "the descent settles at g final_descent_fraction / this (0.15 m/s). "
                                   "0 = open loop (a constant thrust deficit).", min=0.0),
+            "delay_margin": S("auto", "Delay-margin landing: the controller measures its loop delay tau (flow age at "
+                              "use, q90 over delay_margin_window, + half its period + half the frame interval), "
+                              "begins the final approach above delay_margin_safety * 2 k tau / pi and scales the "
+                              "lateral k_P term below the lateral margin height (docs/theory.md, T5, T12). auto: on "
+                              "in real time, off in lockstep (the paper's law, as fig3 and the latency sweeps "
+                              "need).", ("auto", "on", "off")),
+            "delay_margin_safety": F(1.5, "Factor on the delay-margin heights.", min=1.0),
+            "delay_margin_window": F(3.0, "Window (s) of the flow-age quantile of the delay margin.", min=0.1),
+            "attitude_lag": F(0.07, "Lag (s) of the inner attitude loop, added to tau for the lateral margin "
+                              "height 2 k_P tau_lat / (pi m).", min=0.0),
         },
         "limits": {
             "max_thrust": F(18.0, "Maximum |u| (N).", min=1e-3),

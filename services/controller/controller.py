@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.frames import thrust_to_attitude
+from services.controller.delay_margin import DelayMargin
 from services.controller.gain_condition import GainCondition, check_gain, gain_warning, sine_deck_accel_bound
 from services.controller.hover import ZERO3, HoverPI, ThrustLimits, Vec3, vec3
 from services.controller.landing import LandingLaw
@@ -94,6 +95,13 @@ class ControllerConfig:
     final_descent_fraction: float = 0.06
     final_speed_gain: float = 4.0  # (1/s)
     final_on_oscillation: bool = False  # also enter it when the oscillation detector fires
+    # Delay margin (delay_margin.py, docs/theory.md T5, T12): the final approach begins above
+    # safety * 2 k τ / π for the measured loop delay τ, and the lateral k_P term is scaled below the
+    # lateral margin height. Off: the paper's laws as they are (lockstep experiments).
+    delay_margin: bool = False
+    delay_margin_safety: float = 1.5  # (1) factor on the margin heights
+    delay_margin_window: float = 3.0  # (s) window of the flow-age quantile
+    attitude_lag: float = 0.07  # (s) inner attitude loop lag added to τ for the lateral loop
     # Loop.
     rate_hz: float = 15.0  # (Hz) controller rate, the experiment's outer loop
     yaw: float = 0.0  # (radians) yaw held
@@ -110,12 +118,15 @@ class ControllerConfig:
 
     def __post_init__(self) -> None:
         positive = ("mass", "gravity", "kp", "ki", "integral_bound", "k", "omega_star", "rate_hz", "h0",
-                    "abort_omega", "abort_duration", "oscillation_window", "oscillation_threshold")
+                    "abort_omega", "abort_duration", "oscillation_window", "oscillation_threshold",
+                    "delay_margin_window")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
-        for name in ("disturbance_bound_z", "deck_accel_bound", "touchdown_thrust"):
+        if not (math.isfinite(self.delay_margin_safety) and self.delay_margin_safety >= 1.0):
+            raise ValueError(f"delay_margin_safety must be finite and >= 1, got {self.delay_margin_safety!r}")
+        for name in ("disturbance_bound_z", "deck_accel_bound", "touchdown_thrust", "attitude_lag"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -234,6 +245,7 @@ class Controller:
         self._phases = PhaseMachine()
         self._estimator = PositionEstimator(cfg.xi0, cfg.h0)
         self._osc = OscillationDetector(cfg.oscillation_window, cfg.oscillation_threshold)
+        self._margin = DelayMargin(cfg.period, cfg.delay_margin_window, cfg.delay_margin_safety, cfg.attitude_lag)
         self._flow: FlowSample | None = None
         self._deck_accel_bound = cfg.deck_accel_bound
         self._cond = self._check()
@@ -277,6 +289,10 @@ class Controller:
     @property
     def estimator(self) -> PositionEstimator:
         return self._estimator
+
+    @property
+    def delay_margin(self) -> DelayMargin:
+        return self._margin
 
     def pop_events(self) -> list[ControllerEvent]:
         """Events not yet returned (by a step or a previous pop)."""
@@ -365,15 +381,20 @@ class Controller:
         w_set = ZERO3
         if phase in FLOW_PHASES:
             assert sample is not None
+            self._margin.observe(t, sample.stamp)
             if phase is Phase.HOVER:
                 u = self._hover.update(sample.w, sample.stamp).u  # eq 8
             elif phase is Phase.LANDING:
-                u = self._landing.update(sample.w, sample.stamp).u  # eq 25 + eq 8 lateral
+                u = self._landing.update(self._lateral_margin(sample.w), sample.stamp).u  # eq 25 + eq 8 lateral
                 w_set = (0.0, 0.0, self._landing.omega_star)
                 if not self._final and self._final_due():
                     self._final = True
+                    m = self._margin
                     self._emit(t, INFO, "landing.final_approach",
-                               f"final approach at estimated h = {self._estimator.height:.3f} m")
+                               f"final approach at estimated h = {self._estimator.height:.3f} m",
+                               {"h_est": f"{self._estimator.height:.4f}", "tau": f"{m.tau:.4f}",
+                                "margin_height": f"{m.final_height(self._landing.k):.4f}"}
+                               if cfg.delay_margin else None)
                 if self._final:
                     u = cfg.limits.apply((u[0], u[1], self._final_thrust(sample.w[2])))
             else:
@@ -405,6 +426,17 @@ class Controller:
         descent_rate = w_z * self._estimator.height  # -hdot = w_z h (eq 23), h from eq 35
         return cfg.mass * (cfg.gravity * (1.0 - cfg.final_descent_fraction) + cfg.final_speed_gain * descent_rate)
 
+    def _lateral_margin(self, w: Vec3) -> Vec3:
+        """w for eq 8's lateral terms: the k_P term scaled below the lateral margin height, where the
+        lateral integral is held (delay_margin.py)."""
+        if not self._cfg.delay_margin:
+            return w
+        s = self._margin.lateral_scale(self._estimator.height, self._hover.kp, self._cfg.mass)
+        if s >= 1.0:
+            return w
+        self._hover.freeze("xy")  # until the next phase change (_enter)
+        return (s * w[0], s * w[1], w[2])
+
     def _final_due(self) -> bool:
         cfg = self._cfg
         if self._flow is None or not self._flow.w[2] > 0.0:
@@ -412,6 +444,8 @@ class Controller:
             # loop's oscillation near the deck, the open-loop descent starts from the top of the kick.
             return False
         if cfg.final_height > 0.0 and self._estimator.height < cfg.final_height:
+            return True
+        if cfg.delay_margin and self._estimator.height < self._margin.final_height(self._landing.k):
             return True
         return cfg.final_on_oscillation and cfg.oscillation_enabled and self._osc.detected
 

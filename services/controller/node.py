@@ -24,6 +24,14 @@ def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]
     return (p[0] - offset["x"], p[1] - offset["y"], p[2] - offset["z"])
 
 
+def delay_margin_on(cfg: dict[str, Any]) -> bool:
+    """controller.landing.delay_margin: auto is on in real time, off in lockstep."""
+    mode = cfg["controller"]["landing"]["delay_margin"]
+    if mode == "auto":
+        return cfg["run"]["clock"] == "realtime"
+    return mode == "on"
+
+
 def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
     c, v = cfg["controller"], cfg["vehicle"]
     xi0 = initial_relative_position(cfg)
@@ -44,6 +52,8 @@ def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
         final_descent_fraction=c["landing"]["final_descent_fraction"],
         final_speed_gain=c["landing"]["final_speed_gain"],
         final_on_oscillation=c["oscillation"]["trigger_final"],
+        delay_margin=delay_margin_on(cfg), delay_margin_safety=c["landing"]["delay_margin_safety"],
+        delay_margin_window=c["landing"]["delay_margin_window"], attitude_lag=c["landing"]["attitude_lag"],
         rate_hz=c["rate_hz"], yaw=c["yaw"], h0=max(h0, 1e-6), xi0=xi0, autostart=c["autostart"],
         land_at=land_at if land_at >= 0 else None,
         oscillation_enabled=c["oscillation"]["enabled"], oscillation_window=c["oscillation"]["window"],

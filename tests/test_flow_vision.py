@@ -247,8 +247,7 @@ def test_stamps_and_inputs(renderer: Renderer) -> None:
     est = VisionFlowEstimator(renderer.camera_info())  # CameraInfo-like dict accepted
     img = renderer.render((0.0, 0.0, -1.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0)
     assert est.process(img, 1.0) is None
-    res = est.process(img, 1.0)
-    assert res is not None and res.status == FlowStatus.FAILED and "stamp" in res.reason
+    assert est.process(img, 1.0) is None and est.dropped == 1  # a repeated stamp is not measured
     res = est.process(np.dstack([img] * 3), 1.0 + 1 / 30)  # colour converted
     assert res is not None and res.status == FlowStatus.OK and np.abs(res.w).max() < 0.01
     assert res.stamp_prev == 1.0 and res.dt == pytest.approx(1 / 30)

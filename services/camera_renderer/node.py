@@ -48,7 +48,8 @@ def setup(node: Any) -> None:
     info_pub = node.publisher("rig/camera/info")
     latest: dict[str, Any] = {"vehicle": None, "deck": None}
     rate = cfg["camera"]["rate_hz"]
-    stats = {"frames": 0, "skipped": 0}
+    stats = {"frames": 0, "skipped": 0, "late": 0}
+    last = {"t": -math.inf}
 
     def on_vehicle(msg: Any) -> None:
         latest["vehicle"] = msg
@@ -62,6 +63,12 @@ def setup(node: Any) -> None:
             stats["skipped"] += 1
             return
         t = node.elapsed()
+        if t - last["t"] < 0.5 / rate:
+            # Real time, a timer catching up after a stall: its frames would carry the same or almost
+            # the same exposure time (the node's clock does not step back to a late tick's due time).
+            # A camera does not expose twice within half its frame interval: skip it.
+            stats["late"] += 1
+            return
         pos, q = _extrapolate(veh, t - node.model_time(veh.header.stamp))
         dp, dv = deck.pose.pose.position, deck.twist.twist.linear
         ddt = t - node.model_time(deck.header.stamp)
@@ -78,6 +85,7 @@ def setup(node: Any) -> None:
         image_pub.publish(m.Image(header=header, height=img.shape[0], width=img.shape[1], encoding="mono8",
                                   is_bigendian=0, step=img.shape[1], data=img.tobytes()))
         stats["frames"] += 1
+        last["t"] = t
 
     node.subscribe("rig/vehicle/odom", on_vehicle)
     node.subscribe("rig/deck/odom", on_deck)

@@ -69,6 +69,10 @@ class EstimatorConfig:
     degraded_residual_px: float = 0.2  # above this: DEGRADED
     max_dt: float = 0.5  # s; longer gaps: no prediction from the previous estimate
     max_w: float = 20.0  # 1/s; larger |w| is taken as a failed fit
+    # Frame timing (a busy machine delays frames, and a late camera can expose two almost at once):
+    min_dt: float = 0.01  # s; a closer pair is not measured (w's noise grows as 1/dt): frame dropped
+    bridge_dt: float = 0.1  # s; a longer gap: DEGRADED, quality scaled by bridge_dt / dt
+    max_motion: float = 0.35  # |w| dt above this (T / h per interval) is taken as a failed fit
     gyro_max_gap: float = 0.05  # s; gyro samples sparser than this: fall back to attitudes
     seed: int = 0  # MSAC sampling (deterministic results)
 
@@ -162,6 +166,7 @@ class VisionFlowEstimator:
         self._border = cfg.lk.win_size // 2 + 1.0  # LK windows must stay inside the image
         self._gyro = GyroBuffer()
         self._rng = np.random.default_rng(cfg.seed)
+        self.dropped = 0  # frames not measured (stamp within min_dt of the previous frame, or older)
         self.reset()
 
     def reset(self) -> None:
@@ -198,9 +203,11 @@ class VisionFlowEstimator:
             self._store(img, stamp, r_wb, contrast)
             return None
         dt = float(stamp) - self._prev_stamp
-        if not dt > 0.0:
-            # Out-of-order or repeated frame: report and keep the state of the previous frame.
-            return self._failed(stamp, self._prev_stamp, dt, r_wb, "non-increasing stamp")
+        if not dt >= self.config.min_dt:
+            # Repeated, out-of-order or too close to the previous frame: not measured (no estimate
+            # shares a stamp or divides noise by a tiny dt); the previous frame stays the reference.
+            self.dropped += 1
+            return None
         result = self._estimate(img, float(stamp), dt, r_wb, contrast)
         self._w_prior = result.w if result.valid else None
         self._gyro.discard_before(float(stamp))
@@ -271,7 +278,7 @@ class VisionFlowEstimator:
         if not tau_w[2] < 0.9:
             return fail("implausible scale change", inliers)
         w = w_from_tau(tau_w, dt)  # (D1), (D2)
-        if not np.all(np.isfinite(w)) or float(np.linalg.norm(w)) > cfg.max_w:
+        if not np.all(np.isfinite(w)) or float(np.linalg.norm(w)) > min(cfg.max_w, cfg.max_motion / dt):
             return fail("implausible flow", inliers)
         if fit.n_inliers < min_inl or frac < cfg.failed_inlier_fraction:
             return fail("too few inliers", inliers)
@@ -283,6 +290,11 @@ class VisionFlowEstimator:
         elif residual_px > cfg.degraded_residual_px:
             status, reason = FlowStatus.DEGRADED, "large residual"
         quality = (fit.n_inliers / n_grid) / (1.0 + (residual_px / cfg.degraded_residual_px) ** 2)
+        if dt > cfg.bridge_dt:
+            # A frame gap longer than the tracker is sure to bridge: the estimate is an average over
+            # the gap and what it predicts of now is older; flag it and let its weight fall with dt.
+            status, reason = FlowStatus.DEGRADED, f"frame gap {dt * 1e3:.0f} ms"
+            quality *= cfg.bridge_dt / dt
         return FlowResult(
             stamp=stamp,
             stamp_prev=t1,

@@ -41,7 +41,7 @@ def setup_vision(node: Any) -> None:
     pub = node.publisher("rig/flow")
     tracks_pub = node.publisher("rig/flow/tracks") if _has_tracks_topic() else None
     imu: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = deque(maxlen=2000)
-    state: dict[str, Any] = {"est": None, "info": None, "prev": None, "frames": 0, "failed": 0}
+    state: dict[str, Any] = {"est": None, "info": None, "prev": None, "frames": 0, "failed": 0, "dropped": 0}
 
     def on_imu(msg: Any) -> None:
         g, q = msg.angular_velocity, msg.orientation
@@ -98,7 +98,11 @@ def setup_vision(node: Any) -> None:
         t_prev = state["prev"]
         lo = (t_prev if t_prev is not None else t) - 0.02
         gyro = np.array([(s[0], *s[1]) for s in imu if lo <= s[0] <= t]) if imu else None
+        dropped = est.dropped
         res = est.process(img, t, gyro, attitude_at(t))
+        if est.dropped != dropped:  # within min_dt of the previous frame: not measured, not published
+            state["dropped"] += 1
+            return
         state["prev"] = t
         # Later frames need samples from t - 0.02 on (and the last one before, for attitude_at): drop
         # the older ones, so that each frame scans a fraction of a second of IMU, not the whole deque.
@@ -131,7 +135,8 @@ def setup_vision(node: Any) -> None:
     node.subscribe("rig/vehicle/imu", on_imu)
     node.subscribe("rig/camera/info", on_info, validate=check_info)
     node.subscribe("rig/camera/image", on_image, reactive=True, validate=check_image)
-    node.on_params(lambda: {"mode": "vision", "frames": state["frames"], "failed": state["failed"]})
+    node.on_params(lambda: {"mode": "vision", "frames": state["frames"], "failed": state["failed"],
+                            "dropped": state["dropped"]})
 
 
 def _has_tracks_topic() -> bool:

@@ -1,0 +1,104 @@
+"""Vision flow estimator under irregular frame timing (a busy machine delays frames, a late camera
+exposes two almost at once) and in the final approach near the deck, on rendered images."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from services.camera_renderer import Renderer
+from services.camera_renderer.trajectory import Trajectory
+from services.flow_estimator import FlowStatus, VisionFlowEstimator
+
+
+@dataclass(frozen=True)
+class LinearDescent(Trajectory):
+    """h(t) = h0 - speed t: the final approach's constant descent rate (w_z = speed / h grows)."""
+
+    speed: float = 0.15
+
+    def height(self, t: float) -> float:
+        return self.h0 - self.speed * t
+
+
+@pytest.fixture(scope="module")
+def renderer() -> Renderer:
+    return Renderer(seed=1)
+
+
+def frame(renderer: Renderer, tr: Trajectory, t: float, index: int) -> np.ndarray:
+    return renderer.render(tr.position(t), tr.quaternion(t), tr.deck(t), frame_index=index)
+
+
+def test_a_repeated_or_too_close_frame_is_not_measured_and_the_older_frame_stays_the_reference(
+        renderer: Renderer) -> None:
+    """Two frames 0.9 ms apart gave w_z = 6.8 1/s in a real-time run (noise / dt). Here: stamps
+    repeated and 1 ms apart are dropped; the next frame is measured over the whole interval since the
+    last measured one and matches the truth of that interval."""
+    tr = Trajectory(h0=1.0, wz=0.3, v_xy=(0.1, -0.05))
+    est = VisionFlowEstimator(renderer.intrinsics())
+    assert est.process(frame(renderer, tr, 0.0, 0), 0.0) is None
+    assert est.process(frame(renderer, tr, 0.0, 1), 0.0) is None  # same stamp
+    assert est.process(frame(renderer, tr, 0.001, 2), 0.001) is None  # 1 ms later
+    assert est.dropped == 2
+    res = est.process(frame(renderer, tr, 1 / 30, 3), 1 / 30)
+    assert res is not None and res.status == FlowStatus.OK
+    assert res.stamp_prev == 0.0 and res.dt == pytest.approx(1 / 30)
+    assert np.allclose(res.w, tr.w_interval(0.0, 1 / 30), atol=0.01)
+    assert est.process(frame(renderer, tr, 0.02, 4), 0.02) is None  # older than the last measured
+    assert est.dropped == 3
+
+
+def test_a_long_frame_gap_is_degraded_with_its_quality_scaled(renderer: Renderer) -> None:
+    """A 0.3 s gap (frames delayed by a busy machine) during a slow descent: tracked (w matches the
+    interval's truth) but flagged DEGRADED, quality scaled by bridge_dt / dt = 1/3."""
+    tr = Trajectory(h0=1.0, wz=0.2, v_xy=(0.05, 0.0))
+    est = VisionFlowEstimator(renderer.intrinsics())
+    ts = [0.0, 1 / 30, 2 / 30]
+    for i, t in enumerate(ts):
+        res = est.process(frame(renderer, tr, t, i), t)
+    assert res is not None and res.status == FlowStatus.OK
+    q_regular = res.quality
+    t_late = ts[-1] + 0.3
+    res = est.process(frame(renderer, tr, t_late, 9), t_late)
+    assert res is not None and res.status == FlowStatus.DEGRADED and "gap" in res.reason
+    assert np.allclose(res.w, tr.w_interval(ts[-1], t_late), atol=0.01)
+    assert res.quality == pytest.approx(q_regular / 3.0, rel=0.15)
+
+
+def test_flow_beyond_the_plausible_motion_per_interval_fails(renderer: Renderer) -> None:
+    """|w| dt bounds the relative motion T / h between two frames: with max_motion = 0.05 a pair
+    whose true |w| dt is 0.1 is refused as implausible, and accepted with the default 0.35."""
+    tr = Trajectory(h0=1.0, wz=3.0)  # w_z dt = 0.1 at 30 Hz
+    imgs = [frame(renderer, tr, i / 30, i) for i in range(3)]
+    results = {}
+    for bound in (0.05, 0.35):
+        est = VisionFlowEstimator(renderer.intrinsics(), max_motion=bound)
+        for i, img in enumerate(imgs):  # the third pair is predicted from the second's estimate
+            results[bound] = est.process(img, i / 30)
+    strict, default = results[0.05], results[0.35]
+    assert strict is not None and strict.status == FlowStatus.FAILED and strict.reason == "implausible flow"
+    assert default is not None and default.status == FlowStatus.OK
+    assert default.w[2] == pytest.approx(3.0, rel=0.02)
+
+
+@pytest.mark.parametrize("rock", [0.0, 0.05])
+def test_final_approach_tracks_from_0_3_m_down_to_0_07_m(renderer: Renderer, rock: float) -> None:
+    """The final approach's 0.15 m/s descent from 0.3 m (w_z = 0.5 1/s) down to 0.07 m (2.1 1/s), also
+    rocking at 0.05 rad, 2 Hz (the gyro derotates): every estimate OK and within 3 % of the truth."""
+    tr = LinearDescent(h0=0.3, speed=0.15, v_xy=(0.02, -0.01), roll_amp=rock, pitch_amp=rock, att_freq=2.0)
+    est = VisionFlowEstimator(renderer.intrinsics())
+    n = round((0.3 - 0.07) / 0.15 * 30) + 1
+    checked = 0
+    for f in tr.frames(n):
+        res = est.process(renderer.render(f.position, f.quaternion, f.deck, f.index), f.t, f.gyro, f.quaternion)
+        if res is None:
+            continue
+        assert f.w_true is not None
+        assert res.status == FlowStatus.OK, (f.h, res.reason)
+        assert abs(res.w[2] - f.w_true[2]) < 0.03 * f.w_true[2], f.h
+        assert np.abs(res.w[:2] - f.w_true[:2]).max() < 0.03 * f.w_true[2], f.h
+        checked += 1
+    assert checked == n - 1 and f.h == pytest.approx(0.07)

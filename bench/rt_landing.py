@@ -20,6 +20,7 @@ the flow age at use (p50/p90/max). Then a table per condition. OUT/results.json 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import subprocess
@@ -46,10 +47,8 @@ def stop(procs: list[subprocess.Popen[bytes]]) -> None:
         if p.poll() is None:
             p.kill()
     for p in procs:
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            pass
 
 
 def epoch_s(out: Path, timeout: float = 30.0) -> float:
@@ -174,6 +173,10 @@ def line(i: int, r: dict[str, Any]) -> str:
             + (f" | tools {tools}" if tools else ""))
 
 
+def med(xs: list[float]) -> float | None:
+    return float(np.median(xs)) if xs else None
+
+
 def table(results: dict[str, list[dict[str, Any]]]) -> str:
     rows = [f"{'condition':<14} {'runs':>4} {'<=0.3':>6} {'min':>6} {'median':>6} {'max':>6} {'failsafes':>9} "
             f"{'final h':>7} {'tau ms':>6} {'age p90':>7}"]
@@ -183,7 +186,6 @@ def table(results: dict[str, list[dict[str, Any]]]) -> str:
         fh = [r["final_approach"]["h_true"] for r in rs if "final_approach" in r]
         tau = [r["final_approach"]["tau"] * 1e3 for r in rs if "tau" in r.get("final_approach", {})]
         age = [r["flow_age_ms"]["p90"] for r in rs if "flow_age_ms" in r]
-        med = (lambda xs: float(np.median(xs)) if xs else None)
         rows.append(f"{cond:<14} {len(rs):>4} {good:>3}/{len(rs):<2} {fmt(min(sp) if sp else None):>6} "
                     f"{fmt(med(sp)):>6} {fmt(max(sp) if sp else None):>6} "
                     f"{sum(len(r['failsafes']) for r in rs):>9} {fmt(med(fh), '.2f'):>7} {fmt(med(tau), '.0f'):>6} "

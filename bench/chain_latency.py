@@ -19,7 +19,7 @@ rig-added = camera timer lateness + controller timer lateness
 The end-to-end age of the flow a command uses (ControllerStatus.flow_age, recorded) is printed
 next to it: it also holds the compute and the wait for the controller's tick.
 
-    .venv/bin/python bench/chain_latency.py [--seconds 20] [--out runs/bench-chain]
+    .venv/bin/python bench/chain_latency.py [--seconds 20] [--out runs/bench-chain] [--hogs 1]
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.hogs import cpu_hogs
 from bench.rigrun import RigRun
 
 HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
@@ -97,8 +98,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-chain"))
+    ap.add_argument("--hogs", type=int, default=0, help="busy-loop CPU hogs beside the rig (bench/hogs.py)")
     args = ap.parse_args()
-    res = run(args.seconds, args.out)
+    with cpu_hogs(args.hogs):
+        res = run(args.seconds, args.out)
+    res["hogs"] = args.hogs
     for h in res["hops"]:
         print(f"{h['service']:16s} {h['what']:22s} n={h['n']:5d} median {h.get('median_us', math.nan):8.1f} µs "
               f"p99 {h.get('p99_us', math.nan):8.1f} µs, producer's work "

@@ -20,7 +20,6 @@ the flow age at use (p50/p90/max). Then a table per condition. OUT/results.json 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import subprocess
@@ -33,22 +32,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.hogs import cpu_hogs
 from bench.rigrun import ROOT, RigRun
 
 SAFE_SPEED = 0.3  # (m/s) the bound on a real-time touchdown
-
-
-def start_hogs(n: int) -> list[subprocess.Popen[bytes]]:
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
-
-
-def stop(procs: list[subprocess.Popen[bytes]]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-    for p in procs:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(timeout=10)
 
 
 def epoch_s(out: Path, timeout: float = 30.0) -> float:
@@ -89,22 +76,19 @@ def one_run(out: Path, hogs: int, tools: bool, sets: list[str], args: argparse.N
     extra = [x for s in sets for x in ("--set", s)]
     if tools:
         extra += ["--set", f"scenario.land_at={args.land_at}"]
-    hog_procs = start_hogs(hogs)
-    rig = None
     tool_results: list[dict[str, Any]] = []
-    try:
+    with cpu_hogs(hogs):
         rig = RigRun(out, "--clock", "realtime", "--duration", str(args.duration), *extra)
-        rig.wait_ready()
-        if tools:
-            t_tools = epoch_s(out) + args.tools_at
-            time.sleep(max(t_tools - time.time(), 0.0))
-            k = json.loads((out / "config.resolved.json").read_text())["controller"]["landing"]["k"]
-            tool_results = run_tools(rig, k, out.parent / f"{out.name}.tools.log")
-        rig.proc.wait(timeout=args.duration + 60)
-    finally:
-        if rig is not None:
+        try:
+            rig.wait_ready()
+            if tools:
+                t_tools = epoch_s(out) + args.tools_at
+                time.sleep(max(t_tools - time.time(), 0.0))
+                k = json.loads((out / "config.resolved.json").read_text())["controller"]["landing"]["k"]
+                tool_results = run_tools(rig, k, out.parent / f"{out.name}.tools.log")
+            rig.proc.wait(timeout=args.duration + 60)
+        finally:
             rig.close()
-        stop(hog_procs)
     res = analyse(out)
     res.update({"hogs": hogs, "tools": tool_results})
     return res

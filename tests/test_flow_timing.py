@@ -8,9 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from protocol.frames import rotation_to_quaternion
 from services.camera_renderer import Renderer
-from services.camera_renderer.trajectory import Trajectory
+from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
 from services.flow_estimator import FlowStatus, VisionFlowEstimator
+from services.flow_estimator.imu import quat_to_matrix, so3_exp
+from services.flow_estimator.vision_node import attitude_at
 
 
 @dataclass(frozen=True)
@@ -102,3 +105,22 @@ def test_final_approach_tracks_from_0_3_m_down_to_0_07_m(renderer: Renderer, roc
         assert np.abs(res.w[:2] - f.w_true[:2]).max() < 0.03 * f.w_true[2], f.h
         checked += 1
     assert checked == n - 1 and f.h == pytest.approx(0.07)
+
+
+def test_attitude_past_the_newest_imu_sample_is_carried_forward_with_its_rate() -> None:
+    """A late IMU message (busy machine): the frame's attitude is the newest sample's, rotated by its
+    body rate over the gap (eq 3: R(t + dt) = R Exp(omega dt)), up to 0.1 s, then held."""
+    r0 = euler_to_matrix(0.1, -0.05, 0.3)
+    q0 = rotation_to_quaternion(tuple(tuple(float(v) for v in row) for row in r0))
+    rate = (0.8, -0.5, 0.3)
+    imu = [(0.0, rate, q0)]
+    for dt in (0.02, 0.1):
+        q = attitude_at(imu, dt)
+        assert q is not None
+        assert np.allclose(quat_to_matrix(q), r0 @ so3_exp(np.array(rate) * dt), atol=1e-12)
+    assert np.allclose(quat_to_matrix(attitude_at(imu, 0.5)), r0 @ so3_exp(np.array(rate) * 0.1), atol=1e-12)
+    # Between two samples: the slerp, at the samples themselves exactly them.
+    q1 = rotation_to_quaternion(tuple(tuple(float(v) for v in row) for row in r0 @ so3_exp(np.array(rate) * 0.01)))
+    imu.append((0.01, rate, q1))
+    assert np.allclose(quat_to_matrix(attitude_at(imu, 0.005)), r0 @ so3_exp(np.array(rate) * 0.005), atol=1e-9)
+    assert attitude_at([], 0.0) is None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import cv2
@@ -19,6 +20,7 @@ from protocol import messages as m
 from services.flow_estimator import VisionFlowEstimator
 
 IMU_HORIZON_S = 0.5  # IMU history kept behind the newest frame
+MAX_EXTRAPOLATION_S = 0.1  # attitude carried forward past the newest IMU sample at most this long
 
 
 def _slerp(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> tuple[float, ...]:
@@ -33,6 +35,39 @@ def _slerp(q0: tuple[float, ...], q1: tuple[float, ...], u: float) -> tuple[floa
         q = tuple(s0 * a + s1 * b for a, b in zip(q0, q1, strict=True))
     n = math.sqrt(sum(c * c for c in q))
     return tuple(c / n for c in q)
+
+
+def _propagate(q: tuple[float, ...], rate: tuple[float, float, float], dt: float) -> tuple[float, ...]:
+    """Attitude q (x, y, z, w, body -> world) carried forward dt s at the constant body rate (eq 3)."""
+    wx, wy, wz = rate
+    n = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if n * dt < 1e-12:
+        return q
+    s, c = math.sin(0.5 * n * dt) / n, math.cos(0.5 * n * dt)
+    bx, by, bz, bw = wx * s, wy * s, wz * s, c  # body-frame increment: q(t + dt) = q (x) dq
+    x, y, z, w = q
+    return (w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
+            w * bz + x * by - y * bx + z * bw, w * bw - x * bx - y * by - z * bz)
+
+
+def attitude_at(imu: Sequence[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]],
+                t: float) -> tuple[float, ...] | None:
+    """Attitude at time t from the IMU samples (t, body rate, orientation), in time order: slerp
+    between the two around t; past the newest (a late IMU message on a busy machine) that one carried
+    forward with its body rate, at most MAX_EXTRAPOLATION_S; None without samples."""
+    if not imu:
+        return None
+    before = [s for s in imu if s[0] <= t]
+    after = [s for s in imu if s[0] >= t]
+    if not before:
+        return after[0][2]
+    if not after:
+        last = before[-1]
+        return _propagate(last[2], last[1], min(t - last[0], MAX_EXTRAPOLATION_S))
+    a, b = before[-1], after[0]
+    if b[0] == a[0]:
+        return a[2]
+    return _slerp(a[2], b[2], (t - a[0]) / (b[0] - a[0]))
 
 
 def setup_vision(node: Any) -> None:
@@ -65,20 +100,6 @@ def setup_vision(node: Any) -> None:
         if pending is not None:
             state["info"], state["est"] = pending
 
-    def attitude_at(t: float) -> tuple[float, ...] | None:
-        if not imu:
-            return None
-        before = [s for s in imu if s[0] <= t]
-        after = [s for s in imu if s[0] >= t]
-        if not before:
-            return after[0][2]
-        if not after:
-            return before[-1][2]
-        a, b = before[-1], after[0]
-        if b[0] == a[0]:
-            return a[2]
-        return _slerp(a[2], b[2], (t - a[0]) / (b[0] - a[0]))
-
     def check_image(msg: Any) -> str | None:
         # After the runtime's standard checks (sizes vs step * height, stamps): what this estimator needs.
         if msg.encoding not in ("mono8", "8UC1"):
@@ -99,7 +120,7 @@ def setup_vision(node: Any) -> None:
         lo = (t_prev if t_prev is not None else t) - 0.02
         gyro = np.array([(s[0], *s[1]) for s in imu if lo <= s[0] <= t]) if imu else None
         dropped = est.dropped
-        res = est.process(img, t, gyro, attitude_at(t))
+        res = est.process(img, t, gyro, attitude_at(imu, t))
         if est.dropped != dropped:  # within min_dt of the previous frame: not measured, not published
             state["dropped"] += 1
             return

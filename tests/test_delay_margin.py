@@ -157,3 +157,19 @@ def test_bad_delay_margin_settings_are_refused() -> None:
         ControllerConfig(attitude_lag=-0.1)
     with pytest.raises(ValueError, match="delay_margin"):
         load(None, ['controller.landing.delay_margin="sometimes"'])
+
+
+def test_final_speed_gain_is_kept_within_its_own_delay_margin() -> None:
+    """k_f = 4 1/s keeps phase margin π/2 - k_f τ only while τ < 0.39 s; with safety 1.5 the gain is
+    capped at π / (3 τ) and the deficit f scaled alike, so g f / k_f (the settled speed) is unchanged."""
+    dm = DelayMargin(period=P, window=3.0, safety=1.5)
+    for n in range(30):
+        dm.observe(n * P, n * P - 0.05)  # τ = 0.05 + 1/30 + 1/30 = 0.117 s: k_max = 9.0, no change
+    assert dm.final_gains(0.06, 4.0) == (0.06, 4.0)
+    for n in range(30, 90):
+        dm.observe(n * P, n * P - 0.3)  # a loaded machine: τ = 0.367 s, k_max = 2.86 1/s
+    tau = 0.3 + P
+    f, k_f = dm.final_gains(0.06, 4.0)
+    assert k_f == pytest.approx(math.pi / (3.0 * tau))
+    assert G * f / k_f == pytest.approx(G * 0.06 / 4.0)
+    assert dm.final_gains(0.06, 0.0) == (0.06, 0.0)  # open loop stays open loop

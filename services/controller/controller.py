@@ -423,8 +423,11 @@ class Controller:
     def _final_thrust(self, w_z: float) -> float:
         """u_z of the final approach: m g less the deficit m g f, plus the speed term m k_f (w_z h_est)."""
         cfg = self._cfg
+        f, k_f = cfg.final_descent_fraction, cfg.final_speed_gain
+        if cfg.delay_margin:
+            f, k_f = self._margin.final_gains(f, k_f)
         descent_rate = w_z * self._estimator.height  # -hdot = w_z h (eq 23), h from eq 35
-        return cfg.mass * (cfg.gravity * (1.0 - cfg.final_descent_fraction) + cfg.final_speed_gain * descent_rate)
+        return cfg.mass * (cfg.gravity * (1.0 - f) + k_f * descent_rate)
 
     def _lateral_margin(self, w: Vec3) -> Vec3:
         """w for eq 8's lateral terms: the k_P term scaled below the lateral margin height, where the

@@ -19,7 +19,8 @@ with the machine's load (frame age, hops, executor waits), so the controller mea
 T_frame is the median spacing of the flow stamps (for an instantaneous oracle sample this term is
 an overestimate: on the safe side). With it:
 
-* the final approach (a constant-gain speed loop, controller.py) begins above safety * h*;
+* the final approach (a constant-gain speed loop, controller.py) begins above safety * h*, and its
+  gain k_f is kept below π / (2 safety τ) (the settled speed g f / k_f kept);
 * below safety * h*_lat the lateral proportional term is scaled by h_est / (safety h*_lat), which
   turns k_P w = k_P v / h into the constant velocity gain k_P / (safety h*_lat), and the lateral
   integral is held (a constant k_I I, the disturbance estimate of hover, eq 8).
@@ -122,6 +123,18 @@ class DelayMargin:
         """(m) safety * 2 k_P (τ + attitude_lag) / (π m), the lateral eq 8's margin height (T12); 0 until ready."""
         tau = self.tau
         return self.safety * margin_height(kp / mass, tau + self.attitude_lag) if math.isfinite(tau) else 0.0
+
+    def final_gains(self, fraction: float, speed_gain: float) -> tuple[float, float]:
+        """(f, k_f) of the final approach's speed loop u_z = m g (1 - f) + m k_f w_z h_est: k_f at most
+        π / (2 safety τ), the speed loop's own delay margin (gain k_f on hdot), with f scaled alike so
+        that the settled speed g f / k_f is kept."""
+        tau = self.tau
+        if not (math.isfinite(tau) and tau > 0.0) or speed_gain <= 0.0:
+            return fraction, speed_gain
+        k_max = math.pi / (2.0 * self.safety * tau)
+        if speed_gain <= k_max:
+            return fraction, speed_gain
+        return fraction * k_max / speed_gain, k_max
 
     def lateral_scale(self, h_est: float, kp: float, mass: float) -> float:
         """Factor (0..1] on the lateral k_P term at the estimated height h_est (m): min(1, h_est / h*_lat)."""

@@ -8,8 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from protocol import messages as m
 from protocol.frames import rotation_to_quaternion
+from protocol.stamps import to_time
 from services.camera_renderer import Renderer
+from services.camera_renderer.node import extrapolate_pose, odom_acceleration
 from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
 from services.flow_estimator import FlowStatus, VisionFlowEstimator
 from services.flow_estimator.imu import quat_to_matrix, so3_exp
@@ -124,3 +127,31 @@ def test_attitude_past_the_newest_imu_sample_is_carried_forward_with_its_rate() 
     imu.append((0.01, rate, q1))
     assert np.allclose(quat_to_matrix(attitude_at(imu, 0.005)), r0 @ so3_exp(np.array(rate) * 0.005), atol=1e-9)
     assert attitude_at([], 0.0) is None
+
+
+def _odom(t: float, p: tuple[float, float, float], v: tuple[float, float, float]) -> m.Odometry:
+    return m.Odometry(header=m.Header(stamp=to_time(round(t * 1e9)), frame_id="world"), child_frame_id="body",
+                      pose=m.PoseWithCovariance(pose=m.Pose(position=m.Point(x=p[0], y=p[1], z=p[2]),
+                                                            orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))),
+                      twist=m.TwistWithCovariance(twist=m.Twist(linear=m.Vector3(x=v[0], y=v[1], z=v[2]))))
+
+
+def test_camera_pose_past_a_late_odometry_follows_the_held_thrust() -> None:
+    """The plant stalled 0.4 s on a busy machine: it integrates that time with the thrust it holds
+    (constant acceleration). The camera extrapolates the newest odometry to second order with the
+    acceleration of the last two, so the pose it renders 0.4 s on is the plant's, to rounding."""
+    a = (0.1, -0.05, -0.4)  # braking a descent (NED: up is -z)
+    v0 = (0.02, 0.01, 0.25)
+
+    def state(t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        return (tuple(v0[i] * t + 0.5 * a[i] * t * t for i in range(3)), tuple(v0[i] + a[i] * t for i in range(3)))
+
+    prev, last = _odom(1.0, *state(1.0)), _odom(1.0 + 1 / 120, *state(1.0 + 1 / 120))  # type: ignore[arg-type]
+    acc = odom_acceleration(prev, last)
+    assert np.allclose(acc, a, atol=1e-9)
+    t_last = 1.0 + 1 / 120
+    pos, _ = extrapolate_pose(last, 0.4, acc)
+    assert np.allclose(pos, state(t_last + 0.4)[0], atol=1e-9)
+    first_order, _ = extrapolate_pose(last, 0.4)
+    assert np.abs(np.subtract(first_order, state(t_last + 0.4)[0])).max() > 0.03  # 0.5 |a_z| 0.4^2 = 3.2 cm
+    assert odom_acceleration(last, prev) == (0.0, 0.0, 0.0)  # out of order: no acceleration

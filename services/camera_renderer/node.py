@@ -11,14 +11,18 @@ import cv2
 
 from protocol import frames
 from protocol import messages as m
+from protocol.stamps import to_ns
 from services.camera_renderer import Renderer, default_texture, load_texture
 
 
-def _extrapolate(odom: Any, dt: float) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-    """Pose at stamp + dt: position with the velocity, attitude with the body rate (first order)."""
+def extrapolate_pose(odom: Any, dt: float, accel: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Pose at stamp + dt: position with the velocity and the acceleration `accel` (m/s^2), attitude
+    with the body rate (first order)."""
     p, v = odom.pose.pose.position, odom.twist.twist.linear
     q, w = odom.pose.pose.orientation, odom.twist.twist.angular
-    pos = (p.x + v.x * dt, p.y + v.y * dt, p.z + v.z * dt)
+    h = 0.5 * dt * dt
+    pos = (p.x + v.x * dt + accel[0] * h, p.y + v.y * dt + accel[1] * h, p.z + v.z * dt + accel[2] * h)
     if dt == 0.0:
         return pos, (q.x, q.y, q.z, q.w)
     # q' = 0.5 q (x) (0, w) in body frame
@@ -29,6 +33,16 @@ def _extrapolate(odom: Any, dt: float) -> tuple[tuple[float, float, float], tupl
     qw = q.w - (q.x * hx + q.y * hy + q.z * hz)
     n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     return pos, (qx / n, qy / n, qz / n, qw / n)
+
+
+def odom_acceleration(prev: Any, odom: Any, max_gap: float = 0.1) -> tuple[float, float, float]:
+    """(m/s^2) acceleration between two odometry messages (finite difference of their velocities);
+    0 when they are not in order or further apart than max_gap (s)."""
+    dt = (to_ns(odom.header.stamp) - to_ns(prev.header.stamp)) / 1e9
+    if not 0.0 < dt <= max_gap:
+        return (0.0, 0.0, 0.0)
+    v0, v1 = prev.twist.twist.linear, odom.twist.twist.linear
+    return ((v1.x - v0.x) / dt, (v1.y - v0.y) / dt, (v1.z - v0.z) / dt)
 
 
 def renderer_from_config(cfg: dict[str, Any]) -> Renderer:
@@ -46,12 +60,14 @@ def setup(node: Any) -> None:
     info = renderer.camera_info()
     image_pub = node.publisher("rig/camera/image")
     info_pub = node.publisher("rig/camera/info")
-    latest: dict[str, Any] = {"vehicle": None, "deck": None}
+    latest: dict[str, Any] = {"vehicle": None, "deck": None, "accel": (0.0, 0.0, 0.0)}
     rate = cfg["camera"]["rate_hz"]
     stats = {"frames": 0, "skipped": 0, "late": 0}
     last = {"t": -math.inf}
 
     def on_vehicle(msg: Any) -> None:
+        if latest["vehicle"] is not None:
+            latest["accel"] = odom_acceleration(latest["vehicle"], msg)
         latest["vehicle"] = msg
 
     def on_deck(msg: Any) -> None:
@@ -69,7 +85,9 @@ def setup(node: Any) -> None:
             # A camera does not expose twice within half its frame interval: skip it.
             stats["late"] += 1
             return
-        pos, q = _extrapolate(veh, t - node.model_time(veh.header.stamp))
+        # Second order: when the plant is late (a busy machine), the pose it will integrate for now
+        # with the thrust it holds is the constant-acceleration one, not the constant-velocity one.
+        pos, q = extrapolate_pose(veh, t - node.model_time(veh.header.stamp), latest["accel"])
         dp, dv = deck.pose.pose.position, deck.twist.twist.linear
         ddt = t - node.model_time(deck.header.stamp)
         deck_pos = (dp.x + dv.x * ddt, dp.y + dv.y * ddt, dp.z + dv.z * ddt)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import time
@@ -82,10 +81,17 @@ def cmd_up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     code = sup.run()
-    summary = json.loads((out / "summary.json").read_text())
+    from rig.summary import apply_verdict
+
+    summary = apply_verdict(out / "summary.json")
     print(format_summary(summary))
     print(f"recording: {out / 'rig.mcap'}\nsummary:   {out / 'summary.json'}")
+    if code == 0 and summary["run"]["problems"]:
+        return EXIT_HARD_LANDING
     return code
+
+
+EXIT_HARD_LANDING = 3  # `rig up`: the run went to its end, but the vehicle landed hard (1: the run failed)
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -94,15 +100,21 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines.append(f"run: {'ok' if run.get('ok') else 'FAILED'} ({run.get('clock')}, stop: {run.get('stop_reason')})")
     for err in run.get("errors", []):
         lines.append(f"  error: {err}")
+    for problem in run.get("problems", []):
+        lines.append(f"  {problem.upper()}" if problem.startswith("hard landing") else f"  problem: {problem}")
     if "real_time_factor" in run:
         lines.append(f"  sim {run['sim_end_s']:.2f} s in {run['wall_s']:.2f} s wall "
                      f"(x{run['real_time_factor']:.1f} real time)")
     td = summary.get("touchdown")
     if td:
         lines.append(f"touchdown at {td['time_s']:.2f} s: relative vertical speed {td['vertical_speed']:.3f} m/s, "
-                     f"lateral {td['lateral_speed']:.3f} m/s")
+                     f"lateral {td['lateral_speed']:.3f} m/s" + (" -- HARD LANDING" if td.get("hard") else ""))
     elif "touchdown" in summary:
         lines.append("touchdown: none")
+    for ep in summary.get("failsafe", []):
+        end = "still in it at the end" if ep.get("ended_in") is None else f"to {ep['ended_in']} at {ep['end_s']:.2f} s"
+        lines.append(f"FAILSAFE at {ep['start_s']:.2f} s (h estimate {ep['height_estimate_m']:.2f} m, "
+                     f"{ep['reason'] or 'no reason given'}), {end}")
     gc = summary.get("gain_condition")
     if gc:
         lines.append(f"gain condition eq 26: k = {gc['k']:.3g}, k_min = {gc['k_min']:.3g}, margin {gc['margin']:.3g}")

@@ -270,6 +270,9 @@ SCHEMA: dict[str, Any] = {
     "scenario": {
         "land_at": F(5.0, "Time the landing phase starts (s); 0 = at once; negative = never (hover only).",),
         "stop_after_touchdown": F(1.0, "End the run this long after touchdown (s); negative = never."),
+        "safe_touchdown_speed": F(0.5, "Touchdowns faster than this (m/s, vertical, relative to the deck) are "
+                                  "hard landings: summary.json flags them, run.ok is false and `rig up` "
+                                  "exits with status 3.", min=0.0),
         "fit_heights": Key("floats", [0.3, 0.8], "Heights [low, high] (m) between which summary.json fits "
                            "the decay rate of h during landing (eq 29 predicts alpha there when "
                            "alpha h / k is small)."),

@@ -45,10 +45,15 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
                                       "controller_status": len(status), "flow": len(read("rig/flow"))}}
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
+    safe = float(cfg["scenario"]["safe_touchdown_speed"])
+    out["hard_landing"] = None  # no touchdown: neither
     if touch is not None:
         rv = touch.relative_velocity
+        hard = abs(rv.z) > safe
         out["touchdown"] = {"time_s": stamp_s(touch) - epoch, "vertical_speed": rv.z,
-                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height}
+                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height,
+                            "safe_speed": safe, "hard": hard}
+        out["hard_landing"] = hard
     if status:
         last = status[-1]
         landing = [s for s in status if s.phase == "landing"]
@@ -56,6 +61,7 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
         out["gain_condition"] = {"k": ref.k, "k_min": ref.k_min, "margin": ref.gain_margin,
                                  "holds": bool(ref.gain_margin > 1.0)}
         out["phases"] = _phase_changes(status, epoch)
+        out["failsafe"] = failsafe_episodes(status, epoch)
         out["final_phase"] = last.phase
     h = height_series(vehicle, deck)
     win = landing_window(status) if status else None
@@ -82,6 +88,49 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
             err = np.linalg.norm(est[active] - truth[active], axis=1)
             out["position_estimate"] = {"max_error_m": float(err.max()), "rms_error_m": float(np.sqrt((err**2).mean()))}
     return out
+
+
+def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
+    """Each stretch of controller steps in a failsafe phase: start, end (first step out of it, or the
+    last step of the run while still in it), the alarm that started it and the height estimate then."""
+    episodes: list[dict[str, Any]] = []
+    cur: dict[str, Any] | None = None
+    for s in status:
+        if s.phase.startswith("failsafe"):
+            if cur is None:
+                cur = {"start_s": stamp_s(s) - epoch, "end_s": None, "reason": s.alarm, "phase": s.phase,
+                       "height_estimate_m": -s.position_estimate.z}
+                episodes.append(cur)
+        elif cur is not None:
+            cur["end_s"], cur["ended_in"] = stamp_s(s) - epoch, s.phase
+            cur = None
+    if cur is not None:
+        cur["end_s"], cur["ended_in"] = stamp_s(status[-1]) - epoch, None  # still in failsafe at the end
+    return episodes
+
+
+def problems(summary: dict[str, Any]) -> list[str]:
+    """What makes a run that ran to its end a failure anyway: a hard landing."""
+    td = summary.get("touchdown")
+    if td and td.get("hard"):
+        return [f"hard landing: touched down at {abs(td['vertical_speed']):.2f} m/s relative to the deck "
+                f"(safe: {td['safe_speed']:.2f} m/s, scenario.safe_touchdown_speed) at {td['time_s']:.2f} s"]
+    return []
+
+
+def apply_verdict(path: Path) -> dict[str, Any]:
+    """Fold the landing verdict into the supervisor's `run` block of summary.json: a hard landing makes
+    run.ok false and is listed in run.problems (run.errors stay the supervisor's own)."""
+    import json
+
+    summary = json.loads(path.read_text())
+    found = problems(summary)
+    run = summary.setdefault("run", {})
+    run["problems"] = found
+    if found:
+        run["ok"] = False
+    path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+    return summary
 
 
 def _phase_changes(status: list[Any], epoch: float) -> list[dict[str, Any]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,22 @@ def run_rig(cfg: dict[str, Any], out: Path, in_process: bool) -> dict[str, Any]:
     setup_logging("experiment")
     sup = Supervisor(cfg, out, in_process=in_process)
     code = sup.run()
-    summary = json.loads((out / "summary.json").read_text())
+    from rig.summary import apply_verdict
+
+    summary = apply_verdict(out / "summary.json")  # a hard landing is a result here, reported, not a failure
     if code != 0:
         raise SystemExit(f"rig run failed: {summary.get('run', {}).get('errors')}")
     return summary
+
+
+def landing_note(summary: dict[str, Any]) -> str:
+    """One line on a run's touchdown and failsafes for an experiment's report ('' when there is nothing)."""
+    notes = [p.upper() for p in summary.get("run", {}).get("problems", [])]
+    episodes = summary.get("failsafe") or []
+    if episodes:
+        notes.append(f"{len(episodes)} failsafe episode(s), first at {episodes[0]['start_s']:.2f} s "
+                     f"({episodes[0]['reason']})")
+    return "; ".join(notes)
 
 
 def run_experiment(name: str, argv: list[str]) -> int:

@@ -36,7 +36,7 @@ def run_simple(name: str, doc: str, argv: list[str], base: list[str],
     user's --set, analyse the recording, add the result to summary.json under `name`, print."""
     import argparse
 
-    from rig.experiments import common_args, run_rig
+    from rig.experiments import common_args, landing_note, run_rig
 
     ap = argparse.ArgumentParser(prog=f"rig experiment {name}", description=doc,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -49,5 +49,7 @@ def run_simple(name: str, doc: str, argv: list[str], base: list[str],
     run[name] = result
     write_json(out / "summary.json", run)
     print(f"{name}: {report(result)}")
+    if note := landing_note(run):
+        print(f"{name}: {note}")
     print(f"figure: {out / (name + '.png')}")
     return 0

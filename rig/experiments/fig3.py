@@ -43,6 +43,7 @@ from rig.experiments import common_args, run_rig
 from rig.experiments.common import experiment_config, pyplot, write_json
 from rig.experiments.oscillation import DetectorSettings, Onset, detect_in_recording, detect_onset
 from rig.experiments.theory import predicted_onset_height, predicted_oscillation_hz, total_delay
+from rig.summary import failsafe_episodes
 
 LAND_AT = 140.0  # (s) start of the landing (paper: from 140 s)
 LATERAL_STOP = 100.0  # (s) the pad moves laterally until 100 s
@@ -185,6 +186,9 @@ def analyse(out: Path, cfg: dict[str, Any], latency_ms: float) -> dict[str, Any]
         "rebounds": n_reb, "max_climb_m": climb,
         "touchdown_s": stamp_s(touch[0]) if touch else None,
         "touchdown_vertical_speed": touch[0].relative_velocity.z if touch else None,
+        "hard_landing": bool(abs(touch[0].relative_velocity.z) > cfg["scenario"]["safe_touchdown_speed"])
+        if touch else None,
+        "failsafe_episodes": failsafe_episodes(status, 0.0),
         "landing_end_s": sig.end if sig is not None else None,
         "gain_margin_eq26": landing[-1].gain_margin if landing else None,
     }
@@ -274,7 +278,12 @@ def describe(r: dict[str, Any]) -> str:
                f"(predicted h* = {r['predicted_onset_height']:.3f} m, f* = {r['predicted_oscillation_hz']:.2f} Hz)")
     else:
         osc = f"no oscillation detected (predicted h* = {r['predicted_onset_height']:.3f} m)"
-    td = f"touchdown at {r['touchdown_s']:.1f} s" if r["touchdown_s"] is not None else "no touchdown"
+    td = "no touchdown"
+    if r["touchdown_s"] is not None:
+        td = (f"touchdown at {r['touchdown_s']:.1f} s, {abs(r['touchdown_vertical_speed']):.3f} m/s"
+              + (" (HARD LANDING)" if r["hard_landing"] else ""))
+    if r["failsafe_episodes"]:
+        td += f"; {len(r['failsafe_episodes'])} failsafe episode(s) ({r['failsafe_episodes'][0]['reason']})"
     lat = r["lateral_onset"]
     lat_text = (f"lateral (eq 8) oscillation from h = {lat['height_m']:.3f} m" if lat and lat["detected"]
                 else "no lateral oscillation")

@@ -57,7 +57,7 @@ COLUMNS = [
     "onset_detected", "onset_height", "predicted_onset_height", "predicted_onset_height_exact", "onset_ratio",
     "onset_time", "oscillation_hz", "predicted_oscillation_hz", "predicted_oscillation_hz_exact",
     "zero_crossing_hz", "noise_floor", "flow_age_ms", "command_interval_ms", "min_input_lag_ms",
-    "online_detection_height", "touchdown_s", "dir",
+    "online_detection_height", "touchdown_s", "touchdown_speed", "hard_landing", "failsafe_episodes", "dir",
 ]
 
 
@@ -160,8 +160,10 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
         shutil.rmtree(run_dir)
     cfg = spec.config()
     code = Supervisor(cfg, run_dir, in_process=True).run()
+    from rig.summary import apply_verdict
+
+    summary = apply_verdict(run_dir / "summary.json")  # a hard landing is a row of the table, not a failure
     if code != 0:
-        summary = json.loads((run_dir / "summary.json").read_text())
         raise RuntimeError(f"run {spec.name} failed: {summary.get('run', {}).get('errors')}")
     row = analyse_run(run_dir, spec, cfg)
     summary_path = run_dir / "summary.json"
@@ -214,6 +216,9 @@ def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, 
         "min_input_lag_ms": float(lags.min()) * 1e3 if len(lags) else None,
         "online_detection_height": online_h,
         "touchdown_s": td["time_s"] if td else None,
+        "touchdown_speed": abs(td["vertical_speed"]) if td else None,
+        "hard_landing": summary.get("hard_landing"),
+        "failsafe_episodes": len(summary.get("failsafe") or []),
         "dir": f"runs/{spec.name}",
     }
 
@@ -364,13 +369,14 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         return "-" if v is None else format(v, fmt)
 
     lines = [f"{'latency':>8} {'rate':>5} {'k':>5} {'onset h':>8} {'pred h*':>8} {'exact':>7} {'ratio':>6} "
-             f"{'f (Hz)':>7} {'pred f*':>8} {'exact':>6} {'online h':>8}"]
+             f"{'f (Hz)':>7} {'pred f*':>8} {'exact':>6} {'online h':>8} {'td m/s':>7} {'fs':>3}"]
     for r in sorted(rows, key=lambda r: r["index"]):
         lines.append(f"{r['latency_ms']:>6g}ms {r['rate_hz']:>5g} {r['gain']:>5g} {f(r['onset_height'], '8.3f')} "
                      f"{r['predicted_onset_height']:>8.3f} {r['predicted_onset_height_exact']:>7.3f} "
                      f"{f(r['onset_ratio'], '6.2f')} {f(r['oscillation_hz'], '7.2f')} "
                      f"{r['predicted_oscillation_hz']:>8.2f} {r['predicted_oscillation_hz_exact']:>6.2f} "
-                     f"{f(r['online_detection_height'], '8.3f')}")
+                     f"{f(r['online_detection_height'], '8.3f')} {f(r.get('touchdown_speed'), '7.3f')} "
+                     f"{r.get('failsafe_episodes', 0):>3}" + ("  HARD LANDING" if r.get("hard_landing") else ""))
     return "\n".join(lines)
 
 

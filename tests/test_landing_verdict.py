@@ -1,0 +1,65 @@
+"""Hard landings and failsafe episodes in summary.json and on the console of `rig up` (lockstep, in-process)."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+from tests.conftest import run_rig, summary
+
+from rig.analysis import height_series, messages, stamp_s
+from rig.summary import summarize
+
+FAST = ["--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=1.0", "--duration", "15"]
+
+
+def closing_speed_before_contact(out, t_contact: float) -> float:
+    """-dh/dt from the vehicle and deck odometry just before contact (independent of the contact message)."""
+    h = height_series(messages(out / "rig.mcap", "rig/vehicle/odom"), messages(out / "rig.mcap", "rig/deck/odom"))
+    before = h.t < t_contact
+    t, hv = h.t[before][-3:], h.values[before, 0][-3:]
+    return float(-(hv[-1] - hv[0]) / (t[-1] - t[0]))
+
+
+def test_a_vehicle_that_falls_is_a_hard_landing(tmp_path):
+    # 6 N of thrust cannot hold 0.85 kg (8.3 N): it falls 1.95 m onto the deck, whatever the controller does.
+    p = run_rig(tmp_path, *FAST, "--set", "vehicle.thrust_max=6.0")
+    s = summary(tmp_path)
+    td = s["touchdown"]
+    assert closing_speed_before_contact(tmp_path, td["time_s"]) > 2.0  # it really fell
+    assert abs(td["vertical_speed"]) > 2.0 and td["hard"] and s["hard_landing"] is True
+    assert s["run"]["ok"] is False and s["run"]["errors"] == []  # the rig worked; the landing did not
+    assert len(s["run"]["problems"]) == 1 and "hard landing" in s["run"]["problems"][0]
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert "HARD LANDING" in p.stdout
+
+
+def test_a_soft_landing_is_not_flagged_and_the_safe_speed_is_the_config_key(tmp_path):
+    p = run_rig(tmp_path, *FAST)
+    assert p.returncode == 0, p.stdout + p.stderr
+    s = summary(tmp_path)
+    td = s["touchdown"]
+    speed = closing_speed_before_contact(tmp_path, td["time_s"])
+    assert 0.02 < speed < 0.3 and abs(abs(td["vertical_speed"]) - speed) < 0.02
+    assert td["hard"] is False and s["hard_landing"] is False and td["safe_speed"] == 0.5
+    assert s["run"]["ok"] is True and s["run"]["problems"] == [] and s["failsafe"] == []
+    assert "HARD" not in p.stdout and "FAILSAFE" not in p.stdout
+    # The same recording judged against a safe speed below this touchdown's speed is a hard landing.
+    cfg = json.loads((tmp_path / "config.resolved.json").read_text())
+    strict = copy.deepcopy(cfg)
+    strict["scenario"]["safe_touchdown_speed"] = speed / 2
+    assert summarize(tmp_path / "rig.mcap", strict)["hard_landing"] is True
+    assert summarize(tmp_path / "rig.mcap", cfg)["hard_landing"] is False
+
+
+def test_a_failsafe_episode_is_reported(tmp_path):
+    # The controller gets one flow sample every 2 s: stale after 5 periods (0.33 s at 15 Hz), failsafe in hover.
+    p = run_rig(tmp_path, *FAST, "--set", 'links=[{topic="rig/flow", subscriber="controller", rate_hz=0.5}]')
+    s = summary(tmp_path)
+    status = messages(tmp_path / "rig.mcap", "rig/controller/status")
+    first = next(x for x in status if x.phase == "failsafe")
+    (ep,) = s["failsafe"]
+    assert abs(ep["start_s"] - stamp_s(first)) < 1e-6 and 0.3 < ep["start_s"] < 0.6
+    assert ep["reason"].startswith("flow stale") and ep["phase"] == "failsafe"
+    assert ep["ended_in"] is not None and ep["end_s"] > ep["start_s"]
+    assert "FAILSAFE at" in p.stdout and "flow stale" in p.stdout

@@ -3,11 +3,11 @@ payloads per subscribed topic of every service, over Zenoh, from a fake publishe
 
     .venv/bin/python bench/fuzz.py [--per-topic 10000] [--rate 1500] [--seed 1] [--out runs/bench-fuzz]
 
-The rig hovers (scenario.land_at = -1, vision in the loop). rig.fuzz predicts the rejection reason of
-every payload; the campaign passes when every subscriber rejected exactly what was predicted, no
-service process died or was replaced, every liveliness token stayed, no callback raised and the
-controller kept publishing its status in hover. Writes OUT/fuzz.json and prints the table of
-docs/reliability.md.
+The rig hovers (scenario.land_at = -1, vision in the loop). rig.fuzz builds every payload with one
+thing broken and so knows the reason it must be rejected for; the campaign passes when every
+subscriber rejected exactly what was expected, no service process died or was replaced, every
+liveliness token stayed, no callback raised and the controller kept publishing its status in
+hover. Writes OUT/fuzz.json and prints the table of docs/reliability.md.
 """
 
 from __future__ import annotations

@@ -5,10 +5,9 @@ from __future__ import annotations
 import copy
 import json
 
-from tests.conftest import run_rig, summary
-
 from rig.analysis import height_series, messages, stamp_s
 from rig.summary import summarize
+from tests.conftest import run_rig, summary
 
 FAST = ["--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=1.0", "--duration", "15"]
 

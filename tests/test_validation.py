@@ -19,9 +19,10 @@ from protocol import codec
 from protocol import messages as m
 from protocol.definitions import INT_RANGES
 from protocol.stamps import to_time
+from protocol.topics import BY_KEY
 from rig import wire
 from rig.config import defaults
-from rig.fuzz import Mutator, built_seed, numeric_slots, predict
+from rig.fuzz import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
 from rig.lockstep import InlineStepper, Master
 from rig.node import Node
 from rig.services import setup_function as service_setup
@@ -304,38 +305,81 @@ def test_input_stats_message_and_diagnostics_in_a_lockstep_run() -> None:
     assert row.rejected == 1 and [(r.reason, r.count) for r in row.reasons] == [("decode", 1)]
 
 
-# ---------------------------------------------------------------- the fuzzer's own prediction
-def test_mutator_payloads_are_never_acceptable_and_predictions_match_the_runtime() -> None:
-    h = Harness("controller", realtime_cfg(mode="oracle"))
-    lim = Limits()
-    now = time.time_ns()
-    h.deliver("rig/flow", codec.encode(flow_msg(now)))  # a live stream: a recent stamp is held
-    mut = Mutator("rig/flow", codec.encode(flow_msg(now)), lim, random.Random(3), streaming=True)
-    predicted: dict[str, int] = {}
-    sent: list[tuple[int, int]] = []
-    for i in range(400):
-        t = time.time_ns()
-        p = mut.next(t, sent)
-        if p.header is not None:
-            seq, pub = p.header
-        else:
-            seq, pub = 10_000 + i, t
-            sent.append((seq, pub))
-        h.deliver("rig/flow", p.data, src="fuzz", seq=seq, pub_ns=pub)
-        predicted[p.reason] = predicted.get(p.reason, 0) + 1
-    st_ = h.stats("rig/flow")
-    assert st_.delivered == 1
-    assert st_.rejected == predicted
-    # (stale flow is out-of-range: its stamp_prev is newer than its stamp)
-    assert {"decode", "duplicate", "non-finite", "out-of-range", "future-stamp"} <= set(predicted)
+# ---------------------------------------------------------------- the fuzzer's payloads, in process
+def _seed(topic: str, stamp_ns: int) -> Any:
+    seed = built_seed(topic, stamp_ns)
+    if topic == "rig/camera/image":  # the size of the camera info the flow estimator was built from
+        seed = m.Image(header=seed.header, width=320, height=240, encoding="mono8", step=320, data=bytes(320 * 240))
+    return seed
 
 
-def test_prediction_of_a_plain_valid_message_is_none() -> None:
+def test_fuzz_payloads_are_refused_for_what_was_broken_in_them(tmp_path: Path) -> None:
+    """Every subscribed topic of every service, through the node runtime: the plausible seed is accepted,
+    and each payload the generator built with one thing broken is refused for that thing (the
+    generator's account of what it broke, not rig.validation's), kind by kind."""
+    rng = random.Random(3)
+    kinds_seen: set[str] = set()
+    reasons_seen: set[str] = set()
+    for name, flow in SERVICES.items():
+        cfg = realtime_cfg(tmp_path / name, **flow)
+        h = Harness(name, cfg)
+        lim = limits_from_config(cfg)
+        for topic in sorted(h.node._subs):
+            now = time.time_ns()
+            seed = codec.encode(_seed(topic, now - 50_000_000))
+            st_ = h.stats(topic)
+            h.deliver(topic, seed)  # the live stream's last accepted stamp
+            assert st_.delivered == 1 and not st_.rejected, (name, topic, st_.rejected)
+            mut = Mutator(topic, seed, lim, rng, streaming=True)
+            want: dict[str, dict[str, int]] = {}
+            sent: list[tuple[int, int]] = []
+            for i in range(150):
+                t = time.time_ns()
+                p = mut.next(t, sent)
+                if p.header is not None:
+                    seq, pub = p.header
+                else:
+                    seq, pub = 10_000 + i, t
+                    sent.append((seq, pub))
+                before = dict(st_.rejected)
+                h.deliver(topic, p.data, src="fuzz", seq=seq, pub_ns=pub)
+                got = {r: n - before.get(r, 0) for r, n in st_.rejected.items() if n != before.get(r, 0)}
+                if topic == "rig/ground/command":  # commands that decode are refused by the handlers
+                    assert got == ({"decode": 1} if p.reason == "decode" else {}), (p.kind, got)
+                else:
+                    assert got == {p.reason: 1}, (name, topic, p.kind, p.reason, got)
+                want.setdefault(p.kind, {}).setdefault(p.reason, 0)
+                want[p.kind][p.reason] += 1
+                reasons_seen.add(p.reason)
+            assert st_.delivered == 1, (name, topic)  # nothing the fuzzer built got through
+            kinds_seen |= set(want)
+    assert kinds_seen == set(KINDS)
+    assert {"decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding", "future-stamp",
+            "out-of-order"} <= reasons_seen
+
+
+def test_the_fuzzers_layout_of_every_message_agrees_with_the_codec() -> None:
+    """rig.fuzz finds counts and floats in a payload from the .msg definitions alone: its size of every
+    message type (with strings and sequences filled) equals the codec's, and its float offsets hold
+    the message's floats."""
+    import struct
+
     now = time.time_ns()
-    assert predict("rig/flow", codec.encode(flow_msg(now)), now, Limits(), m.OpticalFlow) is None
-    assert predict("rig/flow", b"", now, Limits(), m.OpticalFlow) == "decode"
-    slots = numeric_slots(thrust_msg(0))
-    assert {s.name for s in slots} >= {"x", "y", "z", "w", "thrust", "yaw", "sec", "nanosec"}
+    topics = [t for t in sorted(BY_KEY)
+              if "header" in {f.name for f in m.message_class(BY_KEY[t].type).__msgdef__.fields}]
+    assert len(topics) >= 15
+    for topic in topics:
+        msg = _seed(topic, now)
+        data = codec.encode(msg)
+        lay = layout(msg)
+        assert lay.size == len(data), topic
+        values = [struct.unpack_from("<d" if n == 8 else "<f", data, off)[0] for off, n in lay.floats]
+        assert values == [s.get() for s in numeric_slots(codec.decode(type(msg), data), floats_only=True)], topic
+        for i in lay.lengths:  # a count beyond the end of the payload
+            bad = bytearray(data)
+            struct.pack_into("<I", bad, i, len(data))
+            with pytest.raises(codec.DecodeError):
+                codec.decode(type(msg), bytes(bad))
 
 
 # ---------------------------------------------------------------- hypothesis, in process, every service
@@ -386,7 +430,7 @@ def payloads(draw: Any, topic: str) -> bytes:
     if kind == "values":
         return codec.encode(_message_values(draw, msg))
     mut = Mutator(topic, codec.encode(msg), Limits(), random.Random(draw(st.integers(0, 2**32))), streaming=False)
-    return mut._bytes_mutant(draw(st.sampled_from(("bitflip", "truncate", "length", "random"))))
+    return mut.next(now, []).data
 
 
 def _check_no_crash(h: Harness, topic: str, data: bytes) -> None:
@@ -470,7 +514,7 @@ def test_random_payloads_reach_the_callbacks_not_only_rejections(tmp_path: Path)
                     slot.set(rng.uniform(lo, hi) if slot.type.startswith("float") else rng.randint(int(lo), int(hi)))
                 data = codec.encode(msg)
             elif i % 3 == 1:
-                data = Mutator(topic, codec.encode(msg), Limits(), rng, streaming=False)._bytes_mutant("bitflip")
+                data = flip_bits(codec.encode(msg), rng)
             else:
                 data = codec.encode(msg)
             _check_no_crash(h, topic, data)

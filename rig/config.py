@@ -203,6 +203,13 @@ def validate(cfg: dict[str, Any]) -> None:
         sub = link["subscriber"]
         if sub != "*" and sub not in SERVICES:
             raise ConfigError(f"links[{i}].subscriber: unknown service {sub!r}")
+    from rig.realtime import parse_cpus
+
+    for name in SERVICES:
+        try:
+            parse_cpus(cfg["services"][name]["cpus"])
+        except ValueError as exc:
+            raise ConfigError(f"services.{name}.cpus: {exc}") from None
     v = cfg["vehicle"]
     if v["thrust_max"] <= v["thrust_min"]:
         raise ConfigError("vehicle.thrust_max: must exceed vehicle.thrust_min")

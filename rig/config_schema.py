@@ -80,7 +80,47 @@ SERVICE = {
                    "namespace, or an ssh command line."),
     "zenoh_config": S("", "Zenoh JSON5 config of this service (its own TLS certificate or user for access "
                       "control); empty = zenoh.config."),
+    "standby": B(True, "Real time: keep a standby process of this service beside it (imported, its Zenoh "
+                 "session open, at the normal policy) and restart the service by promoting it: back in tens "
+                 "of ms instead of a new interpreter's start-up; a new standby starts once the service is up "
+                 "again. Not with restart = never, nor in lockstep."),
 }
+
+# Real time: the scheduling of each service once it is up (rig.realtime, docs/realtime.md). The control
+# chain runs SCHED_FIFO, the vehicle plant (the flight controller's stand-in) highest; the recorder and
+# the ground station keep the normal policy.
+SCHED_DEFAULTS: dict[str, tuple[str, int, int, bool]] = {  # policy, priority, nice, mlockall
+    "vehicle-plant": ("fifo", 80, -10, True),
+    "controller": ("fifo", 70, -8, True),
+    "flow-estimator": ("fifo", 60, -6, True),
+    "camera-renderer": ("fifo", 50, -4, True),
+    "moving-deck": ("fifo", 45, -4, True),
+    "recorder": ("other", 1, 0, False),
+    "ground-station": ("other", 1, 5, False),
+    "replay": ("other", 1, 0, False),
+}
+
+
+def service_schema(name: str) -> dict[str, Key]:
+    """SERVICE with the real-time settings of `name` (SCHED_DEFAULTS)."""
+    policy, priority, nice, lock = SCHED_DEFAULTS[name]
+    return {
+        **SERVICE,
+        "sched": S(policy, "Real time: scheduling policy of every thread of the service once it is up. fifo, rr: "
+                   "SCHED_FIFO or SCHED_RR at `priority` where permitted (root, CAP_SYS_NICE or RLIMIT_RTPRIO), "
+                   "else the normal policy at `nice` (logged); other: the normal policy at `nice`. Lockstep "
+                   "runs keep the normal policy.", ("fifo", "rr", "other")),
+        "priority": I(priority, "Real time: SCHED_FIFO / SCHED_RR priority (1-99, higher runs first).", min=1,
+                      max=99),
+        "nice": I(nice, "Real time: nice level under sched = other, and the fallback of fifo / rr where they "
+                  "are not permitted (a level below the current one needs CAP_SYS_NICE or RLIMIT_NICE; "
+                  "else the level stays, logged).", min=-20, max=19),
+        "cpus": S("", "Real time: CPUs the service's threads may run on, as `taskset -c` takes them (\"1\", "
+                  "\"0-1\", \"0,2\"); empty = every CPU."),
+        "mlockall": B(lock, "Real time: lock the process's memory, present and future (mlockall "
+                      "MCL_CURRENT | MCL_FUTURE: no page faults on the hot path) where permitted (CAP_IPC_LOCK "
+                      "or RLIMIT_MEMLOCK), else logged."),
+    }
 
 SCHEMA: dict[str, Any] = {
     "run": {
@@ -133,8 +173,22 @@ SCHEMA: dict[str, Any] = {
                    "the service's work, its acknowledgement, the way back) and write the breakdown to "
                    "lockstep_profile.json (one host; `rig up --trace-steps`)."),
     },
-    "services": {name: Key("table", None, f"Process settings of {name}.", schema=SERVICE)
+    "services": {name: Key("table", None, f"Process settings of {name}.", schema=service_schema(name))
                  for name in SERVICES},
+    "realtime": {
+        "enabled": B(True, "Real time: apply each service's scheduling settings (services.NAME.sched, "
+                     "priority, nice, cpus, mlockall) and keep the garbage collector off the hot path; "
+                     "false = every process as Python and the kernel start it."),
+        "gc": S("idle", "Real time: idle = gc.freeze() once the service is up (start-up objects are never "
+                "scanned again), automatic collection only past gc_threshold new objects, and young "
+                "generations collected while the executor waits for its next action (gc_idle_ms); "
+                "default = Python's collector as it is.", ("idle", "default")),
+        "gc_threshold": I(20000, "Real time, gc = idle: allocations (net) that trigger an automatic collection "
+                          "of the youngest generation in whatever thread allocates (Python's default: 700); "
+                          "a backstop when the executor is never idle.", min=100),
+        "gc_idle_ms": F(2.0, "Real time, gc = idle: the executor collects when its next action is at least "
+                        "this far away (ms) and young objects have accumulated.", min=0.0),
+    },
     "links": Key("tables", [], "Link shaping: one table per shaped topic (and optionally subscriber).",
                  schema=LINK),
     "vehicle": {

@@ -215,6 +215,11 @@ class Node:
         self._dups = DuplicateFilter() if vcfg.get("duplicates", True) else None
         self._stats_rate = float(vcfg.get("stats_rate_hz", 0.0))
         self._limits = limits_from_config(cfg)
+        # Real time: called by the executor when its next action is far enough away (rig.realtime's
+        # idle garbage collection); returns True when it did work (the wait is then computed again).
+        self.idle_hook: Callable[[float], bool] | None = None
+        # The process's real-time settings (rig.realtime), in the rig/param answer as "process".
+        self.process_info: Callable[[], dict[str, Any]] | None = None
 
     # ---------------------------------------------------------------- service API
     def now_ns(self) -> int:
@@ -436,7 +441,8 @@ class Node:
                               "publish_lag": percentiles_us(list(s.publish_lag_ns))}
                           for k, s in list(self._stats.items())},
                 "timer_lateness": percentiles_us(list(self._timer_lateness)),
-                "links": self.links.statuses()}
+                "links": self.links.statuses(),
+                "process": self.process_info() if self.process_info else {}}
         return json.dumps(info).encode()
 
     def _run_set(self, changes: dict[str, str], timeout: float = 5.0) -> dict[str, Any]:
@@ -731,14 +737,18 @@ class Node:
                         if wait <= 0:
                             break
                     if wait > SPIN_S:
+                        if self.idle_hook is not None and self.idle_hook(wait):
+                            continue  # it took some of the wait: look again
                         self._cv.wait(min(wait - SPIN_S / 2, 0.2))
                     else:
                         break
                 if not self._heap:
                     continue
                 due = self._heap[0][0]
-            # Spin the last stretch (at most SPIN_S): condition waits overshoot by ~0.1 ms.
-            while time.time_ns() < due:
+            # Spin the last stretch (at most SPIN_S, on the monotonic clock too, so that a step of the
+            # wall clock cannot make a SCHED_FIFO thread spin): condition waits overshoot by ~0.1 ms.
+            spin_end = time.perf_counter_ns() + int(SPIN_S * 1e9)
+            while time.time_ns() < due and time.perf_counter_ns() < spin_end:
                 pass
             with self._cv:
                 _due, _kind, _n, action = heapq.heappop(self._heap)

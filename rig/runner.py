@@ -8,14 +8,13 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from rig import process_identity
+from rig import realtime as rt_settings
 from rig.config import loads_resolved
 from rig.logs import setup_logging
-from rig.node import Node
-from rig.services import setup_function
-from rig.transport import ZenohBus, zenoh_config
 
 PARENT_POLL_S = 0.5
 
@@ -42,12 +41,30 @@ def _end_with_supervisor(stop: threading.Event, supervisor: str) -> None:
     threading.Thread(target=watch, daemon=True, name="supervisor-watch").start()
 
 
+STANDBY_KEY = "rig/standby/"
+
+
+def _wait_for_go(stop: threading.Event) -> bool:
+    """A standby: until the supervisor writes "go" on stdin (True), or a stop or end of file (False)."""
+    import select
+
+    fd = sys.stdin.fileno()
+    while not stop.is_set():
+        ready, _, _ = select.select([fd], [], [], 0.2)
+        if ready:
+            return os.read(fd, 64).startswith(b"go")
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rig-service", description=__doc__)
     ap.add_argument("service")
     ap.add_argument("config", help="resolved config (JSON) written by the supervisor, or a TOML config "
                     "for a service started on its own (real time only)")
+    ap.add_argument("--standby", action="store_true", help="real time: import everything and open the Zenoh "
+                    "session, then wait for \"go\" on stdin (the supervisor's fast restart) before the setup")
     args = ap.parse_args(argv)
+    t_start = time.monotonic()
     if args.config.endswith(".toml"):  # started on its own (systemd on a companion computer)
         from rig.hil import standalone_config
 
@@ -55,8 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         cfg = loads_resolved(Path(args.config).read_text())
     setup_logging(args.service)
-    if cfg["run"]["clock"] == "realtime":  # lockstep runs faster with Python's default (fewer switches)
+    log = logging.getLogger("rig")
+    realtime = cfg["run"]["clock"] == "realtime"
+    if realtime:  # lockstep runs faster with Python's default (fewer switches)
         sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
+    # (before any thread starts: threads inherit it)
+    standby_note = rt_settings.standby_start(cfg) if realtime and args.standby else ""
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -67,13 +88,52 @@ def main(argv: list[str] | None = None) -> int:
     if not args.config.endswith(".toml"):
         _end_with_supervisor(stop, str(cfg["run"].get("supervisor") or ""))
     lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
+    applied = None
+    # Real time: the scheduling settings (rig.realtime) of a service raised above the normal policy
+    # before the imports and the Zenoh session, whose threads inherit them: its start-up runs at its
+    # priority too. A service lowered (nice > 0) takes them once set up, so that its start does not hold
+    # back the rig's (the supervisor starts the controller once the others are up). A standby starts at
+    # nice 10 or the normal policy (it must not compete with the rig it waits beside: standby_start) and
+    # takes them at the go.
+    sc = cfg["services"].get(args.service, {})
+    early = sc.get("sched") in ("fifo", "rr") or int(sc.get("nice", 0)) < 0
+    if realtime and not args.standby:
+        applied = rt_settings.prepare(args.service, cfg)
+        if early:
+            applied.schedule()
+    from rig.node import Node
+    from rig.services import setup_function
+    from rig.transport import ZenohBus, zenoh_config
+
     setup = setup_function(args.service)
     bus = ZenohBus(zenoh_config(cfg, service=args.service))
     try:
+        if args.standby:
+            if realtime:  # affinity, memory lock and the frozen imports now; the policy at the go
+                applied = rt_settings.prepare(args.service, cfg)
+                applied.pre_freeze()
+            token = bus.session.liveliness().declare_token(STANDBY_KEY + args.service)
+            log.info("%s standby ready after %.3f s (imported, Zenoh session open, %s): waiting for the go",
+                     args.service, time.monotonic() - t_start, standby_note)
+            go = _wait_for_go(stop)
+            token.undeclare()
+            if not go:
+                return 0
+            t_start = time.monotonic()
+            log.info("%s standby: go", args.service)
+            if applied is not None:
+                applied.schedule()
         node = Node(args.service, cfg, bus, lockstep=lockstep)
         setup(node)
-        node.start()
-        logging.getLogger("rig").info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
+        if applied is not None:
+            if not early and not args.standby:
+                applied.schedule()
+            node.idle_hook = applied.keep_gc_off_the_hot_path()
+            node.process_info = applied.report
+        node.start()  # the liveliness token last: "up" is up as configured
+        log.info("%s set up in %.3f s%s", args.service, time.monotonic() - t_start,
+                 " since the go" if args.standby else "")
+        log.info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
         run = (lambda: node.run_lockstep(stop)) if lockstep else (lambda: node.run_realtime(stop))
         try:
             profile_dir = os.environ.get("RIG_PROFILE")  # a folder: write SERVICE.prof (cProfile)

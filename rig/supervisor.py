@@ -36,6 +36,11 @@ STOP_ORDER = ("controller", "flow-estimator", "camera-renderer", "vehicle-plant"
               "ground-station", "recorder")
 
 
+# Standbys are started one at a time, the control chain's first.
+STANDBY_ORDER = ("vehicle-plant", "controller", "flow-estimator", "camera-renderer", "moving-deck", "recorder",
+                 "ground-station")
+
+
 class RunFailed(RuntimeError):
     pass
 
@@ -47,6 +52,7 @@ class Proc:
     log_path: Path
     restarts: int = 0
     started: float = field(default_factory=time.monotonic)
+    standby: bool = False  # a pre-started process waiting for its go (rig.runner --standby)
 
 
 class Supervisor:
@@ -71,6 +77,10 @@ class Supervisor:
         self._alive: set[str] = set()
         self._answered: set[tuple[str, int]] = set()
         self._alive_cv = threading.Condition()
+        # Real time: a standby per service (services.NAME.standby), promoted at a restart.
+        self.standbys: dict[str, Proc] = {}
+        self._standby_ready: set[str] = set()
+        self._standby_failures: dict[str, int] = {}
 
     # ------------------------------------------------------------------ events
     def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
@@ -84,7 +94,7 @@ class Supervisor:
         self.bus.put("rig/events", codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
 
     # ------------------------------------------------------------------ processes
-    def _spawn(self, name: str) -> Proc:
+    def _spawn(self, name: str, *, standby: bool = False) -> Proc:
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         log_path = logs / f"{name}.log"
@@ -94,21 +104,86 @@ class Supervisor:
         # services.NAME.command: a prefix such as `ip netns exec NS` (another network namespace).
         prefix = [str(a) for a in self.cfg["services"].get(name, {}).get("command", [])]
         popen = subprocess.Popen(
-            [*prefix, sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json")],
-            stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+            [*prefix, sys.executable, "-m", "rig.runner", name, str(self.out / "config.resolved.json"),
+             *(["--standby"] if standby else [])],
+            stdin=subprocess.PIPE if standby else None, stdout=fh, stderr=subprocess.STDOUT, env=env,
+            start_new_session=True)
         fh.close()
-        proc = Proc(name, popen, log_path)
-        self.procs[name] = proc
+        proc = Proc(name, popen, log_path, standby=standby)
+        if standby:
+            self.standbys[name] = proc
+        else:
+            self.procs[name] = proc
         self._write_pids()
+        # Woken at the exit of the process (waitpid in a thread of its own), not at the next poll.
+        threading.Thread(target=self._watch_exit, args=(popen,), daemon=True, name=f"wait-{name}").start()
         return proc
+
+    def _watch_exit(self, popen: subprocess.Popen[bytes]) -> None:
+        popen.wait()
+        with self._alive_cv:
+            self._alive_cv.notify_all()
 
     def _write_pids(self) -> None:
         pids = {name: p.popen.pid for name, p in self.procs.items()}
+        standby = {name: p.popen.pid for name, p in self.standbys.items()}
         # Written aside and renamed: tests and tools read it while the supervisor rewrites it.
         path = self.out / "processes.json"
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids}))
+        tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids, "standby": standby}))
         os.replace(tmp, path)
+
+    def _on_standby(self, sample_key: str, put: bool) -> None:
+        name = sample_key.rsplit("/", 1)[-1]
+        with self._alive_cv:
+            if put:
+                self._standby_ready.add(name)
+            else:
+                self._standby_ready.discard(name)
+            self._alive_cv.notify_all()
+
+    def _keep_standbys(self) -> None:
+        """Real time: one standby per service with services.NAME.standby, started one at a time (each once
+        the one before is ready, and only beside a service that is up), at the normal policy."""
+        for name, sb in list(self.standbys.items()):
+            if sb.popen.poll() is not None:  # a standby that died: replaced, up to 3 times per service
+                del self.standbys[name]
+                self._standby_ready.discard(name)
+                self._write_pids()
+                n = self._standby_failures[name] = self._standby_failures.get(name, 0) + 1
+                self.event("standby.died", f"{name}'s standby exited with code {sb.popen.returncode}"
+                           + ("" if n < 3 else ": no more standbys for it"), level=30, service=name)
+        if any(n not in self._standby_ready for n in self.standbys):
+            return  # one is still starting
+        for name in sorted(self.services, key=lambda n: STANDBY_ORDER.index(n) if n in STANDBY_ORDER else 99):
+            if (name in self.procs and name not in self.standbys and name in self._alive
+                    and self.cfg["services"][name].get("standby", False)
+                    and self.cfg["services"][name]["restart"] != "never"
+                    and self._standby_failures.get(name, 0) < 3):
+                self._spawn(name, standby=True)
+                return
+
+    def _promote(self, name: str) -> Proc | None:
+        """The ready standby of `name` as the service: its go on stdin. None when there is none."""
+        sb = self.standbys.pop(name, None)
+        if sb is None:
+            return None
+        ready = name in self._standby_ready
+        self._standby_ready.discard(name)
+        if ready and sb.popen.poll() is None and sb.popen.stdin is not None:
+            try:
+                sb.popen.stdin.write(b"go\n")
+                sb.popen.stdin.flush()
+                sb.standby = False
+                sb.started = time.monotonic()
+                self.procs[name] = sb
+                self._write_pids()
+                return sb
+            except OSError:  # it died meanwhile
+                pass
+        sb.popen.kill()
+        self._write_pids()
+        return None
 
     def _on_alive(self, sample_key: str, put: bool) -> None:
         name = sample_key.rsplit("/", 1)[-1]
@@ -190,6 +265,8 @@ class Supervisor:
         try:
             self.bus.session.liveliness().declare_subscriber(
                 "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
+            self.bus.session.liveliness().declare_subscriber(
+                "rig/standby/*", lambda s: self._on_standby(str(s.key_expr), s.kind == _PUT), history=True)
             timeout = float(self.cfg["run"]["startup_timeout"])
             deadline = time.monotonic() + timeout
             for stage in self._start_stages():
@@ -275,6 +352,7 @@ class Supervisor:
                 break
             if watch is not None and watch.due(now) and self._topics_missing(watch):
                 break
+            self._keep_standbys()
             for p in list(self.procs.values()):
                 if p.popen.poll() is not None:
                     lost.pop(p.name, None)
@@ -353,12 +431,17 @@ class Supervisor:
         restart = policy == "always" or (policy == "on-failure" and code != 0)
         if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
             t0 = time.monotonic()
+            new = self._promote(p.name)  # first: the go is what the restart waits for
             self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
                        service=p.name, exit_code=code)
-            new = self._spawn(p.name)
+            how = "its standby"
+            if new is None:
+                new = self._spawn(p.name)
+                how = "a new process"
             new.restarts = p.restarts + 1
-            self.event("service.restarted", f"{p.name} restarted (restart {new.restarts})", level=30,
-                       service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1))
+            self.event("service.restarted", f"{p.name} restarted (restart {new.restarts}, {how})", level=30,
+                       service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1),
+                       standby=how == "its standby")
             return
         if code == 0 and policy in ("on-failure", "never"):
             # A clean exit is not a failure: the service is done, the run goes on without it.
@@ -388,6 +471,9 @@ class Supervisor:
     def _stop_all(self) -> None:
         self.stop.set()
         timeout = float(self.cfg["run"]["stop_timeout"])
+        for sb in self.standbys.values():  # they run nothing: at once, in parallel with the rest
+            if sb.popen.poll() is None:
+                sb.popen.send_signal(signal.SIGTERM)
         for name in sorted(self.procs, key=lambda n: STOP_ORDER.index(n) if n in STOP_ORDER else 0):
             p = self.procs[name]
             if p.popen.poll() is None:
@@ -400,6 +486,12 @@ class Supervisor:
                     p.popen.wait()
             if p.popen.returncode not in (0, -signal.SIGTERM):
                 log.warning("%s exited with %s at shutdown", name, p.popen.returncode)
+        for sb in self.standbys.values():
+            try:
+                sb.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                sb.popen.kill()
+                sb.popen.wait()
 
     # ------------------------------------------------------------------ in-process
     def _run_in_process(self) -> None:

@@ -108,6 +108,10 @@ class RigProcess:
         path = self.out / "processes.json"
         return json.loads(path.read_text())["services"] if path.exists() else {}
 
+    def standby_pids(self) -> dict[str, int]:
+        path = self.out / "processes.json"
+        return json.loads(path.read_text()).get("standby", {}) if path.exists() else {}
+
     def wait_ready(self, timeout: float = 60.0) -> None:
         """Until the supervisor reports every service up (its rig/ready liveliness token)."""
         self.wait_alive([], timeout, key="rig/ready")

@@ -21,12 +21,17 @@ HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "6
 
 
 
-def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) -> None:
+def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_path: Path) -> None:
+    """The behaviour; the time it takes (1 s, median of 5 per service) is in tests/test_faults.py and
+    bench/restart.py, whose figures depend on the machine."""
+    from rig import wire
+
     rig = RigProcess(tmp_path / "run", *HOVER)
     try:
         rig.wait_ready()
         back = threading.Event()
         gone = threading.Event()
+        publishing = threading.Event()
         times: dict[str, float] = {}
 
         def on_token(sample) -> None:
@@ -39,21 +44,51 @@ def test_kill9_of_a_service_is_detected_and_restarted_within_1s(tmp_path: Path) 
                 times["back"] = time.monotonic()
                 back.set()
 
+        seqs: list[int] = []
+        before = threading.Event()
+        n_before = [0]
+
+        def on_status(sample) -> None:
+            meta = wire.unpack(sample.attachment.to_bytes() if sample.attachment is not None else None)
+            if meta is None or meta.src != "controller":
+                return
+            # the new process counts its messages from 1 again
+            if back.is_set() and meta.seq <= n_before[0] and "publishing" not in times:
+                times["publishing"] = time.monotonic()
+                publishing.set()
+            seqs.append(meta.seq)
+            before.set()
+
         sub = rig.session().liveliness().declare_subscriber("rig/alive/*", on_token)
+        status = rig.session().declare_subscriber("rig/controller/status", on_status)
+        # The supervisor keeps a standby per service, started once the rig is up: the restart promotes it.
+        deadline = time.monotonic() + 90.0
+        while "controller" not in rig.standby_pids() and time.monotonic() < deadline:
+            time.sleep(0.1)  # polling processes.json, rewritten by the supervisor at each spawn
+        standby = rig.standby_pids().get("controller")
+        assert standby is not None, "no standby of the controller"
+        rig.wait_alive([], 60.0, key="rig/standby/controller")
+        assert before.wait(10.0), "no controller status before the kill"
+        n_before[0] = max(seqs)
         old = rig.pids()["controller"]
         t_kill = time.monotonic()
         os.kill(old, signal.SIGKILL)
-        assert back.wait(5.0), "controller never came back"
-        restart_s = times["back"] - t_kill
-        print(f"kill -9 controller: liveliness back after {restart_s:.3f} s")
-        assert restart_s < 1.0, f"restart took {restart_s:.3f} s"
-        assert rig.pids()["controller"] != old
+        # Bounds for a machine 3x slower than the development one and busy: behaviour, not speed.
+        assert gone.wait(10.0), "the killed controller's token never went"
+        assert back.wait(20.0), "controller never came back"
+        assert publishing.wait(10.0), "the restarted controller publishes no status"
+        print(f"kill -9 controller: token gone after {times['gone'] - t_kill:.3f} s, back after "
+              f"{times['back'] - t_kill:.3f} s, publishing after {times['publishing'] - t_kill:.3f} s")
+        new = rig.pids()["controller"]
+        assert new == standby and pid_alive(new) and not pid_alive(old)
         sub.undeclare()
+        status.undeclare()
     finally:
         out = rig.close()
     assert rig.proc.returncode == 0, out[-3000:]
-    events = [e.code for e in messages(tmp_path / "run" / "rig.mcap", "rig/events")]
-    assert "service.died" in events and "service.restarted" in events
+    events = [e for e in messages(tmp_path / "run" / "rig.mcap", "rig/events") if e.code.startswith("service.")]
+    assert [e.code for e in events] == ["service.died", "service.restarted"], events
+    assert {kv.key: kv.value for kv in events[1].data}["standby"] == "True"
 
 
 def test_ctrl_c_leaves_no_process_and_a_finalized_mcap(tmp_path: Path) -> None:

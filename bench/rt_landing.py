@@ -73,7 +73,8 @@ def run_tools(rig: RigRun, k: float, log: Path) -> list[dict[str, Any]]:
 
 
 def one_run(out: Path, hogs: int, tools: bool, sets: list[str], args: argparse.Namespace) -> dict[str, Any]:
-    extra = [x for s in sets for x in ("--set", s)]
+    # A loaded machine starts services slowly; the user's --set come after and win.
+    extra = ["--set", f"run.startup_timeout={args.startup_timeout}", *[x for s in sets for x in ("--set", s)]]
     if tools:
         extra += ["--set", f"scenario.land_at={args.land_at}"]
     tool_results: list[dict[str, Any]] = []
@@ -185,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--land-at", type=float, default=14.0, help="with --tools: scenario.land_at (s)")
     ap.add_argument("--tools-at", type=float, default=8.0, help="with --tools: when the tools start (s)")
     ap.add_argument("--duration", type=float, default=60.0, help="run.duration (s), the longest a run may take")
+    ap.add_argument("--startup-timeout", type=float, default=60.0, help="run.startup_timeout (s)")
     ap.add_argument("--out", default="runs/rt-landing")
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="config override passed to rig up (repeatable)")

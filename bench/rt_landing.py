@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -101,7 +102,8 @@ def analyse(out: Path) -> dict[str, Any]:
     from rig.analysis import height_series, messages, stamp_s
 
     summary = json.loads((out / "summary.json").read_text())
-    epoch = json.loads((out / "config.resolved.json").read_text())["run"]["epoch_ns"] / 1e9
+    cfg = json.loads((out / "config.resolved.json").read_text())
+    epoch = cfg["run"]["epoch_ns"] / 1e9
     mc = out / "rig.mcap"
     td = summary.get("touchdown") or {}
     phases = summary.get("phases", [])
@@ -117,6 +119,22 @@ def analyse(out: Path) -> dict[str, Any]:
     def h_at(t: float) -> float:
         return float(np.interp(t, hs.t, hs.values[:, 0])) if len(hs.t) else math.nan
 
+    res["touchdown_speed_odom"] = odom_touchdown_speed(vehicle, deck, cfg["vehicle"]["gear_height"])
+    res["touchdown_speed_plant"] = plant_log_touchdown_speed(out / "logs" / "vehicle-plant.log")
+    if res["touchdown_speed"] is None:
+        # The contact message did not reach the recording (a starved recorder): the plant's own
+        # touchdown event in its log, else the recorded odometry.
+        for source in ("plant", "odom"):
+            if res[f"touchdown_speed_{source}"] is not None:
+                res["touchdown_speed"], res["touchdown_from"] = res[f"touchdown_speed_{source}"], source
+                break
+    # The controller's own log, in case its status messages did not all reach the recording.
+    try:
+        ctl_log = (out / "logs" / "controller.log").read_text(errors="replace")
+    except OSError:
+        ctl_log = ""
+    res["failsafes_logged"] = [ln.split("failsafe: ", 1)[-1].split(" from=")[0]
+                               for ln in ctl_log.splitlines() if " phase.failsafe " in ln]
     final = next((e for e in messages(mc, "rig/events") if e.code == "landing.final_approach"), None)
     if final is not None:
         t = stamp_s(final)
@@ -142,6 +160,33 @@ def analyse(out: Path) -> dict[str, Any]:
     return res
 
 
+TOUCHDOWN_LOG = re.compile(r"touchdown at t = [-\d.]+ s, relative velocity \([-\d.e]+, [-\d.e]+, ([-\d.e]+)\)")
+
+
+def plant_log_touchdown_speed(log: Path) -> float | None:
+    """(m/s) relative vertical speed of the plant's first touchdown event in its log, None without one."""
+    try:
+        match = TOUCHDOWN_LOG.search(log.read_text(errors="replace"))
+    except OSError:
+        return None
+    return float(match.group(1)) if match else None
+
+
+def odom_touchdown_speed(vehicle: list[Any], deck: list[Any], gear_height: float) -> float | None:
+    """(m/s) relative vertical speed (vehicle minus deck, NED: > 0 closing) at the last odometry sample
+    before the height first reaches the gear height; None if it never does."""
+    from rig.analysis import height_series, odom_series
+
+    hs, vs, ds = height_series(vehicle, deck), odom_series(vehicle), odom_series(deck)
+    if not len(hs.t) or not len(ds.t):
+        return None
+    down = np.flatnonzero(hs.values[:, 0] <= gear_height + 1e-3)
+    if not len(down) or down[0] == 0:
+        return None
+    i = int(down[0]) - 1
+    return float(vs.values[i, 5] - np.interp(vs.t[i], ds.t, ds.values[:, 5]))
+
+
 def fmt(v: Any, spec: str = ".3f") -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
@@ -149,9 +194,13 @@ def fmt(v: Any, spec: str = ".3f") -> str:
 def line(i: int, r: dict[str, Any]) -> str:
     fa = r.get("final_approach", {})
     fs = "; ".join(f"{f['t']:.1f}s {f['reason']}" for f in r["failsafes"]) or "none"
+    if len(r.get("failsafes_logged", [])) != len(r["failsafes"]):
+        fs += f" (controller log: {'; '.join(r['failsafes_logged']) or 'none'})"
     tools = " ".join(f"{t['tool']}:{t['rc']}" for t in r.get("tools", []))
     age = r.get("flow_age_ms", {})
-    return (f"  run {i}: touchdown {fmt(r['touchdown_speed'])} m/s | final approach h_est {fmt(fa.get('h_est'))} "
+    src = (f" (from the {r['touchdown_from']}: no contact recorded)" if r.get("touchdown_from")
+           else f" (odometry {fmt(r.get('touchdown_speed_odom'))})")
+    return (f"  run {i}: touchdown {fmt(r['touchdown_speed'])} m/s{src} | final approach h_est {fmt(fa.get('h_est'))} "
             f"true {fmt(fa.get('h_true'))} tau {fmt(fa.get('tau'))} | flow failed {r['flow']['failed']} "
             f"repeated {r['flow']['repeated_stamps']} max|wz| {r['flow']['max_abs_wz']:.2f} | age p90 "
             f"{fmt(age.get('p90'), '.0f')} max {fmt(age.get('max'), '.0f')} ms | failsafe: {fs}"
@@ -171,9 +220,10 @@ def table(results: dict[str, list[dict[str, Any]]]) -> str:
         fh = [r["final_approach"]["h_true"] for r in rs if "final_approach" in r]
         tau = [r["final_approach"]["tau"] * 1e3 for r in rs if "tau" in r.get("final_approach", {})]
         age = [r["flow_age_ms"]["p90"] for r in rs if "flow_age_ms" in r]
+        n_fs = sum(max(len(r["failsafes"]), len(r.get("failsafes_logged", []))) for r in rs)
         rows.append(f"{cond:<14} {len(rs):>4} {good:>3}/{len(rs):<2} {fmt(min(sp) if sp else None):>6} "
                     f"{fmt(med(sp)):>6} {fmt(max(sp) if sp else None):>6} "
-                    f"{sum(len(r['failsafes']) for r in rs):>9} {fmt(med(fh), '.2f'):>7} {fmt(med(tau), '.0f'):>6} "
+                    f"{n_fs:>9} {fmt(med(fh), '.2f'):>7} {fmt(med(tau), '.0f'):>6} "
                     f"{fmt(med(age), '.0f'):>7}")
     return "\n".join(rows)
 

@@ -186,6 +186,11 @@ SCHEMA: dict[str, Any] = {
         "gc_threshold": I(20000, "Real time, gc = idle: allocations (net) that trigger an automatic collection "
                           "of the youngest generation in whatever thread allocates (Python's default: 700); "
                           "a backstop when the executor is never idle.", min=100),
+        "supervisor_priority": I(40, "Real time: SCHED_FIFO priority of the supervisor's threads (its watch of "
+                                 "the processes, the promotion of standbys, the Zenoh router), below the control "
+                                 "chain and above the normal policy (CPU hogs); the services it starts begin at "
+                                 "the normal policy (SCHED_RESET_ON_FORK); 0 = the normal policy. Where not "
+                                 "permitted: the normal policy, logged.", min=0, max=99),
         "gc_idle_ms": F(2.0, "Real time, gc = idle: the executor collects when its next action is at least "
                         "this far away (ms) and young objects have accumulated.", min=0.0),
     },

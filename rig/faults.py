@@ -21,15 +21,29 @@ from rig import wire
 
 
 class TokenWatch:
-    """Liveliness tokens rig/alive/<service> as they come and go (monotonic times)."""
+    """Liveliness tokens rig/alive/<service> (or `key`: rig/standby/* for the standbys) as they come and
+    go (monotonic times)."""
 
-    def __init__(self, session: Any) -> None:
+    def __init__(self, session: Any, key: str = "rig/alive/*") -> None:
         import zenoh
 
         self._delete = zenoh.SampleKind.DELETE
         self.log: list[tuple[float, str, bool]] = []  # (time, service, present)
         self._cv = threading.Condition()
-        self._sub = session.liveliness().declare_subscriber("rig/alive/*", self._on, history=True)
+        self._sub = session.liveliness().declare_subscriber(key, self._on, history=True)
+
+    def wait_present(self, name: str, timeout: float) -> bool:
+        """Until `name`'s token is there now (its latest change put it)."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                last = [p for _t, n, p in self.log if n == name]
+                if last and last[-1]:
+                    return True
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(min(left, 0.1))
 
     def _on(self, sample: Any) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -201,3 +215,79 @@ def recorded_phases(mcap: Path | list[Path]) -> list[tuple[float, str, str]]:
         if not out or out[-1][1] != s.phase:
             out.append((to_ns(s.header.stamp) / 1e9, s.phase, s.alarm))
     return out
+
+
+# ------------------------------------------------------------------ restart times
+# The stream that says a service is back in the recording (the ground station publishes none at a
+# steady rate; the recorder's is its new file).
+RESTART_TOPIC = {"moving-deck": "rig/deck/odom", "vehicle-plant": "rig/vehicle/odom",
+                 "camera-renderer": "rig/camera/image", "flow-estimator": "rig/flow",
+                 "controller": "rig/controller/status", "recorder": None, "ground-station": None}
+
+
+def recorded_back_s(files: list[Path], service: str, kill_ns: int) -> float | None:
+    """Kill -> the first message of the restarted `service` in the recording (s): its RESTART_TOPIC
+    published after the kill, or for the recorder the first message of the file it started after it."""
+    from rig.analysis import records
+
+    if service == "recorder":
+        firsts = [min((r.log_ns for r in records(f)), default=None) for f in files if f.name != "rig.mcap"]
+        after = [t for t in firsts if t is not None and t > kill_ns]
+        return (min(after) - kill_ns) / 1e9 if after else None
+    topic = RESTART_TOPIC.get(service)
+    if topic is None:
+        return None
+    after = [r.log_ns for f in files for r in records(f, [topic]) if r.log_ns > kill_ns]
+    return (min(after) - kill_ns) / 1e9 if after else None
+
+
+def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: TokenWatch,
+                     standbys: TokenWatch | None, service: str, standby_timeout: float = 60.0,
+                     back_timeout: float = 30.0) -> dict[str, Any]:
+    """kill -9 of `service` (once its standby is ready, with `standbys`), then: its new process (from
+    processes.json), the first answer of that process on rig/param/<service> (its "process" pid; the
+    queryable is declared just before the liveliness token), and the liveliness token back. A restart
+    faster than Zenoh's detection of the dead session can leave the token without a gap (the router
+    still had it from the dead process): then `token_back_s` is None and `answer_s` still says."""
+    import json
+
+    ready = standbys.wait_present(service, standby_timeout) if standbys is not None else False
+    for _ in range(50):
+        old = pids()[service]
+        t0, wall = time.monotonic(), time.time_ns()
+        try:
+            os.kill(old, signal.SIGKILL)
+            break
+        except ProcessLookupError:  # processes.json names a process that just ended (being replaced)
+            time.sleep(0.1)
+    else:
+        raise RuntimeError(f"{service}: processes.json keeps naming a process that does not exist ({old})")
+    row: dict[str, Any] = {"service": service, "standby_ready": ready, "wall_ns": wall, "new_pid": None,
+                           "answer_s": None, "token_gone_s": None, "token_back_s": None}
+    deadline = t0 + back_timeout
+    new = None
+    while time.monotonic() < deadline:
+        new = pids().get(service)
+        if new is not None and new != old:
+            row["new_pid"] = new
+            break
+        time.sleep(0.005)  # polling processes.json, rewritten by the supervisor at each spawn
+    while new is not None and new != old and time.monotonic() < deadline:
+        for r in session.get(f"rig/param/{service}", timeout=1.0):
+            if r.ok is None:
+                continue
+            try:
+                answer = json.loads(r.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if answer.get("process", {}).get("pid") == new:
+                row["answer_s"] = time.monotonic() - t0
+        if row["answer_s"] is not None:
+            break
+        time.sleep(0.005)  # asking again: the new process declares its queryable once set up
+    gone = tokens.wait(service, False, t0, 0.0)
+    if gone is not None:
+        row["token_gone_s"] = gone - t0
+        back = tokens.wait(service, True, gone, 2.0)
+        row["token_back_s"] = back - t0 if back is not None else None
+    return row

@@ -136,7 +136,7 @@ def set_policy(policy: str, priority: int, nice: int) -> dict[str, Any]:
     return out
 
 
-STANDBY_NICE = 10
+STANDBY_NICE = 5
 CAP_SYS_NICE = 23
 
 
@@ -157,6 +157,53 @@ def standby_start(cfg: dict[str, Any]) -> str:
         return "no CAP_SYS_NICE: normal policy (a raised nice level could not be taken back at the go)"
     os.setpriority(os.PRIO_PROCESS, 0, STANDBY_NICE)
     return f"nice {STANDBY_NICE} until the go"
+
+
+def raise_process(pid: int, policy: str, priority: int, nice: int) -> bool:
+    """The supervisor, promoting a standby: its threads to the service's policy at once, so that the
+    standby reads its go and sets itself up at its priority (it then applies its settings itself, with
+    their report). Only a rig.runner process, only where permitted; False otherwise."""
+    try:
+        if b"rig.runner" not in Path(f"/proc/{pid}/cmdline").read_bytes():
+            return False  # a command prefix in between (sudo, ssh): the standby does it alone
+        for tid in thread_ids(pid):
+            with contextlib.suppress(ProcessLookupError):
+                if policy in ("fifo", "rr"):
+                    os.sched_setscheduler(tid, POLICIES[policy], os.sched_param(priority))
+                else:
+                    os.setpriority(os.PRIO_PROCESS, tid, nice)
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+def supervisor_policy(priority: int) -> str:
+    """The supervisor in real time: SCHED_FIFO at `priority` on its threads (the exit watch, the
+    promotion of standbys and the Zenoh router beat CPU hogs), with SCHED_RESET_ON_FORK on the
+    calling (main) thread so that the processes it starts begin at the normal policy. Threads the
+    main thread starts later begin at the normal policy too: they call thread_policy(). "" or the
+    reason it was not applied."""
+    if priority <= 0:
+        return "realtime.supervisor_priority = 0: normal policy"
+    try:
+        _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except PermissionError as exc:
+        return f"SCHED_FIFO not permitted ({errno.errorcode.get(exc.errno, exc.errno)}): normal policy"
+    return ""
+
+
+def thread_policy(priority: int) -> None:
+    """The calling thread to SCHED_FIFO at `priority` where permitted (see supervisor_policy)."""
+    if priority > 0:
+        with contextlib.suppress(PermissionError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def normal_policy() -> None:
+    """Every thread back to the normal policy (the supervisor's summary after a run: seconds of CPU)."""
+    with contextlib.suppress(PermissionError):
+        _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0)))
 
 
 def _rlimit(name: str) -> str:
@@ -282,6 +329,7 @@ class Applied:
         elif self.static.get("enabled"):
             out["gc"] = {"mode": "default", "threshold": list(gc.get_threshold())}
         out["threads_now"] = sched_summary()
+        out["pid"] = os.getpid()
         return out
 
 

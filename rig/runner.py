@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     # before the imports and the Zenoh session, whose threads inherit them: its start-up runs at its
     # priority too. A service lowered (nice > 0) takes them once set up, so that its start does not hold
     # back the rig's (the supervisor starts the controller once the others are up). A standby starts at
-    # nice 10 or the normal policy (it must not compete with the rig it waits beside: standby_start) and
+    # nice 5 or the normal policy (it must not compete with the rig it waits beside: standby_start) and
     # takes them at the go.
     sc = cfg["services"].get(args.service, {})
     early = sc.get("sched") in ("fifo", "rr") or int(sc.get("nice", 0)) < 0

@@ -81,6 +81,7 @@ class Supervisor:
         self.standbys: dict[str, Proc] = {}
         self._standby_ready: set[str] = set()
         self._standby_failures: dict[str, int] = {}
+        self._rt_priority = 0  # real time: the supervisor's SCHED_FIFO priority (realtime.supervisor_priority)
 
     # ------------------------------------------------------------------ events
     def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
@@ -120,6 +121,10 @@ class Supervisor:
         return proc
 
     def _watch_exit(self, popen: subprocess.Popen[bytes]) -> None:
+        if self._rt_priority:
+            from rig import realtime
+
+            realtime.thread_policy(self._rt_priority)
         popen.wait()
         with self._alive_cv:
             self._alive_cv.notify_all()
@@ -171,6 +176,11 @@ class Supervisor:
         ready = name in self._standby_ready
         self._standby_ready.discard(name)
         if ready and sb.popen.poll() is None and sb.popen.stdin is not None:
+            sc = self.cfg["services"][name]
+            if self._rt_priority:  # permitted: the standby reads its go at its service's priority
+                from rig import realtime
+
+                realtime.raise_process(sb.popen.pid, sc["sched"], int(sc["priority"]), int(sc["nice"]))
             try:
                 sb.popen.stdin.write(b"go\n")
                 sb.popen.stdin.flush()
@@ -262,6 +272,17 @@ class Supervisor:
 
         listen = bool(self.cfg["zenoh"]["listen"])
         self.bus = ZenohBus(zenoh_config(self.cfg, listen=listen))
+        rt = self.cfg.get("realtime") or {}
+        if not self.lockstep and rt.get("enabled", True):
+            from rig import realtime
+
+            self._rt_priority = int(rt.get("supervisor_priority", 0))
+            why = realtime.supervisor_policy(self._rt_priority)
+            if why:
+                self._rt_priority = 0
+                log.warning("realtime fallback: supervisor: %s", why)
+            else:
+                log.info("realtime: supervisor sched fifo %d (%s)", self._rt_priority, realtime.sched_summary())
         try:
             self.bus.session.liveliness().declare_subscriber(
                 "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
@@ -291,6 +312,10 @@ class Supervisor:
         finally:
             self._stop_all()
             self.bus.close()
+            if self._rt_priority:
+                from rig import realtime
+
+                realtime.normal_policy()  # the summary next: seconds of CPU
 
     def _trace_steps(self, stepper: Any) -> None:
         if self.cfg["lockstep"]["trace"]:

@@ -376,3 +376,52 @@ def test_link_cut_of_2s_between_namespaces(topology, router, tmp_path: Path) -> 
 
 def _ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True)
+
+
+# ---------------------------------------------------------------- restart time (issue 15)
+
+RESTART_SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller",
+                    "ground-station", "recorder")
+
+
+def test_restart_after_kill9_within_1s_median_of_5_per_service(tmp_path: Path) -> None:
+    """kill -9 of every service in turn, 5 rounds, during a real-time hover: the restarted service
+    answers on rig/param/<service>, and its stream is back in the recording (the recorder: its new
+    file), within 1 s, median of 5 per service. Each kill waits for the service's standby to be ready
+    (bench/restart.py prints median and p90, also without standbys and beside CPU hogs)."""
+    import statistics
+
+    from rig.faults import kill_for_restart, recorded_back_s
+
+    out = tmp_path / "restart"
+    rig = RigProcess(out, *HOVER, *RESUME, *HIGH, "--set", 'controller.failsafe.behaviour="hold"',
+                     "--set", "scenario.stop_after_touchdown=-1", "--set", "run.startup_timeout=60",
+                     *[a for s in RESTART_SERVICES for a in ("--set", f"services.{s}.max_restarts=50")])
+    kills = []
+    try:
+        rig.wait_ready(90.0)
+        tokens, standbys = TokenWatch(rig.session()), TokenWatch(rig.session(), "rig/standby/*")
+        for _ in range(5):
+            for name in RESTART_SERVICES:
+                assert rig.proc.poll() is None, rig.proc.stdout.read()[-3000:]
+                kills.append(kill_for_restart(rig.pids, rig.session(), tokens, standbys, name, 120.0))
+                print(kills[-1])
+        tokens.close()
+        standbys.close()
+    finally:
+        log = rig.close()
+    assert rig.proc.returncode == 0, log[-3000:]
+    files = sorted(out.glob("rig*.mcap"))
+    for k in kills:
+        assert k["new_pid"] is not None and k["answer_s"] is not None, k
+        k["recorded_back_s"] = recorded_back_s(files, k["service"], k["wall_ns"])
+    for name in RESTART_SERVICES:
+        rows = [k for k in kills if k["service"] == name]
+        answer = statistics.median(k["answer_s"] for k in rows)
+        recorded = [k["recorded_back_s"] for k in rows if k["recorded_back_s"] is not None]
+        print(f"{name}: standby ready {sum(k['standby_ready'] for k in rows)}/5, answering after "
+              f"{sorted(round(k['answer_s'], 3) for k in rows)}, in the recording after "
+              f"{sorted(round(x, 3) for x in recorded)}")
+        assert answer < 1.0, (name, rows)
+        if name != "ground-station":  # (it publishes nothing at a steady rate)
+            assert len(recorded) == 5 and statistics.median(recorded) < 1.0, (name, rows)

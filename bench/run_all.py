@@ -36,6 +36,7 @@ def machine() -> dict[str, Any]:
 def run(quick: bool) -> dict[str, Any]:
     import bench_codec
     import chain_latency
+    import flood
     import links_realtime
     import lockstep_rtf
     import recorder_throughput
@@ -59,6 +60,8 @@ def run(quick: bool) -> dict[str, Any]:
     res["vision"] = {"render": fa["timing"]["render"], "track_fit": fa["timing"]["track_fit"]}
     print("recorder ...", file=sys.stderr)
     res["recorder"] = recorder_throughput.run(3.0 if quick else 5.0)
+    print("flood ...", file=sys.stderr)
+    res["flood"] = flood.run(4.0 if quick else 8.0, 2)
     return res
 
 
@@ -96,6 +99,12 @@ def table(r: dict[str, Any]) -> str:
         ("render 320x240", f"{vi['render']['cpu_ms_mean']:.2f} ms", f"{vi['render']['fps_cpu_mean']:.0f} frames/s", ""),
         ("recorder, 640x480 images", f"{rc['frames_per_s']:.0f} frames/s", f"{rc['margin']:.0f}x of 30 Hz", "keeps up"),
     ]
+    if "flood" in r:
+        fl = r["flood"]
+        rate = max(p["flood_puts_per_s"] for p in fl["phases"])
+        rows.append(("real time: flood on rig/flow (malformed + valid-looking foreign, bench/flood.py), genuine "
+                     "publication -> callback", f"p99 {fl['quiet_p99_ms']:.2f} ms quiet, {fl['flood_p99_ms']:.2f} ms "
+                     f"flooded ({rate:.0f} puts/s)", f"+{fl['added_p99_ms']:.2f} ms", "<= +5 ms"))
     out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     out += ["", "Lockstep, where the wall time goes (one more run of each, every step timed by `rig up "

@@ -411,6 +411,17 @@ SCHEMA: dict[str, Any] = {
                         "delivered on the topic (counted as duplicate)."),
         "stats_rate_hz": F(1.0, "Rate of each service's input counters (rig_msgs/InputStats) on "
                            "rig/diagnostics; 0 = not published.", min=0.0),
+        "known_rate_hz": F(2000.0, "Real time: payloads per second decoded and validated for a publisher that is "
+                           "not the topic's own but has been sending valid messages (rig/admission.py); the "
+                           "rest wait in its queue.", min=0.1),
+        "untrusted_rate_hz": F(1000.0, "Real time: the same for a publisher without such a record (a peer sending "
+                               "garbage costs at most this much decoding per second).", min=0.1),
+        "untrusted_total_hz": F(2000.0, "Real time: the same budget for all untrusted publishers of a node "
+                                "together.", min=0.1),
+        "untrusted_queue": I(8, "Real time: payloads queued per publisher and topic for the budgets above; the "
+                             "newest win, the oldest is dropped and counted as flood.", min=1),
+        "foreign_hold": F(1.0, "Real time: while the topic's own publisher delivered within this many seconds, "
+                          "a valid message of another publisher on it is refused (foreign).", min=0.0),
     },
     "replay": {
         "file": S("", "MCAP recording the replay service re-publishes (set by `rig replay`); empty = no "

@@ -33,6 +33,7 @@ from protocol import messages as m
 from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
+from rig.admission import NO_HEADER, Admission, cdr_header_ok
 from rig.links import LinkTable, parse_link_args
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
@@ -47,6 +48,8 @@ OTHER_SOURCES = "(other)"
 LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
+DRAIN_BATCH = 4  # real time: untrusted payloads decoded per executor action (rig.admission)
+MAX_EXTERNAL = 1024  # lockstep: unmanaged messages held for the next step; beyond, refused as flood
 
 
 class StopNode(Exception):
@@ -117,6 +120,7 @@ class TopicStats:
     published: int = 0
     last_log: float = 0.0
     by_source: dict[str, int] = field(default_factory=dict)  # arrivals per publishing node (wire header)
+    rejected_by_source: dict[str, dict[str, int]] = field(default_factory=dict)  # publisher -> reason -> n
     # Real time: publication (wire header) -> the callback, ns, for the latest deliveries.
     latency_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
     # Real time, published topics: the header's publication time (the node's time: the timer's due
@@ -220,6 +224,12 @@ class Node:
         self.idle_hook: Callable[[float], bool] | None = None
         # The process's real-time settings (rig.realtime), in the rig/param answer as "process".
         self.process_info: Callable[[], dict[str, Any]] | None = None
+        self._stats_lock = threading.Lock()  # rejections are counted on the receiving threads too
+        self._admission = Admission(known_hz=float(vcfg.get("known_rate_hz", 2000.0)),
+                                    untrusted_hz=float(vcfg.get("untrusted_rate_hz", 1000.0)),
+                                    untrusted_total_hz=float(vcfg.get("untrusted_total_hz", 2000.0)),
+                                    queue=int(vcfg.get("untrusted_queue", 8)),
+                                    foreign_hold_s=float(vcfg.get("foreign_hold", 1.0)))
 
     # ---------------------------------------------------------------- service API
     def now_ns(self) -> int:
@@ -317,15 +327,35 @@ class Node:
             self._stats[key] = st
         return st
 
-    def reject(self, key: str, reason: str, detail: str = "") -> None:
-        """Count a bad input and log it once per burst (at most once a second per topic)."""
+    def reject(self, key: str, reason: str, detail: str = "", src: str | None = None) -> None:
+        """Count a bad input per topic, reason and publisher, and log it once per burst (at most once
+        a second per topic)."""
         st = self.stats_for(key)
-        st.rejected[reason] = st.rejected.get(reason, 0) + 1
-        wall = time.monotonic()
-        if wall - st.last_log > 1.0:
-            st.last_log = wall
-            self.log.warning("rejected %s on %s (%d so far): %s", reason, key,
+        with self._stats_lock:
+            st.rejected[reason] = st.rejected.get(reason, 0) + 1
+            if src is not None:
+                per = st.rejected_by_source
+                if src not in per and len(per) >= MAX_SOURCES:
+                    src = OTHER_SOURCES
+                counts = per.get(src)
+                if counts is None:
+                    counts = per[src] = {}
+                counts[reason] = counts.get(reason, 0) + 1
+            wall = time.monotonic()
+            log_now = wall - st.last_log > 1.0
+            if log_now:
+                st.last_log = wall
+        if log_now:
+            self.log.warning("rejected %s on %s from %s (%d so far): %s", reason, key, src or "?",
                              sum(st.rejected.values()), detail)
+
+    def _refuse(self, key: str, reason: str, detail: str, src: str) -> None:
+        """Refused on the receiving thread, undecoded: counted as received and rejected."""
+        if key in self._subs:
+            st = self.stats_for(key)
+            with self._stats_lock:
+                st.received += 1
+        self.reject(key, reason, detail, src)
 
     # ---------------------------------------------------------------- wiring
     def start(self) -> None:
@@ -368,21 +398,37 @@ class Node:
         self.publisher("rig/diagnostics").publish(self.input_stats())
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
+        """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.admission)."""
         meta = wire.unpack(att)
         if meta is not None and meta.src == self.name:
             return
-        src = meta.src if meta is not None else "?"
+        src = meta.src if meta is not None else NO_HEADER
         counts = self.stats_for(key).by_source
-        if src not in counts and len(counts) >= MAX_SOURCES:
-            src = OTHER_SOURCES  # a peer inventing publisher names cannot grow the table
-        counts[src] = counts.get(src, 0) + 1
+        name = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
+        counts[name] = counts.get(name, 0) + 1  # a peer inventing publisher names cannot grow the table
         if self.lockstep:
+            full = False
             with self._cv:
                 if meta is not None and meta.managed:
                     self._buffer[(key, meta.src, meta.seq)] = (payload, meta)
-                else:
+                elif len(self._external) < MAX_EXTERNAL:
                     self._external.append((key, payload, meta))
+                else:
+                    full = True
                 self._cv.notify_all()
+            if full:
+                self._refuse(key, "flood", f"more than {MAX_EXTERNAL} unmanaged messages in one step", src)
+            return
+        if not cdr_header_ok(payload):  # random bytes, empty payloads: refused without decoding
+            self._refuse(key, "decode", "not a CDR_LE payload", src)
+            return
+        adm = self._admission
+        if not adm.own(key, src):
+            dropped, schedule = adm.offer(key, src, payload, meta)
+            if dropped:
+                self._refuse(key, "flood", f"publisher {src} over its budget: oldest queued payload dropped", src)
+            if schedule:
+                self._push(time.time_ns(), ("drain",))
             return
         now = time.time_ns()
         if key in CONTROL_KEYS and key not in self._subs:
@@ -399,11 +445,30 @@ class Node:
             # than waking the executor thread (one thread hop less on every message).
             with self._exec_lock:
                 self._now = max(self._now, now)
-                self._deliver(key, payload, meta)
-                if key in CONTROL_KEYS:
-                    self._control(key, payload)
+                self._dispatch(key, payload, meta)
             return
         self._push(max(decision.due, now), ("data", key, payload, meta))
+
+    def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
+        """Real time: deliver and/or run a command; a publisher that is not the topic's declared one
+        is judged by the outcome (rig.admission)."""
+        ok = None
+        if key in self._subs:
+            ok = self._deliver(key, payload, meta)
+        if key in CONTROL_KEYS:
+            decoded = self._control(key, payload, meta.src if meta is not None else NO_HEADER)
+            ok = decoded if ok is None else ok
+        src = meta.src if meta is not None else NO_HEADER
+        if ok is not None and not self._admission.own(key, src):
+            self._admission.verdict(key, src, ok)
+
+    def _drain(self) -> None:
+        """Real time: decode and validate a few queued untrusted payloads, within their budgets."""
+        batch, delay = self._admission.take(DRAIN_BATCH)
+        for key, _src, payload, meta in batch:
+            self._dispatch(key, payload, meta)
+        if delay is not None:
+            self._push(time.time_ns() + round(delay * 1e9), ("drain",))
 
     def _on_step(self, key: str, payload: bytes, att: bytes | None) -> None:
         try:
@@ -437,6 +502,8 @@ class Node:
                 "stats": {k: {"received": s.received, "delivered": s.delivered,
                               "published": s.published, "rejected": s.rejected,
                               "by_source": dict(s.by_source),
+                              "rejected_by_source": {k: dict(v) for k, v in list(s.rejected_by_source.items())},
+                              "queued": self._admission.pending_by_source(k),
                               "latency": percentiles_us(list(s.latency_ns)),
                               "publish_lag": percentiles_us(list(s.publish_lag_ns))}
                           for k, s in list(self._stats.items())},
@@ -472,63 +539,79 @@ class Node:
         return result
 
     # ---------------------------------------------------------------- delivery
-    def _deliver(self, key: str, payload: bytes, meta: wire.Meta | None = None) -> None:
+    def _deliver(self, key: str, payload: bytes, meta: wire.Meta | None = None) -> bool | None:
         """Decode, validate (rig.validation) and hand to the callbacks; never raises for bad input.
 
         meta: the wire header of an unmanaged message (real time, or external in lockstep), checked
-        for duplicates; None for lockstep deliveries, which the clock master makes exactly once."""
+        for duplicates; None for lockstep deliveries, which the clock master makes exactly once.
+        Returns True when a callback got the message, False when it was rejected, None without a
+        subscription."""
         subs = self._subs.get(key)
         st = self.stats_for(key)
         st.received += 1
         if not subs:
-            return
+            return None
+        src = None
         if meta is not None and not meta.managed:
+            src = meta.src
             if self._dups is not None and self._dups.seen(key, meta.src, meta.seq, meta.pub_ns):
-                self.reject(key, "duplicate", f"{meta.src} #{meta.seq}")
-                return
+                self.reject(key, "duplicate", f"{meta.src} #{meta.seq}", src)
+                return False
             if not self.lockstep:
                 st.latency_ns.append(time.time_ns() - meta.pub_ns)
         try:
             msg = codec.decode(subs[0].cls, payload)
         except Exception as exc:  # DecodeError; anything else from a hostile payload is the same
-            self.reject(key, "decode", str(exc))
-            return
+            self.reject(key, "decode", str(exc), src)
+            return False
+        adm = self._admission
+        own = src is None or adm.own(key, src)
+        ok = False
         for sub in subs:
             if sub.validate is not None:
                 try:
-                    reason = sub.validate(msg)
+                    reason = (sub.validate(msg, own, src) if type(sub.validate) is Validator
+                              else sub.validate(msg))
                 except Exception as exc:  # a check that cannot judge the message refuses it
                     reason = "invalid"
                     self.log.debug("validator of %s raised %r", key, exc)
                 if reason:
-                    self.reject(key, reason, repr(msg)[:200])
+                    self.reject(key, reason, repr(msg)[:200], src)
                     continue
+            if not own and key not in CONTROL_KEYS and adm.own_alive(key):
+                self.reject(key, "foreign", f"{src}: valid, but the topic's own publisher is alive", src)
+                continue
             st.delivered += 1
+            ok = True
+            if own and src is not None:
+                adm.heard_own(key)
             try:
                 sub.callback(msg)
             except StopNode:
                 raise
             except Exception as exc:  # a message the service cannot handle must not take it down
                 st.delivered -= 1
-                self.reject(key, "callback-error", repr(exc))
+                self.reject(key, "callback-error", repr(exc), src)
                 if st.rejected["callback-error"] == 1:
                     self.log.exception("callback of %s failed", key)
+        return ok
 
-    def _control(self, key: str, payload: bytes) -> None:
+    def _control(self, key: str, payload: bytes, src: str | None = None) -> bool:
+        """Run an operator command; False when it does not decode."""
         try:
             cmd = codec.decode(m.GroundCommand, payload)
         except codec.DecodeError as exc:
-            self.reject(key, "decode", str(exc))
-            return
+            self.reject(key, "decode", str(exc), src)
+            return False
         ident = (cmd.source, cmd.id)
         if ident in self._seen_commands:
-            return  # senders repeat a command until it is answered
+            return True  # senders repeat a command until it is answered
         self._seen_commands.add(ident)
         if cmd.command == "link":
             self._apply_link_command(cmd)
-            return
+            return True
         if self._command_handler is None:
-            return
+            return True
         args: dict[str, str] = {}
         for a in cmd.args:
             k, _, v = a.partition("=")
@@ -538,7 +621,7 @@ class Node:
         except Exception as exc:  # a bad command must not take the service down
             result = (False, f"{cmd.command} failed: {exc}")
         if result is None:
-            return
+            return True
         accepted, message = result
         if self._results_pub is None:
             self._results_pub = self.publisher("rig/ground/command_result")
@@ -547,6 +630,7 @@ class Node:
             message=message))
         self.event("command." + ("accepted" if accepted else "refused"), message,
                    level=20 if accepted else 30, command=cmd.command, id=cmd.id)
+        return True
 
     def _apply_link_command(self, cmd: Any) -> None:
         """Real time: each subscriber shapes its own links. (Lockstep: the master does.)"""
@@ -764,11 +848,11 @@ class Node:
                     tm.advance()
                     self._push_timer(tm)
                 elif kind == "data":
-                    self._deliver(action[1], action[2], action[3])
-                    if action[1] in CONTROL_KEYS:
-                        self._control(action[1], action[2])
+                    self._dispatch(action[1], action[2], action[3])
+                elif kind == "drain":
+                    self._drain()
                 elif kind == "control":
-                    self._control(action[1], action[2])
+                    self._dispatch(action[1], action[2], action[3])
                 elif kind == "call":
                     action[1]()
 

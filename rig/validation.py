@@ -38,7 +38,9 @@ from protocol import messages as m
 from protocol.stamps import to_ns
 
 REASONS = ("decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding",
-           "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error")
+           "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error", "flood", "foreign")
+
+MAX_OTHERS = 64  # publishers other than a topic's own whose last stamp a validator keeps
 
 BYTES_PER_PIXEL = {"mono8": 1, "8UC1": 1, "mono16": 2, "16UC1": 2, "rgb8": 3, "bgr8": 3, "rgba8": 4,
                    "bgra8": 4}
@@ -349,9 +351,12 @@ class Validator:
         self.ordered = pol.ordered
         self._finite = pol.finite
         self._allow = pol.allow_nonfinite
-        self.last_stamp: int | None = None
+        self.last_stamp: int | None = None  # of the topic's own publisher (every one, in lockstep)
+        self._others: dict[str | None, int] = {}  # last accepted stamp of each other publisher
 
-    def __call__(self, msg: Any) -> str | None:
+    def __call__(self, msg: Any, own: bool = True, src: str | None = None) -> str | None:
+        """own=False: `src` is not the topic's own publisher (rig.admission): its message must be in
+        order with the own publisher's and with its own earlier ones, and moves only the latter."""
         # content_reason(), inlined: this runs on every message of every subscription.
         if self._finite and nonfinite_field(msg, self._allow):
             return "non-finite"
@@ -366,12 +371,21 @@ class Validator:
                 return "future-stamp"
             if self.ordered and self.last_stamp is not None and stamp < self.last_stamp:
                 return "out-of-order"
+            if self.ordered and not own and stamp < self._others.get(src, stamp):
+                return "out-of-order"
         if self.extra is not None:
             reason = self.extra(msg)
             if reason:
                 return reason
         if stamp is not None and self.ordered:
-            self.last_stamp = stamp
+            if own:
+                self.last_stamp = stamp
+            else:
+                others = self._others
+                others.pop(src, None)
+                others[src] = stamp
+                if len(others) > MAX_OTHERS:
+                    del others[next(iter(others))]  # the least recently accepted publisher
         return None
 
 

@@ -1,0 +1,297 @@
+"""A flood on a topic against the genuine stream: how much later do genuine messages reach the callback?
+
+Four processes on loopback Zenoh, as in a rig: the bench's router (the supervisor's place), a
+subscriber node (the controller's place: rig/flow plus a 15 Hz timer), the genuine publisher (the
+flow estimator's place: rig/flow at 30 Hz, stamped at publication) and, in the flood phases, a
+client that puts on rig/flow as fast as it can: random bytes, empty payloads, truncated CDR, huge
+string lengths, NaN-laden bodies and valid-looking foreign messages with current stamps, under 10
+publisher names. Quiet and flood phases alternate in one run. Measured in the subscriber:
+publication (header stamp) -> the callback for every genuine message, p50 / p99 per phase, the
+genuine messages delivered against those published, and the lateness of the 15 Hz timer.
+
+    .venv/bin/python bench/flood.py [--phase-seconds 8] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+TOPIC = "rig/flow"
+TARGET_P99_DELAY_MS = 5.0
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cfg(endpoint: str) -> dict[str, Any]:
+    from rig.config import defaults
+
+    cfg = defaults()
+    cfg["run"]["clock"] = "realtime"
+    cfg["zenoh"]["endpoint"] = endpoint
+    return cfg
+
+
+def _flow(stamp_ns: int, source: str) -> Any:
+    from protocol import messages as m
+    from protocol.stamps import to_time
+
+    return m.OpticalFlow(header=m.Header(stamp=to_time(stamp_ns), frame_id="world_ned"), w=m.Vector3(z=0.1),
+                         quality=0.9, status=0, source=source, stamp_prev=to_time(stamp_ns - 33_333_333))
+
+
+def subscriber(endpoint: str) -> None:
+    """The node under test; prints its samples as JSON when its stdin closes."""
+    from protocol.stamps import to_ns
+    from rig.node import Node
+    from rig.transport import ZenohBus, zenoh_config
+
+    cfg = _cfg(endpoint)
+    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)  # as rig/runner.py does
+    node = Node("controller", cfg, ZenohBus(zenoh_config(cfg, service="controller")), lockstep=False)
+    genuine: list[tuple[int, int]] = []  # (callback time, publication -> callback) ns
+    foreign = [0]
+    ticks: list[tuple[int, int]] = []  # (due, lateness) ns
+
+    def on_flow(msg: Any) -> None:
+        now = time.time_ns()
+        if msg.source == "genuine":
+            genuine.append((now, now - to_ns(msg.header.stamp)))
+        else:
+            foreign[0] += 1
+
+    timer = node.timer(15.0, lambda: ticks.append((timer.next_ns, time.time_ns() - timer.next_ns)))
+    node.subscribe(TOPIC, on_flow)
+    node.on_params(lambda: {"genuine": len(genuine), "foreign": foreign[0], "ticks": len(ticks)})
+    node.start()
+    stop = threading.Event()
+    loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
+    loop.start()
+    print("ready", flush=True)
+    sys.stdin.read()
+    stop.set()
+    loop.join(5.0)
+    st = node.stats_for(TOPIC)
+    print(json.dumps({"genuine": genuine, "ticks": ticks, "foreign_delivered": foreign[0],
+                      "received": st.received, "delivered": st.delivered, "rejected": st.rejected,
+                      "by_source": st.by_source, "pending": node._admission.pending_by_source(TOPIC),
+                      "rejected_by_source": {k: dict(v) for k, v in getattr(st, "rejected_by_source", {}).items()}}),
+          flush=True)
+    node.bus.close()
+
+
+def publisher(endpoint: str) -> None:
+    """The genuine publisher: rig/flow at 30 Hz under the topic's declared name; prints its count at the end."""
+    from rig.node import Node
+    from rig.transport import ZenohBus, zenoh_config
+
+    cfg = _cfg(endpoint)
+    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
+    node = Node("flow-estimator", cfg, ZenohBus(zenoh_config(cfg, service="flow-estimator")), lockstep=False)
+    pub = node.publisher(TOPIC)
+    sent: list[int] = []
+
+    def tick() -> None:
+        pub.publish(_flow(node.now_ns(), "genuine"))
+        sent.append(node.now_ns())
+
+    node.timer(30.0, tick)
+    node.start()
+    stop = threading.Event()
+    loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
+    loop.start()
+    print("ready", flush=True)
+    sys.stdin.read()
+    stop.set()
+    loop.join(5.0)
+    print(json.dumps({"sent": sent}), flush=True)
+    node.bus.close()
+
+
+def flood_payloads(seed: int = 1) -> list[tuple[str, bytes]]:
+    """(kind, payload) of every kind the flooder sends; "foreign" ones get a current stamp at each put."""
+    from protocol import codec
+
+    rng = random.Random(seed)
+    valid = codec.encode(_flow(time.time_ns(), "foreign"))
+    src_len_at = valid.index(b"foreign\x00") - 4
+    out: list[tuple[str, bytes]] = []
+    for _ in range(50):
+        # Random bytes that cannot start like CDR_LE (00 01): the runtime refuses them unread.
+        noise = bytes(rng.randrange(256) for _ in range(rng.randrange(300)))
+        out.append(("random", bytes([rng.randrange(2, 256)]) + noise))
+        out.append(("empty", b""))
+        out.append(("truncated", valid[: rng.randrange(4, len(valid) - 1)]))
+        huge = bytearray(valid)
+        struct.pack_into("<I", huge, src_len_at, rng.choice([0x7FFFFFF0, 0xFFFFFFFF, 1 << 20]))
+        out.append(("huge-string", bytes(huge)))
+        nan = _flow(time.time_ns(), "foreign")
+        nan.quality = float("nan")
+        out.append(("nan", codec.encode(nan)))
+        out.append(("foreign", valid))
+    return out
+
+
+def stamp_prev_offset() -> int:
+    """Where OpticalFlow.stamp_prev sits in the payload (found by encoding a known value)."""
+    from protocol import codec
+    from protocol.stamps import to_time
+
+    msg = _flow(10**18, "foreign")
+    msg.stamp_prev = to_time(123_456_789_987_654_321)
+    at = codec.encode(msg).index(struct.pack("<iI", 123_456_789, 987_654_321))
+    assert at > 4
+    return at
+
+
+def flooder(endpoint: str, count: int = 0) -> None:
+    """Puts on rig/flow as fast as it can, as one publisher per kind (intruder-<kind>), until its stdin
+    closes or (count > 0) count payloads of each kind are out; prints what it sent."""
+    import zenoh
+
+    from rig import wire
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    payloads = flood_payloads()
+    prev_at = stamp_prev_offset()
+    names = {kind: f"intruder-{kind}".encode() for kind, _ in payloads}
+    seqs = dict.fromkeys(names, 0)  # per kind
+    done = threading.Event()
+    threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    with zenoh.open(conf) as session:
+        pub = session.declare_publisher(TOPIC)
+        print("ready", flush=True)
+        while not done.is_set() and not (count and min(seqs.values()) >= count):
+            for kind, payload in payloads:
+                if count and seqs[kind] >= count:
+                    continue
+                seqs[kind] += 1
+                now = time.time_ns()
+                if kind == "foreign":  # a current stamp (and stamp_prev a frame before)
+                    body = bytearray(payload)
+                    struct.pack_into("<iI", body, 4, now // 1_000_000_000, now % 1_000_000_000)
+                    prev = now - 33_333_333
+                    struct.pack_into("<iI", body, prev_at, prev // 1_000_000_000, prev % 1_000_000_000)
+                    payload = bytes(body)
+                pub.put(payload, attachment=wire.pack(names[kind], seqs[kind], now, 0))
+        print(json.dumps({"sent": seqs}), flush=True)
+        done.wait()
+
+
+def _child(role: str, endpoint: str, *args: str) -> subprocess.Popen[str]:
+    p = subprocess.Popen([sys.executable, __file__, "--role", role, endpoint, *args], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert p.stdout is not None
+    line = p.stdout.readline().strip()
+    if line != "ready":
+        raise RuntimeError(f"{role} did not start: {line!r}")
+    return p
+
+
+def _finish(p: subprocess.Popen[str]) -> dict[str, Any]:
+    out, _ = p.communicate("", timeout=60)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _pct(xs: list[float], q: float) -> float:
+    ys = sorted(xs)
+    if not ys:
+        return math.nan
+    return ys[min(len(ys) - 1, max(0, math.ceil(q * len(ys)) - 1))]
+
+
+def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
+    import zenoh
+
+    from rig.transport import zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{_port()}"
+    t = time.perf_counter()
+    sum(range(3 * 10**7))
+    machine_s = time.perf_counter() - t
+    phases: list[tuple[str, int, int, dict[str, Any]]] = []
+    with zenoh.open(zenoh_config(_cfg(endpoint), listen=True)):
+        sub = _child("sub", endpoint)
+        pub = _child("pub", endpoint)
+        try:
+            time.sleep(2.0)  # the genuine stream settles (sessions linked, first deliveries made)
+            for _ in range(rounds):
+                for name in ("quiet", "flood"):
+                    fl = _child("flood", endpoint) if name == "flood" else None
+                    t0 = time.time_ns()
+                    time.sleep(phase_seconds)
+                    t1 = time.time_ns()
+                    sent = _finish(fl)["sent"] if fl is not None else {}
+                    sent = {k.removeprefix("intruder-"): v for k, v in sent.items()}
+                    phases.append((name, t0, t1, sent))
+        finally:
+            res_sub, res_pub = _finish(sub), _finish(pub)
+    out: dict[str, Any] = {"machine_sum_range_s": machine_s, "phase_seconds": phase_seconds, "rounds": rounds,
+                           "topic": TOPIC, "phases": []}
+    for name, t0, t1, sent in phases:
+        lat = [d / 1e6 for at, d in res_sub["genuine"] if t0 <= at < t1]
+        late = [d / 1e6 for due, d in res_sub["ticks"] if t0 <= due < t1]
+        published = [s for s in res_pub["sent"] if t0 <= s < t1 - 0.1e9]
+        out["phases"].append({
+            "phase": name, "flood_puts": sum(sent.values()), "flood_puts_per_s": sum(sent.values()) / phase_seconds,
+            "flood_kinds": sent, "genuine_published": len(published), "genuine_delivered": len(lat),
+            "delay_p50_ms": _pct(lat, 0.5), "delay_p99_ms": _pct(lat, 0.99), "delay_max_ms": max(lat, default=math.nan),
+            "timer_ticks": len(late), "timer_late_p50_ms": _pct(late, 0.5), "timer_late_p99_ms": _pct(late, 0.99)})
+    quiet = [p for p in out["phases"] if p["phase"] == "quiet"]
+    flood = [p for p in out["phases"] if p["phase"] == "flood"]
+    out["quiet_p99_ms"] = max(p["delay_p99_ms"] for p in quiet)
+    out["flood_p99_ms"] = max(p["delay_p99_ms"] for p in flood)
+    out["added_p99_ms"] = out["flood_p99_ms"] - out["quiet_p99_ms"]
+    out["target_added_p99_ms"] = TARGET_P99_DELAY_MS
+    out["meets_target"] = out["added_p99_ms"] <= TARGET_P99_DELAY_MS
+    out["subscriber"] = {k: res_sub[k] for k in ("received", "delivered", "rejected", "rejected_by_source",
+                                                 "foreign_delivered")}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--role", choices=("sub", "pub", "flood"))
+    ap.add_argument("endpoint", nargs="?")
+    ap.add_argument("--phase-seconds", type=float, default=8.0)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--count", type=int, default=0, help="flooder: payloads of each kind, then stop (0: no end)")
+    args = ap.parse_args()
+    if args.role == "flood":
+        flooder(args.endpoint, args.count)
+        return
+    if args.role:
+        {"sub": subscriber, "pub": publisher}[args.role](args.endpoint)
+        return
+    res = run(args.phase_seconds, args.rounds)
+    for p in res["phases"]:
+        print(f"{p['phase']:5s}  flood {p['flood_puts_per_s']:8.0f}/s  genuine {p['genuine_delivered']:4d}/"
+              f"{p['genuine_published']:<4d} delay p50 {p['delay_p50_ms']:6.2f} ms p99 {p['delay_p99_ms']:6.2f} ms "
+              f"max {p['delay_max_ms']:6.2f} ms  timer late p99 {p['timer_late_p99_ms']:6.2f} ms", file=sys.stderr)
+    print(f"added p99 delay {res['added_p99_ms']:.2f} ms (target <= {TARGET_P99_DELAY_MS} ms); "
+          f"sum(range(3*10**7)) {res['machine_sum_range_s']:.2f} s", file=sys.stderr)
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -13,8 +13,9 @@ cannot be CDR at all (reason decode, from the first two bytes) and sorts publish
 - untrusted: everyone else, payloads without a runtime header included.
 
 Known and untrusted payloads wait in a bounded queue per (topic, publisher) where the newest win
-(the oldest is dropped, reason flood). The executor thread decodes and validates them a few at a
-time between its other actions, known publishers first, within token buckets: at most
+(the oldest is dropped, reason flood; `validation.untrusted_queue` payloads, and
+`validation.untrusted_bytes` for all queues of a node together). The executor thread decodes and
+validates them a few at a time between its other actions, known publishers first, within token buckets: at most
 `validation.known_rate_hz` per known publisher, `validation.untrusted_rate_hz` per untrusted one and
 `validation.untrusted_total_hz` for all untrusted ones together, so what a publisher that keeps
 sending garbage costs is bounded per unit time.
@@ -85,10 +86,12 @@ class Admission:
     """Per-(topic, publisher) trust, queues and budgets of one node. Thread-safe."""
 
     def __init__(self, *, known_hz: float = 2000.0, untrusted_hz: float = 1000.0, untrusted_total_hz: float = 2000.0,
-                 queue: int = 8, foreign_hold_s: float = 1.0) -> None:
+                 queue: int = 64, max_bytes: int = 8_000_000, foreign_hold_s: float = 1.0) -> None:
         self.known_hz = known_hz
         self.untrusted_hz = untrusted_hz
         self.queue = queue
+        self.max_bytes = max_bytes
+        self._bytes = 0  # queued payload bytes, every publisher
         self.foreign_hold_s = foreign_hold_s
         self._lock = threading.Lock()
         self._sources: dict[tuple[str, str], Source] = {}
@@ -137,15 +140,20 @@ class Admission:
                 return
         self._sources.pop(next(iter(self._sources)))
 
-    def offer(self, topic: str, src: str, payload: bytes, meta: Any) -> tuple[bool, bool]:
-        """Queue the payload of a publisher that is not the topic's own. Returns (the oldest queued one
-        was dropped, a drain must be scheduled)."""
+    def offer(self, topic: str, src: str, payload: bytes, meta: Any) -> tuple[int, bool]:
+        """Queue the payload of a publisher that is not the topic's own (the newest win: beyond the
+        queue length or the node's byte bound, its oldest queued ones are dropped, or this one when it
+        has none). Returns (payloads dropped, a drain must be scheduled)."""
         with self._lock:
             s = self._source(topic, src)
-            dropped = len(s.pending) >= self.queue
-            if dropped:
-                s.pending.popleft()
+            dropped = 0
+            while s.pending and (len(s.pending) >= self.queue or self._bytes + len(payload) > self.max_bytes):
+                self._bytes -= len(s.pending.popleft()[0])
+                dropped += 1
+            if self._bytes + len(payload) > self.max_bytes:
+                return dropped + 1, False
             s.pending.append((payload, meta))
+            self._bytes += len(payload)
             if not s.in_ring:
                 s.in_ring = True
                 self._ring.append(s)
@@ -168,12 +176,15 @@ class Admission:
             for s in visit:
                 before = len(out)
                 known = s.score > 0
-                s.bucket.rate = self.known_hz if known else self.untrusted_hz
-                s.bucket.depth = max(1.0, s.bucket.rate * BURST_S)
+                rate = self.known_hz if known else self.untrusted_hz
+                if rate != s.bucket.rate:  # the publisher changed class: the bucket of its new class
+                    s.bucket = _bucket(rate, now) if known else Bucket(rate, max(1.0, rate * BURST_S),
+                                                                       min(s.bucket.tokens, 1.0), now)
                 s.bucket.refill(now)
                 while (s.pending and len(out) < limit and s.bucket.tokens >= 1.0
                        and (known or total.tokens >= 1.0)):
                     payload, meta = s.pending.popleft()
+                    self._bytes -= len(payload)
                     s.bucket.tokens -= 1.0
                     if not known:
                         total.tokens -= 1.0

@@ -418,8 +418,11 @@ SCHEMA: dict[str, Any] = {
                                "garbage costs at most this much decoding per second).", min=0.1),
         "untrusted_total_hz": F(2000.0, "Real time: the same budget for all untrusted publishers of a node "
                                 "together.", min=0.1),
-        "untrusted_queue": I(8, "Real time: payloads queued per publisher and topic for the budgets above; the "
+        "untrusted_queue": I(64, "Real time: payloads queued per publisher and topic for the budgets above; the "
                              "newest win, the oldest is dropped and counted as flood.", min=1),
+        "untrusted_bytes": I(8_000_000, "Real time: payload bytes queued for those budgets in one node, all "
+                             "publishers together (the oldest of the publisher that overflows are dropped).",
+                             min=1024),
         "foreign_hold": F(1.0, "Real time: while the topic's own publisher delivered within this many seconds, "
                           "a valid message of another publisher on it is refused (foreign).", min=0.0),
     },

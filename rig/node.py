@@ -228,7 +228,8 @@ class Node:
         self._admission = Admission(known_hz=float(vcfg.get("known_rate_hz", 2000.0)),
                                     untrusted_hz=float(vcfg.get("untrusted_rate_hz", 1000.0)),
                                     untrusted_total_hz=float(vcfg.get("untrusted_total_hz", 2000.0)),
-                                    queue=int(vcfg.get("untrusted_queue", 8)),
+                                    queue=int(vcfg.get("untrusted_queue", 64)),
+                                    max_bytes=int(vcfg.get("untrusted_bytes", 8_000_000)),
                                     foreign_hold_s=float(vcfg.get("foreign_hold", 1.0)))
 
     # ---------------------------------------------------------------- service API
@@ -425,7 +426,7 @@ class Node:
         adm = self._admission
         if not adm.own(key, src):
             dropped, schedule = adm.offer(key, src, payload, meta)
-            if dropped:
+            for _ in range(dropped):
                 self._refuse(key, "flood", f"publisher {src} over its budget: oldest queued payload dropped", src)
             if schedule:
                 self._push(time.time_ns(), ("drain",))

@@ -23,7 +23,8 @@ sending garbage costs is bounded per unit time.
 While a topic's own publisher is alive (delivered within `validation.foreign_hold`), a valid message
 of another publisher on it is refused (reason foreign): valid-looking foreign messages cannot steer a
 service fed by its genuine source, and do not move the topic's order either (rig.validation's
-out-of-order check); a replacement under another name is accepted when the own one is silent.
+out-of-order check); a replacement under another name is accepted, and is the stream, when the own
+one is silent.
 """
 
 from __future__ import annotations

@@ -567,11 +567,14 @@ class Node:
             return False
         adm = self._admission
         own = src is None or adm.own(key, src)
+        # Another publisher's valid message is refused while the own one is alive (foreign): it must not
+        # move the topic's order either. Without the own publisher, it is the stream, as it always was.
+        foreign = not own and key not in CONTROL_KEYS and adm.own_alive(key)
         ok = False
         for sub in subs:
             if sub.validate is not None:
                 try:
-                    reason = (sub.validate(msg, own, src) if type(sub.validate) is Validator
+                    reason = (sub.validate(msg, not foreign, src) if type(sub.validate) is Validator
                               else sub.validate(msg))
                 except Exception as exc:  # a check that cannot judge the message refuses it
                     reason = "invalid"
@@ -579,7 +582,7 @@ class Node:
                 if reason:
                     self.reject(key, reason, repr(msg)[:200], src)
                     continue
-            if not own and key not in CONTROL_KEYS and adm.own_alive(key):
+            if foreign:
                 self.reject(key, "foreign", f"{src}: valid, but the topic's own publisher is alive", src)
                 continue
             st.delivered += 1

@@ -355,8 +355,9 @@ class Validator:
         self._others: dict[str | None, int] = {}  # last accepted stamp of each other publisher
 
     def __call__(self, msg: Any, own: bool = True, src: str | None = None) -> str | None:
-        """own=False: `src` is not the topic's own publisher (rig.admission): its message must be in
-        order with the own publisher's and with its own earlier ones, and moves only the latter."""
+        """own=False: `src` is a publisher other than the topic's own while that one is alive
+        (rig.admission): its message must be in order with the stream and with its own earlier ones,
+        and moves only the latter."""
         # content_reason(), inlined: this runs on every message of every subscription.
         if self._finite and nonfinite_field(msg, self._allow):
             return "non-finite"

@@ -69,6 +69,9 @@ LINK = {
     "rate_hz": F(0.0, "Rate limit (Hz), 0 = none.", min=0.0),
     "rate_mode": S("decimate", "decimate: pass a message only if 1/rate has elapsed since the last one; "
                    "hold: sample-and-hold at the instants k/rate.", ("decimate", "hold")),
+    "start": F(0.0, "Scenario time (s) from which the shaping applies, by publication time; before it the "
+               "link is untouched.", min=0.0),
+    "stop": F(math.inf, "Scenario time (s) from which the link is untouched again; inf = never.", min=0.0),
 }
 
 SERVICE = {
@@ -303,12 +306,45 @@ SCHEMA: dict[str, Any] = {
             "max_age": F(0.5, "Flow whose exposure stamp is older than this (s) triggers failsafe, even when "
                          "samples keep arriving (an estimator running behind); 0 = off. Raise it for experiments "
                          "that inject more flow latency than this.", min=0.0),
-            "behaviour": S("descend", "descend: u_z = m g (1 - descent_fraction), lateral command held; "
-                           "hold: hold the last command; climb: u_z = m g (1 + climb_fraction).",
-                           ("descend", "hold", "climb")),
-            "descent_fraction": F(0.05, "Failsafe descend thrust fraction.", min=0.0, max=0.99),
-            "climb_fraction": F(0.05, "Failsafe climb thrust fraction.", min=0.0, max=0.99),
-            "auto_resume": B(False, "Return from failsafe to hover by itself once the flow is healthy."),
+            "behaviour": S("land", "land: closed loop on the IMU velocity estimate, hold height for hold_time, "
+                           "then descend at descent_speed (slow_speed below slow_height), lateral velocity "
+                           "held at 0 (PX4's Land failsafe); descend: open loop u_z = m g (1 - descent_fraction), "
+                           "lateral command held (hits the deck at 1-1.6 m/s); hold: hold the last command; "
+                           "climb: u_z = m g (1 + climb_fraction).", ("land", "descend", "hold", "climb")),
+            "hold_time": F(1.0, "land: seconds the height is held before the descent (a short gap ends where it "
+                           "began).", min=0.0),
+            "descent_speed": F(0.2, "land: descent speed (m/s, over the inertial frame less the deck's mean "
+                               "motion).", min=1e-3),
+            "slow_speed": F(0.12, "land: descent speed once the estimated height (eq 34 carried through the gap) "
+                            "is below slow_height (m/s); touchdown relative to the deck is about this plus "
+                            "the deck's speed.", min=1e-3),
+            "slow_height": F(0.6, "land: estimated height below which the descent slows to slow_speed (m).",
+                             min=0.0),
+            "ramp": F(0.5, "land: the descent speed is taken up at most this fast (m/s^2).", min=1e-3),
+            "speed_gain": F(2.5, "land: K_v of the velocity loop u = Delta + m g e3 + m (K_v e + K_i int e) "
+                            "(1/s).", min=1e-3),
+            "speed_integral_gain": F(1.5, "land: K_i of the velocity loop (1/s^2); 0 = none.", min=0.0),
+            "descent_fraction": F(0.05, "descend: thrust deficit fraction.", min=0.0, max=0.99),
+            "climb_fraction": F(0.05, "climb: thrust excess fraction.", min=0.0, max=0.99),
+            "auto_resume": B(True, "Return from failsafe to the phase it left (landing to landing, hover and "
+                             "abort to hover) once resume_samples flow samples in a row are healthy and agree."),
+            "resume_samples": I(3, "Consecutive healthy flow samples, each within the gate of the previous one "
+                                "carried forward on the IMU, that end a failsafe (auto_resume).", min=1),
+            "gate": F(0.5, "Innovation gate (1/s): a healthy flow sample further than this, on any axis, from "
+                      "the flow the IMU velocity estimate predicts is dropped; its effect on u_z is at most "
+                      "m k (gate + prediction error) in landing, k_P (gate + error) in hover; inf = off.",
+                      min=1e-6),
+            "gate_rejections": I(3, "That many gate rejections in a row are a flow problem (failsafe), so a "
+                                 "real change is not locked out.", min=1),
+            "imu_timeout": F(0.5, "No rig/vehicle/imu for this long (s): the velocity estimate runs on the "
+                             "thrust model a = g e3 + (Delta - u) / m.", min=1e-3),
+        },
+        "estimator": {
+            "velocity_gain": F(0.35, "L1 (1/s) of the velocity estimate (IMU + flow w h_est): low enough that "
+                               "the deck's motion (0.19 m/s at 1.9 rad/s by default) is averaged out.",
+                               min=1e-3),
+            "bias_gain": F(0.025, "L2 (1/s^2): how fast the accelerometer bias is learnt while the flow is "
+                           "healthy (from 3 / velocity_gain s after the first sample).", min=1e-6),
         },
         "abort": {
             "omega": F(0.5, "Abort climbs away with eq 25 at set-point -omega (1/s).", min=1e-6),

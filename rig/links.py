@@ -5,11 +5,16 @@ publication time) into a delivery time or a removal. The same class runs in the 
 master (times in sim ns) and in each subscriber in real time (times in wall ns), so both clock
 modes have identical semantics. Random decisions are counter-based: a hash of (seed, topic,
 subscriber, seq), so they do not depend on arrival order or on which process computes them.
+
+A link may be shaped for a time window only (`start`, `stop`: scenario seconds, judged by the
+message's publication time): outside it the message passes untouched, so a test can cut a topic
+at the same instant of a lockstep run each time, and a real-time run the same way.
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 import struct
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -24,10 +29,17 @@ class LinkSettings:
     drop: float = 0.0
     rate_hz: float = 0.0
     rate_mode: str = "decimate"  # or "hold"
+    start: float = 0.0  # (s, scenario time) the shaping applies from publication time start ...
+    stop: float = math.inf  # ... up to stop
 
     @property
     def is_identity(self) -> bool:
         return self.latency_ms == 0 and self.jitter_ms == 0 and self.drop == 0 and self.rate_hz == 0
+
+    @property
+    def windowed(self) -> bool:
+        """Shaped only for part of the run: a delay bound must also allow for no delay at all."""
+        return self.start > 0.0 or self.stop < math.inf
 
     def updated(self, **changes: Any) -> LinkSettings:
         unknown = set(changes) - set(self.__dataclass_fields__)
@@ -45,6 +57,8 @@ class LinkSettings:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value}")
         if not 0.0 <= self.drop <= 1.0:
             raise ValueError(f"drop must be within 0..1, got {self.drop}")
+        if not (self.start >= 0.0 and self.stop >= 0.0 and self.start < math.inf):
+            raise ValueError(f"start and stop must be >= 0 (s), got start={self.start}, stop={self.stop}")
         if self.rate_mode not in ("decimate", "hold"):
             raise ValueError(f"rate_mode must be decimate or hold, got {self.rate_mode!r}")
 
@@ -73,6 +87,7 @@ class LinkShaper:
     subscriber: str
     settings: LinkSettings = field(default_factory=LinkSettings)
     seed: int = 0
+    epoch_ns: int = 0  # publication time of scenario time 0 (0 in lockstep, run.epoch_ns in real time)
     delivered: int = 0
     dropped: int = 0
     limited: int = 0
@@ -81,7 +96,7 @@ class LinkShaper:
 
     def offer(self, seq: int, pub_ns: int) -> Decision:
         s = self.settings
-        if s.is_identity:
+        if s.is_identity or (s.windowed and not s.start <= (pub_ns - self.epoch_ns) / NS < s.stop):
             self.delivered += 1
             return Decision(pub_ns)
         u_drop, u_jitter = _unit_floats(self.seed, self.topic, self.subscriber, seq)
@@ -132,8 +147,9 @@ def _instant(k: int, rate_hz: float) -> int:
 class LinkTable:
     """The shaping settings from config and run-time changes, resolved per (topic, subscriber)."""
 
-    def __init__(self, links: list[dict[str, Any]], seed: int) -> None:
+    def __init__(self, links: list[dict[str, Any]], seed: int, epoch_ns: int = 0) -> None:
         self.seed = seed
+        self.epoch_ns = epoch_ns
         self._rules: dict[tuple[str, str], LinkSettings] = {}
         self._shapers: dict[tuple[str, str], LinkShaper] = {}
         for link in links:
@@ -147,7 +163,7 @@ class LinkTable:
         key = (topic, subscriber)
         shaper = self._shapers.get(key)
         if shaper is None:
-            shaper = LinkShaper(topic, subscriber, self.settings_for(topic, subscriber), self.seed)
+            shaper = LinkShaper(topic, subscriber, self.settings_for(topic, subscriber), self.seed, self.epoch_ns)
             self._shapers[key] = shaper
         return shaper
 
@@ -167,7 +183,7 @@ class LinkTable:
         seen = {(r["topic"], r["subscriber"]) for r in rows}
         for (topic, sub), st in self._rules.items():
             if not any(t == topic and (sub in ("*", s)) for t, s in seen):
-                rows.append(LinkShaper(topic, sub, st, self.seed).status())
+                rows.append(LinkShaper(topic, sub, st, self.seed, self.epoch_ns).status())
         return sorted(rows, key=lambda r: (r["topic"], r["subscriber"]))
 
 

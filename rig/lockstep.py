@@ -302,6 +302,8 @@ class Master:
 
     def _lmin(self, topic: str, subscriber: str) -> int:
         s = self.links.settings_for(topic, subscriber)
+        if s.windowed:
+            return 0  # outside its window the link adds no delay
         return max(0, round((s.latency_ms - s.jitter_ms) * 1e6))
 
     def _next_out(self, name: str, seen: frozenset[str] = frozenset()) -> int:

@@ -195,7 +195,7 @@ class Node:
         self._running = False
         self._started = False
         self._shutdown_hooks: list[Callable[[], None]] = []
-        self.links = LinkTable(cfg["links"], self.seed)
+        self.links = LinkTable(cfg["links"], self.seed, self.epoch_ns)
         # lockstep inbox: buffered messages by (topic, src, seq), plus unmanaged (external) ones
         self._cv = threading.Condition()
         self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}

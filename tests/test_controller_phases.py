@@ -8,6 +8,7 @@ import pytest
 
 from services.controller import Controller, ControllerConfig, Phase, parse_key_values
 from services.controller.controller import FIG1_DECK_ACCEL, WARN
+from services.controller.flow_gate import FlowGateConfig
 from services.controller.phases import STATUS_DEGRADED, STATUS_FAILED, PhaseMachine, failsafe_command
 
 G = 9.81
@@ -141,7 +142,7 @@ def test_phase_machine_table_directly() -> None:
 
 
 def test_failsafe_after_stale_periods_without_flow_then_resume() -> None:
-    c = started()
+    c = started(failsafe_behaviour="descend", auto_resume=False)
     healthy(c, P, (0.05, 0.0, 0.0))
     c.step(P)
     last = c.step(P).u
@@ -151,7 +152,7 @@ def test_failsafe_after_stale_periods_without_flow_then_resume() -> None:
     assert o.phase is Phase.FAILSAFE
     assert "flow stale" in o.status.alarm
     assert o.events[0].code == "phase.failsafe" and o.events[0].level == WARN
-    # descend: last lateral command held, u_z = m g (1 - 0.05), integral frozen
+    # descend (open loop): last lateral command held, u_z = m g (1 - 0.05), integral frozen
     assert o.u[:2] == pytest.approx(last[:2])
     assert o.u[2] == pytest.approx(M * G * 0.95)
     held = c.hover_law.integral
@@ -172,7 +173,7 @@ def test_failsafe_on_low_quality_and_failed_status(quality: float, status: int, 
     c = started()
     c.on_flow(P, (0.0, 0.0, 0.0), quality=quality, status=status, stamp=P)
     o = c.step(P)
-    assert o.phase is Phase.FAILSAFE and o.status.alarm == reason
+    assert o.phase is Phase.FAILSAFE and o.status.alarm.startswith(reason + "; failsafe hold at 0.00 m/s")
     assert c.transitions[-1].reason == reason
 
 
@@ -202,13 +203,26 @@ def test_failsafe_command_function() -> None:
         failsafe_command("panic", None, M, G, lim)
 
 
-def test_auto_resume() -> None:
-    c = started(auto_resume=True)
+def test_auto_resume_after_resume_samples_consistent_samples() -> None:
+    c = started(resume_samples=3)
     c.on_flow(P, (0.0, 0.0, 0.0), quality=0.0, stamp=P)
     assert c.step(P).phase is Phase.FAILSAFE
-    healthy(c, 2 * P)
-    o = c.step(2 * P)
-    assert o.phase is Phase.HOVER and c.transitions[-1].reason == "flow healthy again (auto-resume)"
+    for k in (2, 3):  # 1 and 2 healthy samples: not yet
+        healthy(c, k * P)
+        assert c.step(k * P).phase is Phase.FAILSAFE
+    healthy(c, 4 * P)
+    o = c.step(4 * P)
+    assert o.phase is Phase.HOVER
+    assert c.transitions[-1].reason == "flow healthy again (3 consistent samples, auto-resume)"
+
+
+def test_auto_resume_off_stays_in_failsafe() -> None:
+    c = started(auto_resume=False)
+    c.on_flow(P, (0.0, 0.0, 0.0), quality=0.0, stamp=P)
+    assert c.step(P).phase is Phase.FAILSAFE
+    for k in range(2, 12):
+        healthy(c, k * P)
+        assert c.step(k * P).phase is Phase.FAILSAFE
 
 
 # -- closed loops through the Controller -------------------------------------------------------------------
@@ -275,7 +289,8 @@ def test_status_record_during_landing() -> None:
 
 
 def test_final_approach_is_entered_only_while_descending() -> None:
-    c = started(h0=2.0, xi0=(0.0, 0.0, -2.0), final_height=0.5)
+    # Gate off: the synthetic flow below jumps (3.0 -> -0.3) as no vehicle can.
+    c = started(h0=2.0, xi0=(0.0, 0.0, -2.0), final_height=0.5, gate=FlowGateConfig(bound=math.inf))
     t = P
     healthy(c, t)
     c.step(t)
@@ -404,7 +419,7 @@ def test_config_defaults_and_validation() -> None:
     cfg = ControllerConfig()
     assert (cfg.mass, cfg.rate_hz, cfg.k, cfg.omega_star, cfg.stale_periods, cfg.min_quality) == (
         0.85, 15.0, 10.0, 0.5, 5, 0.2)
-    assert cfg.deck_accel_bound == pytest.approx(FIG1_DECK_ACCEL) and cfg.failsafe_behaviour == "descend"
+    assert cfg.deck_accel_bound == pytest.approx(FIG1_DECK_ACCEL) and cfg.failsafe_behaviour == "land"
     with pytest.raises(ValueError, match="kp"):
         ControllerConfig(kp=-1.0)
     with pytest.raises(ValueError, match="failsafe_behaviour"):

@@ -4,6 +4,7 @@
 The node wrapper maps topics to calls:
 
     rig/.../flow (OpticalFlow)        -> Controller.on_flow(t_now, w, quality, status, stamp)
+    rig/vehicle/imu (Imu)             -> Controller.on_imu(t_now, stamp, linear_acceleration, orientation)
     timer at config.rate_hz           -> Controller.step(t_now) -> StepOutput
                                          publish ThrustCommand (u, thrust, attitude, yaw, input_stamp),
                                          ControllerStatus (StepOutput.status), Event per StepOutput.events
@@ -25,8 +26,10 @@ from typing import Any
 
 from protocol.frames import thrust_to_attitude
 from services.controller.delay_margin import DelayMargin
+from services.controller.flow_gate import FlowGate, FlowGateConfig
 from services.controller.gain_condition import GainCondition, check_gain, gain_warning, sine_deck_accel_bound
 from services.controller.hover import ZERO3, HoverPI, ThrustLimits, Vec3, vec3
+from services.controller.land_failsafe import LandFailsafe, LandFailsafeConfig
 from services.controller.landing import LandingLaw
 from services.controller.oscillation import OscillationDetector
 from services.controller.phases import (
@@ -43,6 +46,7 @@ from services.controller.phases import (
     flow_problem,
 )
 from services.controller.position_estimate import PositionEstimator
+from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
 
 # Event levels of rig_msgs/Event.
 DEBUG, INFO, WARN, ERROR = 10, 20, 30, 40
@@ -50,6 +54,7 @@ DEBUG, INFO, WARN, ERROR = 10, 20, 30, 40
 FIG1_DECK_ACCEL = sine_deck_accel_bound(0.1, 0.3)  # (m/s^2) |zG''|max of the Fig 1 deck, 0.355
 OPERATOR_COMMANDS = ("start", "land", "hover", "abort", "resume", "set")
 SETTABLE = ("k", "ki", "kp", "omega_star")
+GATE_MIN_HEIGHT = 0.05  # (m) the spike gate's predicted flow uses at least this height
 
 
 @dataclass(frozen=True)
@@ -77,10 +82,15 @@ class ControllerConfig:
     stale_periods: int = 5  # flow silent for more than this many controller periods -> failsafe
     min_quality: float = 0.2  # flow quality below this -> failsafe
     max_flow_age: float = math.inf  # (s) t - stamp above this -> failsafe (inf = off)
-    failsafe_behaviour: str = "descend"  # descend, hold, climb
+    failsafe_behaviour: str = "land"  # land (closed loop, land_failsafe.py), descend, hold, climb
+    land_failsafe: LandFailsafeConfig = field(default_factory=LandFailsafeConfig)
     descent_fraction: float = 0.05  # descend: u_z = m g (1 - f)
     climb_fraction: float = 0.05  # climb: u_z = m g (1 + f)
-    auto_resume: bool = False  # failsafe -> hover by itself once the flow is healthy
+    auto_resume: bool = True  # failsafe -> the phase it left, after resume_samples good samples
+    resume_samples: int = 3  # consecutive healthy, mutually consistent flow samples
+    gate: FlowGateConfig = field(default_factory=FlowGateConfig)  # innovation gate on each sample
+    velocity: VelocityConfig = field(default_factory=VelocityConfig)  # IMU + flow velocity estimate
+    imu_timeout: float = 0.5  # (s) no IMU for this long: the estimate runs on the thrust model
     # Abort: eq 25 with set-point -abort_omega for abort_duration, then hover.
     abort_omega: float = 0.5  # (1/s)
     abort_duration: float = 2.0  # (s) h grows by about exp(abort_omega abort_duration)
@@ -130,6 +140,10 @@ class ControllerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (isinstance(self.resume_samples, int) and self.resume_samples >= 1):
+            raise ValueError(f"resume_samples must be an integer >= 1, got {self.resume_samples!r}")
+        if not self.imu_timeout > 0.0:
+            raise ValueError(f"imu_timeout must be positive, got {self.imu_timeout!r}")
         if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
             raise ValueError(f"stale_periods must be an integer >= 1, got {self.stale_periods!r}")
         if not 0.0 <= self.min_quality <= 1.0:
@@ -244,6 +258,12 @@ class Controller:
         self._landing = LandingLaw(self._hover, cfg.k, cfg.omega_star)
         self._phases = PhaseMachine()
         self._estimator = PositionEstimator(cfg.xi0, cfg.h0)
+        self._velocity = VelocityEstimator(cfg.velocity)
+        self._gate = FlowGate(cfg.gate)
+        self._land = LandFailsafe(cfg.land_failsafe)
+        self._left: Phase = Phase.HOVER  # phase the failsafe was entered from
+        self._recovery = 0  # consecutive consistent healthy samples seen in failsafe
+        self._imu_t: float | None = None  # receive time of the last IMU sample
         self._osc = OscillationDetector(cfg.oscillation_window, cfg.oscillation_threshold)
         self._margin = DelayMargin(cfg.period, cfg.delay_margin_window, cfg.delay_margin_safety, cfg.attitude_lag)
         self._flow: FlowSample | None = None
@@ -253,6 +273,7 @@ class Controller:
         self._events: list[ControllerEvent] = []
         self._t = 0.0
         self._last_u: Vec3 | None = None
+        self._u_out: Vec3 | None = None  # last command of any phase
         self._osc_stamp: float | None = None
         self._autostarted = False
         self._land_done = False
@@ -294,6 +315,19 @@ class Controller:
     def delay_margin(self) -> DelayMargin:
         return self._margin
 
+    @property
+    def velocity_estimator(self) -> VelocityEstimator:
+        return self._velocity
+
+    @property
+    def gate(self) -> FlowGate:
+        return self._gate
+
+    @property
+    def disturbance_estimate(self) -> Vec3:
+        """Δ (N, world NED) as the hover integral has it: kI ∫w of eq 8."""
+        return self._hover.integral_term
+
     def pop_events(self) -> list[ControllerEvent]:
         """Events not yet returned (by a step or a previous pop)."""
         out, self._events = self._events, []
@@ -302,23 +336,55 @@ class Controller:
     def flow_problem(self, t: float) -> str:
         """"" when the latest flow sample is usable at time t, else the reason."""
         c = self._cfg
-        return flow_problem(self._flow, t, c.stale_periods * c.period, c.min_quality, c.max_flow_age)
+        return (flow_problem(self._flow, t, c.stale_periods * c.period, c.min_quality, c.max_flow_age)
+                or self._gate.problem)
 
     # -- inputs ----------------------------------------------------------------------------------------
     def on_flow(self, t: float, w: Sequence[float], quality: float = 1.0, status: int = STATUS_OK,
                 stamp: float | None = None) -> None:
         """Store the latest flow sample (t: receive time, stamp: exposure time, default t).
 
-        Samples with an older stamp than the stored one are ignored. Samples with status != failed
-        and quality >= min_quality also feed the position estimate (eq 34).
+        Samples with an older stamp than the stored one are ignored. A healthy sample (status !=
+        failed, quality >= min_quality) passes the innovation gate (flow_gate.py) or is dropped as
+        if it had not arrived; an accepted one feeds eq 34 and the velocity estimate. In failsafe,
+        healthy samples count towards the resume when each agrees with the one before.
         """
         stamp = t if stamp is None else stamp
         if self._flow is not None and stamp < self._flow.stamp:
             return
         sample = FlowSample(t_received=t, stamp=stamp, w=vec3(w), quality=float(quality), status=int(status))
+        if sample.status == STATUS_FAILED or not sample.quality >= self._cfg.min_quality:
+            self._flow = sample  # unusable: the failsafe takes over (flow_problem)
+            self._recovery = 0
+            return
+        predicted = self._predicted_flow(stamp)
+        if self.phase is Phase.FAILSAFE:
+            consistent = (self._recovery > 0 and predicted is not None
+                          and self._gate.innovation(sample.w, predicted) <= self._cfg.gate.bound)
+            self._recovery = self._recovery + 1 if consistent else 1
+            self._flow = sample
+            h = self._estimator.height
+            self._velocity.anchor_relative(stamp, tuple(c * h for c in sample.w))
+            return
+        if predicted is not None and self.phase in FLOW_PHASES and not self._gate.check(sample.w, predicted):
+            if self._gate.consecutive == 1:
+                self._emit(t, WARN, "flow.rejected",
+                           f"flow sample rejected by the innovation gate: |w - w_predicted| = "
+                           f"{self._gate.last_innovation:.2f} > {self._cfg.gate.bound:.2f} 1/s",
+                           {"w": " ".join(f"{c:.3f}" for c in sample.w),
+                            "predicted": " ".join(f"{c:.3f}" for c in predicted)})
+            return
         self._flow = sample
-        if sample.status != STATUS_FAILED and sample.quality >= self._cfg.min_quality:
-            self._estimator.update(stamp, sample.w)
+        self._estimator.update(stamp, sample.w)
+        h = self._estimator.height
+        self._velocity.correct(stamp, tuple(c * h for c in sample.w))  # w h = relative velocity, eq 23
+
+    def on_imu(self, t: float, stamp: float, specific_force: Sequence[float],
+               orientation: Sequence[float]) -> None:
+        """An IMU sample: specific force (m/s^2, body FRD) and orientation (x, y, z, w), body -> world,
+        at `stamp`; it drives the velocity estimate between flow samples."""
+        self._velocity.propagate(stamp, world_acceleration(specific_force, orientation, self._cfg.gravity))
+        self._imu_t = t
 
     def on_contact(self, t: float) -> tuple[bool, str]:
         """Contact with the deck reported: any airborne phase -> touchdown."""
@@ -370,11 +436,19 @@ class Controller:
             self._fire("land", t, f"scenario land_at={cfg.land_at:g} s")
         if self.phase is Phase.ABORT and t - self._phases.entered_at >= cfg.abort_duration - 1e-9:
             self._fire("abort_done", t, f"climb-away lasted {cfg.abort_duration:g} s")
+        model = self._imu_t is None or t - self._imu_t > cfg.imu_timeout
+        if model:
+            self._velocity.propagate(t, self._model_acceleration())  # no IMU: the thrust model
+        if self.phase is Phase.FAILSAFE:
+            self._estimator.coast(t, self._velocity.displacement)  # eq 34 through the gap
         problem = self.flow_problem(t)
         if problem and self.phase in FLOW_PHASES:
             self._fire("failsafe", t, problem)
-        elif not problem and cfg.auto_resume and self.phase is Phase.FAILSAFE:
-            self._fire("resume", t, "flow healthy again (auto-resume)")
+            self._estimator.coast(t, self._velocity.displacement)
+        elif (not problem and cfg.auto_resume and self.phase is Phase.FAILSAFE
+              and self._recovery >= cfg.resume_samples):
+            reason = f"flow healthy again ({self._recovery} consistent samples, auto-resume)"
+            self._fire("resume_landing" if self._left is Phase.LANDING else "resume", t, reason)
 
         phase = self.phase
         sample = self._flow
@@ -404,6 +478,9 @@ class Controller:
             if cfg.oscillation_enabled and sample.stamp != self._osc_stamp:
                 self._osc.push(sample.stamp, u[2], sample.w[2])
                 self._osc_stamp = sample.stamp
+        elif phase is Phase.FAILSAFE and cfg.failsafe_behaviour == FailsafeBehaviour.LAND:
+            u = self._land.command(t, self._velocity.velocity_at(t), self._estimator.height,
+                                   self.disturbance_estimate, cfg.mass, cfg.gravity, cfg.limits)
         elif phase is Phase.FAILSAFE:
             u = failsafe_command(cfg.failsafe_behaviour, self._last_u, cfg.mass, cfg.gravity, cfg.limits,
                                  cfg.descent_fraction, cfg.climb_fraction)
@@ -412,6 +489,9 @@ class Controller:
         else:  # idle: open-loop hover feed-forward m g e3
             u = cfg.limits.apply((0.0, 0.0, cfg.mass * cfg.gravity))
 
+        self._u_out = u
+        if model:
+            self._velocity.hold_acceleration(self._model_acceleration())  # until the next step
         thrust, attitude = thrust_to_attitude(u, cfg.yaw)
         self._report_gain(t)
         status = self._status(t, phase, problem, w_set, u)
@@ -420,6 +500,27 @@ class Controller:
                           events=tuple(self.pop_events()))
 
     # -- internals -------------------------------------------------------------------------------------
+    def _model_acceleration(self) -> Vec3:
+        """a = g e3 + (Δ - u) / m (eq 5) for the last command u and the hover integral's Δ."""
+        cfg = self._cfg
+        u = self._u_out if self._u_out is not None else (0.0, 0.0, cfg.mass * cfg.gravity)
+        d = self.disturbance_estimate
+        return ((d[0] - u[0]) / cfg.mass, (d[1] - u[1]) / cfg.mass, cfg.gravity + (d[2] - u[2]) / cfg.mass)
+
+    def _predicted_flow(self, stamp: float) -> Vec3 | None:
+        """ŵ = r(s) / h_pred: the flow the velocity estimate expects at exposure time s (flow_gate.py),
+        h_pred being eq 35's h_est carried to s on r; None before the estimates have started."""
+        if not (self._velocity.started and self._estimator.started):
+            return None
+        r = self._velocity.relative_at(stamp)
+        h = self._estimator.height
+        t_est = self._estimator.time
+        if t_est is not None and stamp > t_est:
+            h -= self._velocity.displacement(t_est, stamp, coasting=False)[2]  # hdot = -r_z, eq 23
+        # Floor: an h_est carried too low by a failsafe must not inflate the IMU's part of ŵ.
+        h = max(h, GATE_MIN_HEIGHT)
+        return (r[0] / h, r[1] / h, r[2] / h)
+
     def _final_thrust(self, w_z: float) -> float:
         """u_z of the final approach: m g less the deficit m g f, plus the speed term m k_f (w_z h_est)."""
         cfg = self._cfg
@@ -479,15 +580,15 @@ class Controller:
         ok, message = self._phases.fire(event, t, reason, problem)
         if not ok:
             return ok, message
-        self._enter(before, self.phase)
+        self._enter(before, self.phase, t)
         rec = self._phases.transitions[-1]
         level = WARN if rec.to_phase in (Phase.FAILSAFE, Phase.ABORT) else INFO
         self._emit(t, level, rec.code, message,
                    {"from": str(rec.from_phase), "to": str(rec.to_phase), "reason": rec.reason})
         return ok, message
 
-    def _enter(self, before: Phase, phase: Phase) -> None:
-        """Side effects of entering a phase (integral handling)."""
+    def _enter(self, before: Phase, phase: Phase, t: float) -> None:
+        """Side effects of entering a phase (integral handling, failsafe state)."""
         self._osc.reset()
         self._osc_stamp = None
         self._final = False
@@ -504,6 +605,11 @@ class Controller:
         else:  # failsafe, touchdown: no flow law, hold the integral, do not integrate across the gap
             self._hover.freeze()
             self._hover.restart_sampling()
+        if phase is Phase.FAILSAFE:
+            self._left = before
+            self._recovery = 0
+            self._gate.reset()
+            self._land.start(t)
 
     def _set(self, args: dict[str, str], t: float) -> tuple[bool, str]:
         allowed = ", ".join(SETTABLE)
@@ -537,6 +643,9 @@ class Controller:
         alarms = []
         if phase is Phase.FAILSAFE and problem:
             alarms.append(problem)
+        if phase is Phase.FAILSAFE and self._cfg.failsafe_behaviour == FailsafeBehaviour.LAND:
+            alarms.append(f"failsafe {self._land.stage(t)} at {self._land.speed_setpoint:.2f} m/s "
+                          f"(h_est {self._estimator.height:.2f} m)")
         if not self._cond.ok:
             alarms.append(gain_warning(self._cond, self._landing.omega_star))
         osc_metric = self._osc.metric if self._cfg.oscillation_enabled else 0.0

@@ -9,6 +9,9 @@ from typing import Any
 from protocol import frames
 from protocol import messages as m
 from services.controller.controller import Controller, ControllerConfig
+from services.controller.flow_gate import FlowGateConfig
+from services.controller.land_failsafe import LandFailsafeConfig
+from services.controller.velocity_estimate import VelocityConfig
 
 
 def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:
@@ -32,6 +35,13 @@ def delay_margin_on(cfg: dict[str, Any]) -> bool:
     return mode == "on"
 
 
+def land_failsafe_config(f: dict[str, Any], integral_bound: float) -> LandFailsafeConfig:
+    return LandFailsafeConfig(hold_time=f["hold_time"], descent_speed=f["descent_speed"],
+                              slow_speed=f["slow_speed"], slow_height=f["slow_height"], ramp=f["ramp"],
+                              speed_gain=f["speed_gain"], speed_integral_gain=f["speed_integral_gain"],
+                              integral_bound=integral_bound)
+
+
 def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
     c, v = cfg["controller"], cfg["vehicle"]
     xi0 = initial_relative_position(cfg)
@@ -47,6 +57,12 @@ def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
         max_flow_age=c["failsafe"].get("max_age", 0.0) or math.inf,
         failsafe_behaviour=c["failsafe"]["behaviour"], descent_fraction=c["failsafe"]["descent_fraction"],
         climb_fraction=c["failsafe"]["climb_fraction"], auto_resume=c["failsafe"]["auto_resume"],
+        land_failsafe=land_failsafe_config(c["failsafe"], c["hover"]["integral_bound"]),
+        resume_samples=c["failsafe"]["resume_samples"],
+        gate=FlowGateConfig(bound=c["failsafe"]["gate"], max_rejections=c["failsafe"]["gate_rejections"]),
+        velocity=VelocityConfig(velocity_gain=c["estimator"]["velocity_gain"],
+                                bias_gain=c["estimator"]["bias_gain"]),
+        imu_timeout=c["failsafe"]["imu_timeout"],
         abort_omega=c["abort"]["omega"], abort_duration=c["abort"]["duration"],
         final_height=c["landing"]["final_height"],
         final_descent_fraction=c["landing"]["final_descent_fraction"],
@@ -79,6 +95,10 @@ def setup(node: Any) -> None:
     def on_flow(msg: Any) -> None:
         ctl.on_flow(node.elapsed(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
                     node.model_time(msg.header.stamp))
+
+    def on_imu(msg: Any) -> None:
+        a, q = msg.linear_acceleration, msg.orientation
+        ctl.on_imu(node.elapsed(), node.model_time(msg.header.stamp), (a.x, a.y, a.z), (q.x, q.y, q.z, q.w))
 
     def on_deck_info(msg: Any) -> None:
         ctl.set_deck_bound(msg.max_vertical_acceleration, node.elapsed())
@@ -124,9 +144,11 @@ def setup(node: Any) -> None:
     # Every input passes the runtime's standard checks first (rig.validation: NaN/inf, quality
     # outside 0..1, absurd values, future or out-of-order stamps): bad data never reaches the laws.
     node.subscribe("rig/flow", on_flow)
+    node.subscribe("rig/vehicle/imu", on_imu)  # lazy: the velocity estimate between flow samples
     node.subscribe("rig/deck/info", on_deck_info)
     node.subscribe("rig/vehicle/contact", on_contact)
     node.on_command(on_command)
     node.timer(cfg["controller"]["rate_hz"], step)
     node.on_params(lambda: {"phase": str(ctl.phase), **ctl.gains,
-                            "k_min": ctl.gain_condition.k_min, "margin": ctl.gain_condition.margin})
+                            "k_min": ctl.gain_condition.k_min, "margin": ctl.gain_condition.margin,
+                            "flow_gate": {"accepted": ctl.gate.accepted, "rejected": ctl.gate.rejected}})

@@ -8,7 +8,8 @@ module adds the operational phases around them. Events and the transitions they 
     hover      landing -> hover                 operator
     abort      hover | landing | failsafe -> abort   operator: climb away          (needs healthy flow)
     abort_done abort -> hover                   the climb lasted abort_duration
-    resume     failsafe | abort -> hover        operator (or auto-resume)          (needs healthy flow)
+    resume     failsafe | abort -> hover        operator, or auto-resume of a hover (needs healthy flow)
+    resume_landing  failsafe -> landing         auto-resume of a landing           (needs healthy flow)
     contact    hover | landing | failsafe | abort -> touchdown   contact reported
     failsafe   hover | landing | abort -> failsafe   flow stale / low quality / failed
 
@@ -16,10 +17,12 @@ Abort uses the landing law with the negative set-point -ω_abort (h grows expone
 abort_duration seconds, then hovers. Any other (event, phase) pair is refused with a reason string,
 e.g. "land refused: phase is idle". Every accepted transition is logged as a Transition record.
 
-Failsafe thrust (failsafe_command): "descend" holds the last lateral command (integral frozen) and
-sets u_z = m g (1 - descent_fraction): an open-loop constant downward acceleration of about
-g descent_fraction + Δz/m, not a constant rate; "hold" holds the last command; "climb" holds the
-last lateral command with u_z = m g (1 + climb_fraction). All are passed through the thrust limits.
+Failsafe thrust: "land" (the default) is the closed-loop descent of land_failsafe.py on the IMU
+velocity estimate. The others are open loop (failsafe_command): "descend" holds the last lateral
+command (integral frozen) and sets u_z = m g (1 - descent_fraction): a constant downward
+acceleration of about g descent_fraction + Δz/m, not a constant rate (it hits the deck at 1-1.6
+m/s); "hold" holds the last command; "climb" holds the last lateral command with
+u_z = m g (1 + climb_fraction). All are passed through the thrust limits.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ FLOW_PHASES = frozenset({Phase.HOVER, Phase.LANDING, Phase.ABORT})  # phases who
 
 
 class FailsafeBehaviour(StrEnum):
+    LAND = "land"
     DESCEND = "descend"
     HOLD = "hold"
     CLIMB = "climb"
@@ -62,10 +66,11 @@ TABLE: dict[str, dict[Phase, Phase]] = {
     "abort": {Phase.HOVER: Phase.ABORT, Phase.LANDING: Phase.ABORT, Phase.FAILSAFE: Phase.ABORT},
     "abort_done": {Phase.ABORT: Phase.HOVER},
     "resume": {Phase.FAILSAFE: Phase.HOVER, Phase.ABORT: Phase.HOVER},
+    "resume_landing": {Phase.FAILSAFE: Phase.LANDING},
     "contact": {p: Phase.TOUCHDOWN for p in (Phase.HOVER, Phase.LANDING, Phase.FAILSAFE, Phase.ABORT)},
     "failsafe": {p: Phase.FAILSAFE for p in (Phase.HOVER, Phase.LANDING, Phase.ABORT)},
 }
-NEEDS_FLOW = frozenset({"start", "land", "abort", "resume"})
+NEEDS_FLOW = frozenset({"start", "land", "abort", "resume", "resume_landing"})
 
 
 @dataclass(frozen=True)
@@ -161,8 +166,10 @@ def flow_problem(sample: FlowSample | None, t: float, stale_after: float, min_qu
 def failsafe_command(behaviour: FailsafeBehaviour | str, last_u: Sequence[float] | None, mass: float,
                      gravity: float, limits: ThrustLimits, descent_fraction: float = 0.05,
                      climb_fraction: float = 0.05) -> Vec3:
-    """Thrust vector (N, world NED) of the failsafe phase (see module doc)."""
+    """Thrust vector (N, world NED) of the open-loop failsafe behaviours (see module doc)."""
     behaviour = FailsafeBehaviour(behaviour)
+    if behaviour is FailsafeBehaviour.LAND:
+        raise ValueError("the land failsafe is closed loop (land_failsafe.LandFailsafe)")
     ux, uy, uz = vec3(last_u) if last_u is not None else (0.0, 0.0, mass * gravity)
     if behaviour is FailsafeBehaviour.DESCEND:
         uz = mass * gravity * (1.0 - descent_fraction)

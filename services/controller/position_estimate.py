@@ -11,12 +11,16 @@ Discrete update (trapezoid on both integrals, between consecutive samples given 
     P_k = P_{k-1} + (w_k γ_k + w_{k-1} γ_{k-1})/2 Δt, ξ~_k = ξ~0 + h0 P_k             (eq 34)
 The error is second order in Δt for smooth flow. A gap (skipped samples) is bridged by the same
 trapezoid, i.e. linear interpolation of the flow. The first sample anchors t = 0 of the integrals.
+
+A gap without usable flow (the failsafe) is bridged instead by `coast` on a relative velocity
+estimate v~ (velocity_estimate.py): h' = -v~_z (eq 23: w_z h = -hdot), ξ~' = v~; the next sample
+then anchors the trapezoid again, so the flow resumes eq 34 from the carried estimate.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from services.controller.hover import Vec3, vec3
 
@@ -40,11 +44,17 @@ class PositionEstimator:
         self._log = 0.0  # Λ = ∫ w_z dδ (1)
         self._p = [0.0, 0.0, 0.0]  # P = ∫ w γ dτ (1)
         self._prev: tuple[float, Vec3, float] | None = None  # (stamp, w, γ)
+        self._t: float | None = None  # time of the estimate (last sample or coast)
 
     @property
     def started(self) -> bool:
         """At least one sample received since the last reset."""
-        return self._prev is not None
+        return self._t is not None
+
+    @property
+    def time(self) -> float | None:
+        """(s) time of the estimate: the last sample's stamp, or the end of the last coast."""
+        return self._t
 
     @property
     def h0(self) -> float:
@@ -75,6 +85,7 @@ class PositionEstimator:
         w3 = vec3(w)
         if self._prev is None:
             self._prev = (stamp, w3, self.gamma)
+            self._t = stamp if self._t is None else max(self._t, stamp)
             return
         t_prev, w_prev, g_prev = self._prev
         dt = stamp - t_prev
@@ -85,3 +96,19 @@ class PositionEstimator:
         for i in range(3):
             self._p[i] += 0.5 * (w3[i] * g + w_prev[i] * g_prev) * dt  # ∫ w γ dτ, eq 34
         self._prev = (stamp, w3, g)
+        self._t = stamp
+
+    def coast(self, t: float, displacement: Callable[[float, float], Sequence[float]],
+              min_height: float = 0.01) -> None:
+        """Carry the estimate from its time to t by displacement(t_est, t) = ∫ v~ dτ (m, world NED),
+        v~ a relative velocity estimate (see the module doc); h_est stays >= min_height. Does nothing
+        before the first sample."""
+        if self._t is None or t <= self._t:
+            return
+        d = vec3(displacement(self._t, t))
+        h = max(self.height - d[2], min_height)  # hdot = -w_z h = -v~_z (eq 23)
+        self._log = -math.log(h / self._h0)  # γ = h / h0 (eq 35)
+        for i in range(3):
+            self._p[i] += d[i] / self._h0  # ξ~' = h0 (w γ) = v~ (eq 34)
+        self._prev = None
+        self._t = t

@@ -1,0 +1,79 @@
+"""Innovation gate on the flow: one bad sample does not reach the thrust command.
+
+Each healthy sample w is compared, per axis, with the flow the velocity estimate predicts at its
+exposure time, ŵ = r(s) / h_pred (r: relative velocity from the IMU since the last sample,
+velocity_estimate.py; h_pred: eq 35's h_est carried to s on r). A sample is accepted when
+
+    |w_i - ŵ_i| <= bound      (1/s, each axis)
+
+and otherwise dropped as if it had not arrived: the laws keep the previous sample (zero-order
+hold) and neither eq 34 nor the velocity estimate sees it. What a sample can do to the thrust is
+therefore bounded: eq 25 moves u_z by m k per unit of w_z and eq 8 moves u by kP per unit of w
+(plus kI per unit of ∫w), so an accepted sample's command is within m k (bound + |ŵ - w_true|)
+of the command the true sample would give, and a rejected one gives the command of the previous
+sample. With the defaults (bound 0.5 1/s, m = 0.85 kg, k = 6 1/s) that is 2.6 N on u_z, where a
+spike of w_z = 6.18 1/s at w_z ≈ 0.3 would move it by 30 N (the thrust limit).
+
+A real change must not be locked out: `max_rejections` consecutive rejections are a flow
+problem (the failsafe takes over, and resumes once the flow is consistent again).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class FlowGateConfig:
+    bound: float = 0.5  # (1/s) per axis; inf = off
+    max_rejections: int = 3  # consecutive rejections that count as a flow problem
+
+    def __post_init__(self) -> None:
+        if not self.bound > 0.0:
+            raise ValueError(f"bound must be positive, got {self.bound!r}")
+        if not (isinstance(self.max_rejections, int) and self.max_rejections >= 1):
+            raise ValueError(f"max_rejections must be an integer >= 1, got {self.max_rejections!r}")
+
+
+class FlowGate:
+    """Counts consecutive and total rejections; see the module doc."""
+
+    def __init__(self, config: FlowGateConfig | None = None) -> None:
+        self.config = config if config is not None else FlowGateConfig()
+        self.consecutive = 0
+        self.rejected = 0
+        self.accepted = 0
+        self.last_innovation = 0.0  # (1/s) largest |w_i - ŵ_i| of the last sample checked
+        self._worst = 0.0
+
+    def innovation(self, w: Sequence[float], predicted: Sequence[float]) -> float:
+        return max(abs(float(a) - float(b)) for a, b in zip(w, predicted, strict=True))
+
+    def check(self, w: Sequence[float], predicted: Sequence[float]) -> bool:
+        """True: accept the sample. Updates the counters."""
+        d = self.innovation(w, predicted)
+        self.last_innovation = d
+        if d <= self.config.bound or not math.isfinite(self.config.bound):
+            self.accepted += 1
+            self.consecutive = 0
+            self._worst = 0.0
+            return True
+        self.rejected += 1
+        self.consecutive += 1
+        self._worst = max(self._worst, d)
+        return False
+
+    def reset(self) -> None:
+        """Forget the current run of rejections (the failsafe took over)."""
+        self.consecutive = 0
+        self._worst = 0.0
+
+    @property
+    def problem(self) -> str:
+        """"" or why the flow counts as unusable: too many rejections in a row."""
+        if self.consecutive < self.config.max_rejections:
+            return ""
+        return (f"flow rejected by the innovation gate: {self.consecutive} samples in a row "
+                f"(|w - w_predicted| up to {self._worst:.2f} > {self.config.bound:.2f} 1/s)")

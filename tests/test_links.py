@@ -87,3 +87,25 @@ def test_bad_settings_are_refused_with_the_key_named() -> None:
     with pytest.raises(ValueError, match="latency_ms"):
         parse_link_args(["latency_ms=abc"])
     assert parse_link_args(["latency_ms=80", "rate_mode=hold"]) == {"latency_ms": 80.0, "rate_mode": "hold"}
+
+
+def test_a_time_window_shapes_only_messages_published_inside_it() -> None:
+    """start/stop are scenario seconds: sim ns in lockstep (epoch 0), wall ns - run.epoch_ns in real time."""
+    for epoch in (0, 1_700_000_000 * NS):
+        table = LinkTable([{"topic": "rig/flow", "subscriber": "controller", "drop": 1.0, "start": 2.0,
+                            "stop": 3.5}], seed=0, epoch_ns=epoch)
+        sh = table.shaper("rig/flow", "controller")
+        pubs = [epoch + t for t in stream(30, 150)]  # 5 s at 30 Hz
+        kept = [(t - epoch) / NS for i, t in enumerate(pubs) if sh.offer(i, t).due is not None]
+        assert kept == [t / NS for t in stream(30, 150) if not 2.0 <= t / NS < 3.5]
+        assert sh.dropped == 45
+    other = LinkTable([{"topic": "rig/flow", "subscriber": "controller", "drop": 1.0, "start": 2.0}], seed=0)
+    assert other.shaper("rig/flow", "recorder").offer(0, 5 * NS).due == 5 * NS  # another subscriber
+    assert other.shaper("rig/flow", "controller").offer(1, 100 * NS).due is None  # no stop: for good
+    assert other.settings_for("rig/flow", "controller").windowed
+
+
+def test_a_window_can_be_set_at_run_time_and_is_checked() -> None:
+    assert parse_link_args(["drop=1.0", "start=4.5", "stop=6"]) == {"drop": 1.0, "start": 4.5, "stop": 6.0}
+    with pytest.raises(ValueError, match="start"):
+        LinkSettings().updated(start=-1.0)

@@ -59,7 +59,7 @@ def test_flow_cut_mid_landing_touches_down_softly(tmp_path_factory: pytest.TempP
                                                   deck: str, height: float) -> None:
     t, h = uncut_heights(tmp_path_factory, deck)
     cut_at = float(t[np.argmax((t > 5.0) & (h < height))])  # the uncut landing passes `height` here
-    assert 5.0 < cut_at
+    assert cut_at > 5.0
     mcap = run(tmp_path, deck, round(cut_at, 3))
     t_td, v_rel = first_contact(mcap)
     assert 0.0 < v_rel <= SAFE, (deck, height, v_rel)

@@ -3,7 +3,9 @@ writes, keeps little per chunk, and the recorder process keeps glibc's mmap thre
 
 from __future__ import annotations
 
+import ctypes
 import io
+import os
 import random
 import tracemalloc
 
@@ -90,16 +92,39 @@ def test_chunked_writer_keeps_little_per_chunk() -> None:
     assert per_chunk < 400, per_chunk
 
 
-def test_heap_keeper_on_glibc() -> None:
-    import ctypes
+class _Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                                     "fsmblks", "uordblks", "fordblks", "keepcost")]
 
+
+def _mallinfo() -> _Mallinfo2:
+    """glibc's own account of malloc (mallinfo2): hblkhd = bytes in mmapped blocks, fordblks = free heap."""
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallinfo2.restype = _Mallinfo2
+    return libc.mallinfo2()
+
+
+def test_heap_keeper_fixes_the_mmap_threshold_on_glibc() -> None:
+    # Which C library this is, asked of the C library's build configuration (confstr), not as the recorder asks.
     try:
-        ctypes.CDLL(None).gnu_get_libc_version  # noqa: B018
-        glibc = True
-    except AttributeError:
-        glibc = False
+        glibc = os.confstr("CS_GNU_LIBC_VERSION") or ""
+    except (ValueError, OSError):
+        glibc = ""
     keeper = HeapKeeper(trim_seconds=0.0)
-    assert keeper.active == glibc  # elsewhere it does nothing, and says so
-    if not glibc:
+    assert keeper.active == glibc.startswith("glibc")  # elsewhere it does nothing, and says so
+    if not keeper.active:
         return
+    # What the keeper is for, observed: glibc raises its mmap threshold to the size of a freed mmapped
+    # block (here 30 MB), after which a buffer of a few MB that the free heap cannot hold would grow the
+    # heap arena (and stay there). With the threshold kept at 64 kB it is mapped, and unmapped when freed.
+    # (Without the keeper this buffer adds 0 mapped bytes: measured in a fresh interpreter.)
+    big = bytearray(30_000_000)
+    del big
+    n = min(_mallinfo().fordblks + 2_000_000, 20_000_000)
+    before = _mallinfo().hblkhd
+    buf = bytearray(n)
+    held = _mallinfo().hblkhd
+    del buf
+    assert held - before >= n, (n, before, held)
+    assert _mallinfo().hblkhd - before < n
     keeper.tick()  # malloc_trim

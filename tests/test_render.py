@@ -11,8 +11,7 @@ import pytest
 from services.camera_renderer import Renderer, Texture, load_texture, random_board
 from services.camera_renderer.texture import build_pyramid
 from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
-from services.flow_estimator.camera import R_BODY_CAMERA_DEFAULT, CameraModel
-from services.flow_estimator.imu import quat_to_matrix
+from services.flow_estimator.camera import CameraModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,27 +60,46 @@ def _blob_texture() -> tuple[Texture, tuple[float, float]]:
     return tex, (j0 * 0.004, i0 * 0.004)  # deck coordinates (u along world x, v along world y)
 
 
+def _rx(a: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
+
+
+def _ry(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+
+
+def _rz(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+# Camera axes in the body frame (FRD): image right = body right (y), image down = body backward (-x),
+# optical axis = body down (z). Columns: camera x, y, z.
+MOUNT_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
 @pytest.mark.parametrize(
-    ("roll", "pitch", "yaw", "mounting"),
-    [
-        (0.0, 0.0, 0.0, None),
-        (0.12, -0.08, 0.7, None),
-        (-0.05, 0.15, -2.0, None),
-        (0.05, 0.05, 0.3, euler_to_matrix(0.0, 0.0, 0.5) @ R_BODY_CAMERA_DEFAULT),  # other mounting
-    ],
+    ("roll", "pitch", "yaw", "mount_yaw"),
+    [(0.0, 0.0, 0.0, None), (0.12, -0.08, 0.7, None), (-0.05, 0.15, -2.0, None), (0.05, 0.05, 0.3, 0.5)],
 )
-def test_texture_point_rendered_at_pinhole_projection(roll: float, pitch: float, yaw: float, mounting) -> None:
+def test_texture_point_rendered_at_pinhole_projection(roll: float, pitch: float, yaw: float,
+                                                      mount_yaw: float | None) -> None:
+    """The expected pixel comes from the geometry alone: the camera is put on the ray through the dot
+    whose direction in camera axes is (0.05, -0.03, 1), so a pinhole camera sees the dot at
+    (cx + 0.05 fx, cy - 0.03 fy), principal point at the image centre, pixel centres at integers."""
     tex, (u, v) = _blob_texture()
-    r = Renderer(texture=tex, blur_sigma_px=0.0, noise_std=0.0, mounting=mounting)
+    mount = MOUNT_DOWN if mount_yaw is None else _rz(mount_yaw) @ MOUNT_DOWN
+    r = Renderer(texture=tex, blur_sigma_px=0.0, noise_std=0.0,
+                 mounting=None if mount_yaw is None else mount)
     deck = np.array([0.31, -0.22, 0.4])
     point = deck + np.array([u, v, 0.0])
-    q = _quat(roll, pitch, yaw)
-    # Camera 1.1 m above the deck, placed so that the dot is near the image centre.
-    r_wc = quat_to_matrix(q) @ r.camera.r_body_camera
+    # Body -> world (NED), aerospace ZYX, written out: R = Rz(yaw) Ry(pitch) Rx(roll); the renderer gets the
+    # same attitude as a quaternion.
+    r_wc = _rz(yaw) @ _ry(pitch) @ _rx(roll) @ mount
     ray = r_wc @ np.array([0.05, -0.03, 1.0])
-    pos = point - ray * (1.1 / ray[2])
-    img = r.render(pos, q, deck, 0).astype(float)
-    expected = r.project_world(point[None], pos, q)[0]
+    pos = point - ray * (1.1 / ray[2])  # 1.1 m above the deck
+    img = r.render(pos, _quat(roll, pitch, yaw), deck, 0).astype(float)
+    cam = r.camera
+    expected = np.array([(cam.width - 1) / 2 + 0.05 * cam.fx, (cam.height - 1) / 2 - 0.03 * cam.fy])
     w = np.clip(img - 60.0, 0.0, None)
     w[w < 5.0] = 0.0
     yy, xx = np.mgrid[: img.shape[0], : img.shape[1]]

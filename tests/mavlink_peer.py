@@ -327,6 +327,8 @@ class ScriptedAutopilot(threading.Thread):
         self.omega = k.omega
         self.specific_force = k.accel
         self.v = list(k.velocity)
+        if -self.p[2] - self.v[2] * dt <= self.gear:  # a long test (a slow machine): it sits on the ground,
+            self.v[2] = 0.0  # the range stays positive
         self.p = [self.p[i] + self.v[i] * dt for i in range(3)]
 
     def _dynamics(self, dt: float, now: float) -> None:

@@ -21,6 +21,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -194,7 +195,8 @@ class ZenohSide:
 
     def param(self, name: str, payload: dict | None = None) -> dict:
         kwargs = {"payload": json.dumps(payload).encode()} if payload else {}
-        for r in self.session.get(f"rig/param/{name}", timeout=3.0, **kwargs):
+        # A wait for an answer, not a figure: 3 s was not enough on a loaded 2-core machine.
+        for r in self.session.get(f"rig/param/{name}", timeout=15.0, **kwargs):
             if r.ok is not None:
                 return json.loads(r.ok.payload.to_bytes())
         raise AssertionError(f"no answer from rig/param/{name}")
@@ -217,6 +219,18 @@ class ThrustStream(threading.Thread):
     def run(self) -> None:
         while not self.stop.wait(0.05):
             self.side.publish_thrust(self.u, self.attitude)
+
+
+def wz_sd(h: float) -> float:
+    """Noise model of the bridge's w_z = -hdot/h: DISTANCE_SENSOR ranges in whole cm (a uniform error, sd
+    1 cm / sqrt(12)) at 50 Hz and OPTICAL_FLOW_RAD's float distance at 25 Hz, a least-squares line over
+    0.2 s of them: sd(hdot) = sd_cm sqrt(S_cm) / S, S = sum (t - tbar)^2 over the readings, S_cm over the
+    cm ones (about 0.011 m/s); divided by h."""
+    t_cm, t_flow = np.arange(0.0, 0.2, 1 / 50), np.arange(0.0, 0.2, 1 / 25)
+    tbar = np.concatenate([t_cm, t_flow]).mean()
+    s_all = ((np.concatenate([t_cm, t_flow]) - tbar) ** 2).sum()
+    s_cm = ((t_cm - tbar) ** 2).sum()
+    return 0.01 / math.sqrt(12.0) * math.sqrt(s_cm) / s_all / h
 
 
 def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
@@ -261,6 +275,7 @@ def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
         # ---- flow: w = v / h, world NED, from the tilted, rotating sensor and the range rate
         truth = list(peer.flow_truth)
         checked = 0
+        wz_err: list[tuple[float, float, float]] = []  # (stamp s, w_z error, height)
         for f in flows:
             assert f.source == "mavlink" and f.header.frame_id == "world_ned"
             # The sensor's sample at this stamp: samples are 40 ms apart, the mapping of its boot clock
@@ -273,13 +288,20 @@ def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
                 continue  # the first samples, before the range rate is known
             checked += 1
             assert (f.w.x, f.w.y) == pytest.approx(ft.w[:2], abs=3e-3)  # w_z error x tilt
-            assert f.w.z == pytest.approx(ft.w[2], abs=0.03)  # cm range readings, 0.2 s fit
+            h = kin.velocity[2] / ft.w[2]  # w_z = v_z / h
+            assert abs(f.w.z - ft.w[2]) < 4.0 * wz_sd(h), (f.w.z, ft.w[2], wz_sd(h))
+            wz_err.append((t / 1e9, f.w.z - ft.w[2], h))
             r = frames.quaternion_to_rotation(q_true)
             wb = (f.w_body.x, f.w_body.y, f.w_body.z)
             assert tuple(sum(r[i][j] * wb[j] for j in range(3)) for i in range(3)) == pytest.approx(
                 (f.w.x, f.w.y, f.w.z), abs=1e-6)
             assert f.quality == 1.0
         assert checked > 25 and sum(f.status == 0 for f in flows) > 0.8 * len(flows)
+        # The errors of w_z average out: fits 0.2 s apart share no reading, so the mean over the span has the
+        # sd of one fit over sqrt(span / 0.2 s). A w_z off by 15% or more (half of it, 0, its negative) fails.
+        ts, errs, hs = (np.array(c) for c in zip(*wz_err, strict=True))
+        independent = max((ts[-1] - ts[0]) / 0.2, 1.0)
+        assert abs(errs.mean()) < 4.0 * wz_sd(float(hs.mean())) / math.sqrt(independent), (errs.mean(), independent)
         # ---- rig -> autopilot: each set-point, with the yaw held at the vehicle's heading
         t_ref, q_ref = frames.thrust_to_attitude(u, kin.yaw)
         sps = list(peer.setpoints)
@@ -331,9 +353,13 @@ def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
     finally:
         stream.stop.set()
         bridge.terminate()
-        out, _ = bridge.communicate(timeout=10)
-        peer.close()
-        side.close()
+        try:
+            out, _ = bridge.communicate(timeout=20)
+        finally:  # the Zenoh session's callback threads would keep pytest from exiting
+            if bridge.poll() is None:
+                bridge.kill()
+            peer.close()
+            side.close()
     assert bridge.returncode == 0, out[-3000:]
     assert peer.violations == []
 

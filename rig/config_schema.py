@@ -133,7 +133,9 @@ SCHEMA: dict[str, Any] = {
         "clock": S("lockstep", "lockstep: simulated clock, deterministic, faster than real time; "
                    "realtime: wall clock (needed with hardware).", ("lockstep", "realtime")),
         "out": S("", "Output folder; empty = a new folder under runs/."),
-        "startup_timeout": F(20.0, "Seconds to wait for every service to come up.", min=0.1),
+        "startup_timeout": F(60.0, "Seconds to wait for every service to come up (a service that exits is "
+                             "reported at once; this bounds one that hangs). Seven Python processes importing at "
+                             "once on a slow or busy 2-core machine took more than 20 s.", min=0.1),
         "liveliness_grace": F(1.0, "Real time: a service whose liveliness token is gone this long while its "
                               "process runs is killed and handled by its restart policy (s).", min=0.0),
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "

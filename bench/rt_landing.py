@@ -212,17 +212,18 @@ def med(xs: list[float]) -> float | None:
 
 
 def table(results: dict[str, list[dict[str, Any]]]) -> str:
-    rows = [f"{'condition':<14} {'runs':>4} {'<=0.3':>6} {'min':>6} {'median':>6} {'max':>6} {'failsafes':>9} "
-            f"{'final h':>7} {'tau ms':>6} {'age p90':>7}"]
-    for cond, rs in results.items():
+    rows = [f"{'condition':<14} {'runs':>4} {'no start':>8} {'<=0.3':>6} {'min':>6} {'median':>6} {'max':>6} "
+            f"{'failsafes':>9} {'final h':>7} {'tau ms':>6} {'age p90':>7}"]
+    for cond, all_runs in results.items():
+        rs = [r for r in all_runs if "error" not in r]  # a rig that did not start landed nothing
         sp = [r["touchdown_speed"] for r in rs if r["touchdown_speed"] is not None]
         good = sum(1 for r in rs if r["touchdown_speed"] is not None and r["touchdown_speed"] <= SAFE_SPEED)
         fh = [r["final_approach"]["h_true"] for r in rs if "final_approach" in r]
         tau = [r["final_approach"]["tau"] * 1e3 for r in rs if "tau" in r.get("final_approach", {})]
         age = [r["flow_age_ms"]["p90"] for r in rs if "flow_age_ms" in r]
         n_fs = sum(max(len(r["failsafes"]), len(r.get("failsafes_logged", []))) for r in rs)
-        rows.append(f"{cond:<14} {len(rs):>4} {good:>3}/{len(rs):<2} {fmt(min(sp) if sp else None):>6} "
-                    f"{fmt(med(sp)):>6} {fmt(max(sp) if sp else None):>6} "
+        rows.append(f"{cond:<14} {len(rs):>4} {len(all_runs) - len(rs):>8} {good:>3}/{len(rs):<2} "
+                    f"{fmt(min(sp) if sp else None):>6} {fmt(med(sp)):>6} {fmt(max(sp) if sp else None):>6} "
                     f"{n_fs:>9} {fmt(med(fh), '.2f'):>7} {fmt(med(tau), '.0f'):>6} "
                     f"{fmt(med(age), '.0f'):>7}")
     return "\n".join(rows)

@@ -61,6 +61,7 @@ def flow_ages(mcap: Path) -> list[float]:
 def run(seconds: float = 20.0, out: Path | None = None) -> dict[str, Any]:
     out = out or Path("runs/bench-chain")
     rig = RigRun(out, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", str(seconds + 60),
+                 "--set", "run.startup_timeout=60",
                  "--set", "controller.failsafe.auto_resume=true", "--set", "scenario.stop_after_touchdown=-1")
     try:
         rig.wait_ready()

@@ -42,11 +42,11 @@ HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("con
 PRODUCER = {"rig/camera/image": "camera-renderer", "rig/flow": "flow-estimator", "rig/control/thrust": "controller"}
 
 
-def params(rig: RigRun, service: str) -> dict[str, Any]:
-    replies = list(rig.session().get(f"rig/param/{service}", timeout=5.0))
-    for r in replies:
-        if r.ok is not None:
-            return json.loads(r.ok.payload.to_bytes())
+def params(rig: RigRun, service: str, attempts: int = 3) -> dict[str, Any]:
+    for _ in range(attempts):  # a loaded machine may miss one 5 s query
+        for r in rig.session().get(f"rig/param/{service}", timeout=5.0):
+            if r.ok is not None:
+                return json.loads(r.ok.payload.to_bytes())
     raise RuntimeError(f"no answer from rig/param/{service}")
 
 
@@ -58,9 +58,10 @@ def flow_ages(mcap: Path) -> list[float]:
     return sorted(ages)
 
 
-def run(seconds: float = 20.0, out: Path | None = None) -> dict[str, Any]:
+def run(seconds: float = 20.0, out: Path | None = None, without: str = "") -> dict[str, Any]:
     out = out or Path("runs/bench-chain")
-    rig = RigRun(out, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", str(seconds + 60),
+    rig = RigRun(out, "--clock", "realtime", *(["--without", without] if without else []),
+                 "--set", "scenario.land_at=-1", "--duration", str(seconds + 60),
                  "--set", "run.startup_timeout=60",
                  "--set", "controller.failsafe.auto_resume=true", "--set", "scenario.stop_after_touchdown=-1")
     try:
@@ -100,9 +101,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-chain"))
     ap.add_argument("--hogs", type=int, default=0, help="busy-loop CPU hogs beside the rig (bench/hogs.py)")
+    ap.add_argument("--without", default="", metavar="SERVICE,...", help="rig up --without (e.g. ground-station)")
     args = ap.parse_args()
     with cpu_hogs(args.hogs):
-        res = run(args.seconds, args.out)
+        res = run(args.seconds, args.out, args.without)
     res["hogs"] = args.hogs
     for h in res["hops"]:
         print(f"{h['service']:16s} {h['what']:22s} n={h['n']:5d} median {h.get('median_us', math.nan):8.1f} µs "

@@ -107,40 +107,45 @@ def test_final_approach_begins_above_the_measured_delay_margin_height() -> None:
     assert -margin[-1][2] == pytest.approx(G * 0.06 / 4.0, rel=0.15)  # settles at g f / k_f = 0.147 m/s
 
 
-def lateral_loop(cfg: ControllerConfig, latency: float, h_of_t: float, duration: float = 20.0,
-                 lag: float = 0.07) -> list[float]:
-    """Lateral eq 8 in landing at a fixed height: m v' = -u_x with the attitude loop as a first-order
-    lag `lag` on u_x, flow w_x = v / h delivered `latency` s late; the vertical axis is held at h
-    (w_z = 0). Returns |v| per step; a 5 cm/s kick at 1 s."""
+def lateral_landing(cfg: ControllerConfig, latency: float, h0: float = 0.6, lag: float = 0.07) -> list:
+    """A landing from h0 on the translational eq 5 (static deck), the lateral thrust through a
+    first-order lag `lag` (the attitude loop), flow w = (v - 0) / h (eq 7) delivered `latency` s late;
+    a 0.15 N lateral gust from 1 s to 1.3 s (+5 cm/s). Returns [(h, v_x)] per step down to 5 cm."""
     c = Controller(cfg)
-    v, ux_act = 0.0, 0.0
-    queue: deque[tuple[float, float]] = deque()
+    h, vx, vz, ux_act = h0, 0.0, 0.0, 0.0
+    queue: deque[tuple[float, tuple[float, float, float]]] = deque()
     out = []
-    for n in range(int(duration / P)):
+    for n in range(int(30.0 / P)):
         t = n * P
-        if n == 15:
-            v = 0.05
-        queue.append((t, v / h_of_t))
+        gust = 0.15 if 1.0 <= t < 1.3 else 0.0
+        queue.append((t, (vx / h, 0.0, vz / h)))
         while queue and queue[0][0] <= t - latency + 1e-9:
-            stamp, wx = queue.popleft()
-            c.on_flow(t, (wx, 0.0, 0.0), stamp=stamp)
+            stamp, w = queue.popleft()
+            c.on_flow(t, w, stamp=stamp)
         o = c.step(t)
-        out.append(abs(v))
+        out.append((h, vx))
         for _ in range(20):
             ux_act += (o.u[0] - ux_act) * (P / 20) / lag
-            v += -ux_act / cfg.mass * P / 20  # eq 5, NED: the force -u_x (u is the thrust along -e3 tilted)
+            vx += (gust - ux_act) / cfg.mass * P / 20  # eq 5, NED: the force -u_x
+            vz += (cfg.mass * cfg.gravity - o.u[2]) / cfg.mass * P / 20  # vz = -h'
+            h -= vz * P / 20
+        if h <= 0.05:
+            break
     return out
 
 
 def test_lateral_gain_is_scaled_below_the_lateral_margin_height() -> None:
-    """At h = 0.15 m with 100 ms latency and a 70 ms attitude lag, eq 8's lateral loop gain k_P/(m h) =
-    23.5 1/s is far past π/(2 τ_lat): a kick grows. Scaled to the lateral margin it decays."""
-    base = {**BASE, "h0": 0.15, "xi0": (0.0, 0.0, -0.15), "land_at": 0.0, "final_height": 0.0,
-            "oscillation_enabled": False}
-    plain = lateral_loop(ControllerConfig(**base), latency=0.1, h_of_t=0.15)  # type: ignore[arg-type]
-    scaled = lateral_loop(ControllerConfig(**base, delay_margin=True), latency=0.1, h_of_t=0.15)  # type: ignore[arg-type]
-    assert max(plain[-30:]) > 0.5  # diverged (saturates at the tilt limit)
-    assert max(scaled[-30:]) < 0.01  # decayed from 0.05 m/s
+    """100 ms of latency and a 70 ms attitude lag: eq 8's lateral loop gain k_P/(m h) passes
+    π/(2 τ_lat) below 2 k_P τ_lat/(π m) = 0.51 m, and a gust at 0.6 m grows into a lateral
+    oscillation on the way down. With the k_P term scaled below 1.5 times that height it decays."""
+    base = {**BASE, "h0": 0.6, "xi0": (0.0, 0.0, -0.6), "land_at": 0.0, "oscillation_enabled": False}
+    plain = lateral_landing(ControllerConfig(**base), latency=0.1)  # type: ignore[arg-type]
+    scaled = lateral_landing(ControllerConfig(**base, delay_margin=True), latency=0.1)  # type: ignore[arg-type]
+    gust_peak = max(abs(v) for h, v in scaled)
+    assert 0.03 < gust_peak < 0.08
+    assert max(abs(v) for h, v in plain if h < 0.3) > 5 * gust_peak  # grew
+    assert max(abs(v) for h, v in scaled if h < 0.2) < 0.25 * gust_peak  # decayed
+    assert scaled[-1][0] < 0.1 and plain[-1][0] < 0.1  # both reached the deck
 
 
 @pytest.mark.parametrize(("clock", "mode", "on"), [("realtime", "auto", True), ("lockstep", "auto", False),

@@ -2,7 +2,8 @@
 
 Four processes on loopback Zenoh, as in a rig: the bench's router (the supervisor's place), a
 subscriber node (the controller's place: rig/flow plus a 15 Hz timer), the genuine publisher (the
-flow estimator's place: rig/flow at 30 Hz, stamped at publication) and, in the flood phases, a
+flow estimator's place: rig/flow at 30 Hz, stamped at publication), both with the real-time settings
+rig/runner.py gives those services (rig/realtime.py), and, in the flood phases, a
 client that puts on rig/flow as fast as it can: random bytes, empty payloads, truncated CDR, huge
 string lengths, NaN-laden bodies and valid-looking foreign messages with current stamps, under 10
 publisher names. Quiet and flood phases alternate in one run. Measured in the subscriber:
@@ -57,6 +58,14 @@ def _flow(stamp_ns: int, source: str) -> Any:
                          quality=0.9, status=0, source=source, stamp_prev=to_time(stamp_ns - 33_333_333))
 
 
+def _as_the_rig_runs(service: str, cfg: dict[str, Any]) -> Any:
+    """The real-time settings rig/runner.py gives `service` (switch interval, scheduling, gc)."""
+    from rig import realtime
+
+    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
+    return realtime.apply(service, cfg)
+
+
 def subscriber(endpoint: str) -> None:
     """The node under test; prints its samples as JSON when its stdin closes."""
     from protocol.stamps import to_ns
@@ -64,16 +73,17 @@ def subscriber(endpoint: str) -> None:
     from rig.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
-    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)  # as rig/runner.py does
+    applied = _as_the_rig_runs("controller", cfg)
     node = Node("controller", cfg, ZenohBus(zenoh_config(cfg, service="controller")), lockstep=False)
-    genuine: list[tuple[int, int]] = []  # (callback time, publication -> callback) ns
+    genuine: list[tuple[int, int, int]] = []  # (callback time, publication -> callback, stamp) ns
     foreign = [0]
     ticks: list[tuple[int, int]] = []  # (due, lateness) ns
 
     def on_flow(msg: Any) -> None:
         now = time.time_ns()
         if msg.source == "genuine":
-            genuine.append((now, now - to_ns(msg.header.stamp)))
+            stamp = to_ns(msg.header.stamp)
+            genuine.append((now, now - stamp, stamp))
         else:
             foreign[0] += 1
 
@@ -81,6 +91,7 @@ def subscriber(endpoint: str) -> None:
     node.subscribe(TOPIC, on_flow)
     node.on_params(lambda: {"genuine": len(genuine), "foreign": foreign[0], "ticks": len(ticks)})
     node.start()
+    node.idle_hook = applied.keep_gc_off_the_hot_path()
     stop = threading.Event()
     loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
     loop.start()
@@ -89,9 +100,12 @@ def subscriber(endpoint: str) -> None:
     stop.set()
     loop.join(5.0)
     st = node.stats_for(TOPIC)
+    adm = getattr(node, "_admission", None)  # (absent before rig.admission: the bench runs on older code too)
+    pending = adm.pending_by_source(TOPIC) if adm is not None else {}
     print(json.dumps({"genuine": genuine, "ticks": ticks, "foreign_delivered": foreign[0],
                       "received": st.received, "delivered": st.delivered, "rejected": st.rejected,
-                      "by_source": st.by_source, "pending": node._admission.pending_by_source(TOPIC),
+                      "by_source": st.by_source, "pending": pending,
+                      "process": applied.report(),
                       "rejected_by_source": {k: dict(v) for k, v in getattr(st, "rejected_by_source", {}).items()}}),
           flush=True)
     node.bus.close()
@@ -103,17 +117,18 @@ def publisher(endpoint: str) -> None:
     from rig.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
-    sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
+    applied = _as_the_rig_runs("flow-estimator", cfg)
     node = Node("flow-estimator", cfg, ZenohBus(zenoh_config(cfg, service="flow-estimator")), lockstep=False)
     pub = node.publisher(TOPIC)
-    sent: list[int] = []
+    sent: list[tuple[int, int]] = []  # (stamp, put done) ns
 
     def tick() -> None:
         pub.publish(_flow(node.now_ns(), "genuine"))
-        sent.append(node.now_ns())
+        sent.append((node.now_ns(), time.time_ns()))
 
     node.timer(30.0, tick)
     node.start()
+    node.idle_hook = applied.keep_gc_off_the_hot_path()
     stop = threading.Event()
     loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
     loop.start()
@@ -248,24 +263,35 @@ def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
             res_sub, res_pub = _finish(sub), _finish(pub)
     out: dict[str, Any] = {"machine_sum_range_s": machine_s, "phase_seconds": phase_seconds, "rounds": rounds,
                            "topic": TOPIC, "phases": []}
+    pooled: dict[str, list[float]] = {"quiet": [], "flood": []}
+    put_done = dict(res_pub["sent"])
+    pooled_put: dict[str, list[float]] = {"quiet": [], "flood": []}
     for name, t0, t1, sent in phases:
-        lat = [d / 1e6 for at, d in res_sub["genuine"] if t0 <= at < t1]
+        lat = [d / 1e6 for at, d, _s in res_sub["genuine"] if t0 <= at < t1]
+        pooled[name] += lat
+        # put done -> callback: without the publisher's own delay (its timer, its encode, its put)
+        after_put = [(at - put_done[s]) / 1e6 for at, _d, s in res_sub["genuine"] if t0 <= at < t1 and s in put_done]
+        pooled_put[name] += after_put
         late = [d / 1e6 for due, d in res_sub["ticks"] if t0 <= due < t1]
-        published = [s for s in res_pub["sent"] if t0 <= s < t1 - 0.1e9]
+        published = [s for s, _p in res_pub["sent"] if t0 <= s < t1 - 0.1e9]
         out["phases"].append({
             "phase": name, "flood_puts": sum(sent.values()), "flood_puts_per_s": sum(sent.values()) / phase_seconds,
             "flood_kinds": sent, "genuine_published": len(published), "genuine_delivered": len(lat),
             "delay_p50_ms": _pct(lat, 0.5), "delay_p99_ms": _pct(lat, 0.99), "delay_max_ms": max(lat, default=math.nan),
+            "after_put_p50_ms": _pct(after_put, 0.5), "after_put_p99_ms": _pct(after_put, 0.99),
             "timer_ticks": len(late), "timer_late_p50_ms": _pct(late, 0.5), "timer_late_p99_ms": _pct(late, 0.99)})
-    quiet = [p for p in out["phases"] if p["phase"] == "quiet"]
-    flood = [p for p in out["phases"] if p["phase"] == "flood"]
-    out["quiet_p99_ms"] = max(p["delay_p99_ms"] for p in quiet)
-    out["flood_p99_ms"] = max(p["delay_p99_ms"] for p in flood)
+    # Every genuine delivery of the quiet phases against every one of the flood phases.
+    for name in ("quiet", "flood"):
+        out[f"{name}_p50_ms"] = _pct(pooled[name], 0.5)
+        out[f"{name}_p99_ms"] = _pct(pooled[name], 0.99)
+        out[f"{name}_n"] = len(pooled[name])
+        out[f"{name}_after_put_p99_ms"] = _pct(pooled_put[name], 0.99)
     out["added_p99_ms"] = out["flood_p99_ms"] - out["quiet_p99_ms"]
     out["target_added_p99_ms"] = TARGET_P99_DELAY_MS
     out["meets_target"] = out["added_p99_ms"] <= TARGET_P99_DELAY_MS
     out["subscriber"] = {k: res_sub[k] for k in ("received", "delivered", "rejected", "rejected_by_source",
                                                  "foreign_delivered")}
+    out["subscriber_sched"] = res_sub["process"].get("sched", {})
     return out
 
 
@@ -287,7 +313,11 @@ def main() -> None:
     for p in res["phases"]:
         print(f"{p['phase']:5s}  flood {p['flood_puts_per_s']:8.0f}/s  genuine {p['genuine_delivered']:4d}/"
               f"{p['genuine_published']:<4d} delay p50 {p['delay_p50_ms']:6.2f} ms p99 {p['delay_p99_ms']:6.2f} ms "
-              f"max {p['delay_max_ms']:6.2f} ms  timer late p99 {p['timer_late_p99_ms']:6.2f} ms", file=sys.stderr)
+              f"max {p['delay_max_ms']:6.2f} ms (after put p99 {p['after_put_p99_ms']:6.2f})  "
+              f"timer late p99 {p['timer_late_p99_ms']:6.2f} ms", file=sys.stderr)
+    print(f"pooled: quiet p50 {res['quiet_p50_ms']:.2f} p99 {res['quiet_p99_ms']:.2f} ms (n {res['quiet_n']}), "
+          f"flood p50 {res['flood_p50_ms']:.2f} p99 {res['flood_p99_ms']:.2f} ms (n {res['flood_n']}); put -> callback "
+          f"p99 {res['quiet_after_put_p99_ms']:.2f} vs {res['flood_after_put_p99_ms']:.2f} ms", file=sys.stderr)
     print(f"added p99 delay {res['added_p99_ms']:.2f} ms (target <= {TARGET_P99_DELAY_MS} ms); "
           f"sum(range(3*10**7)) {res['machine_sum_range_s']:.2f} s", file=sys.stderr)
     print(json.dumps(res, indent=2))

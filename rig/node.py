@@ -48,7 +48,7 @@ OTHER_SOURCES = "(other)"
 LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
-DRAIN_BATCH = 4  # real time: untrusted payloads decoded per executor action (rig.admission)
+DRAIN_BATCH = 1  # real time: queued payloads decoded per executor action (rig.admission), between the others
 MAX_EXTERNAL = 1024  # lockstep: unmanaged messages held for the next step; beyond, refused as flood
 
 

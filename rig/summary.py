@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.analysis import fit_decay_rate, height_series, messages, relative_position, stamp_s
+from rig.analysis import fit_decay_rate, height_series, messages, odom_series, relative_position, stamp_s
 
 
 def predicted_alpha(cfg: dict[str, Any]) -> float:
@@ -49,10 +49,13 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     out["hard_landing"] = None  # no touchdown: neither
     if touch is not None:
         rv = touch.relative_velocity
-        hard = abs(rv.z) > safe
         out["touchdown"] = {"time_s": stamp_s(touch) - epoch, "vertical_speed": rv.z,
-                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height,
-                            "safe_speed": safe, "hard": hard}
+                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height, "source": "contact"}
+    else:  # the contact message is not in the recording (a recorder starved on a loaded machine)
+        out["touchdown"] = touchdown_from_odometry(vehicle, deck, float(cfg["vehicle"]["gear_height"]), epoch)
+    if out["touchdown"] is not None:
+        hard = abs(out["touchdown"]["vertical_speed"]) > safe
+        out["touchdown"].update(safe_speed=safe, hard=hard)
         out["hard_landing"] = hard
     if status:
         last = status[-1]
@@ -88,6 +91,25 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
             err = np.linalg.norm(est[active] - truth[active], axis=1)
             out["position_estimate"] = {"max_error_m": float(err.max()), "rms_error_m": float(np.sqrt((err**2).mean()))}
     return out
+
+
+def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], gear: float, epoch: float) -> dict[str, Any] | None:
+    """The first touchdown as the odometry shows it: the first sample with the gear on the deck (h within
+    5 mm of the gear height), and the relative velocity of the sample before it (on contact the plant
+    takes the deck's velocity)."""
+    vs, ds = odom_series(vehicle), odom_series(deck)
+    if len(vs.t) < 2 or len(ds.t) == 0:
+        return None
+    h = height_series(vehicle, deck).values[:, 0]
+    on = np.flatnonzero(h <= gear + 0.005)
+    if not len(on) or on[0] == 0:
+        return None
+    i = int(on[0]) - 1
+    rel = vs.values[i, 3:6] - np.array([np.interp(vs.t[i], ds.t, ds.values[:, k]) for k in (3, 4, 5)])
+    return {"time_s": float(vs.t[on[0]]) - epoch, "vertical_speed": float(rel[2]),
+            "lateral_speed": float(math.hypot(rel[0], rel[1])), "height": float(h[on[0]]),
+            "source": "odometry (no contact message in the recording)",
+            "sample_before_s": float(vs.t[on[0]] - vs.t[i])}
 
 
 def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import copy
 import json
 
+import pytest
+
 from rig.analysis import height_series, messages, stamp_s
 from rig.summary import summarize
 from tests.conftest import run_rig, summary
@@ -31,6 +33,19 @@ def test_a_vehicle_that_falls_is_a_hard_landing(tmp_path):
     assert len(s["run"]["problems"]) == 1 and "hard landing" in s["run"]["problems"][0]
     assert p.returncode == 3, p.stdout + p.stderr
     assert "HARD LANDING" in p.stdout
+
+
+def test_a_hard_landing_is_flagged_from_the_odometry_when_the_contact_is_not_recorded(tmp_path):
+    # The recorder leaves the contact topic out (as a starved recorder may lose it): the odometry still shows it.
+    p = run_rig(tmp_path, *FAST, "--set", "vehicle.thrust_max=6.0",
+                "--set", 'recorder.exclude=["rig/lockstep/**", "rig/vehicle/contact"]')
+    s = summary(tmp_path)
+    assert not messages(tmp_path / "rig.mcap", "rig/vehicle/contact")
+    td = s["touchdown"]
+    assert td["source"].startswith("odometry") and td["sample_before_s"] < 0.02  # odometry at 120 Hz
+    assert closing_speed_before_contact(tmp_path, td["time_s"]) == pytest.approx(td["vertical_speed"], rel=0.05)
+    assert td["vertical_speed"] > 2.0 and s["hard_landing"] is True and s["run"]["ok"] is False
+    assert p.returncode == 3 and "HARD LANDING" in p.stdout
 
 
 def test_a_soft_landing_is_not_flagged_and_the_safe_speed_is_the_config_key(tmp_path):

@@ -412,7 +412,7 @@ def test_rig_controller_lands_a_vehicle_that_exists_only_on_the_mavlink_side(tmp
     final = [e.text for e in events if e.code == "landing.final_approach"]
     print(f"touchdown velocity {peer.touchdown_velocity}, {peer.contacts} contacts, rebound "
           f"{peer.rebound_height:.5f} m, {final}")
-    assert 0.0 < vz < 0.6 and math.hypot(vx, vy) < 0.1, peer.touchdown_velocity  # the plant: test_supervisor.py
+    assert 0.0 < vz <= 0.3 and math.hypot(vx, vy) < 0.1, peer.touchdown_velocity  # the plant: test_supervisor.py
     assert peer.rebound_height < 0.005  # at most a hop of millimetres before the thrust is cut
     assert peer.max_height < height + 0.1
     assert all(sp.arrival < t_disarm + 0.7 for sp in peer.setpoints)  # disarm: the bridge stops

@@ -157,7 +157,7 @@ def check_landing(out: Path, log: str) -> dict:
     s = json.loads((out / "summary.json").read_text())
     assert s["run"]["ok"], log[-4000:]
     assert s["run"]["stop_reason"] == "touchdown", s["run"]
-    assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] < 0.6
+    assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] <= 0.3, s["touchdown"]
     assert s["counts"]["vehicle_odom"] > 100 and s["counts"]["flow"] > 50
     return s
 

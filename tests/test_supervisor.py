@@ -206,7 +206,9 @@ def test_default_landing_runs_in_real_time(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     s = summary(out)
     assert s["run"]["stop_reason"] == "touchdown"
-    assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] < 0.6
+    # The final approach settles at 0.15 m/s (controller.landing); 0.3 m/s leaves room for the real-time
+    # loop's delay, and is well under the hard-landing speed (scenario.safe_touchdown_speed, 0.5 m/s).
+    assert s["touchdown"] is not None and 0.0 < s["touchdown"]["vertical_speed"] <= 0.3, s["touchdown"]
 
 
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])

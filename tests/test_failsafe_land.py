@@ -40,6 +40,7 @@ class Sim:
         self.contact: tuple[float, float] | None = None  # (t, vertical speed relative to the deck)
         self.steps: list[tuple[float, float, Phase, tuple[float, float, float]]] = []  # (t, h, phase, u)
         self.flows: list[tuple[float, float]] = []  # (t, w_z) given to the controller
+        self.alarms: list[tuple[float, str]] = []  # (t, ControllerStatus.alarm)
 
     @property
     def t(self) -> float:
@@ -79,6 +80,7 @@ class Sim:
                 o = self.c.step(t)
                 self.u = o.u
                 self.steps.append((t, self.height(), o.phase, o.u))
+                self.alarms.append((t, o.status.alarm))
             a = self.accel()
             for i in range(3):
                 self.p[i] += self.v[i] * dt + 0.5 * a[i] * dt * dt
@@ -300,3 +302,19 @@ def test_consecutive_rejections_are_a_flow_problem_and_a_real_change_is_not_lock
     assert changes[-2:] == [("landing", "failsafe"), ("failsafe", "landing")]
     assert "innovation gate" in sim.c.transitions[-2].reason
     assert sim.c.phase is Phase.LANDING and sim.c.gate.consecutive == 0
+
+
+def test_a_flow_that_comes_and_goes_does_not_stall_the_descent_in_holds() -> None:
+    """Flow cut for 1.5 s in every 2 s: only the first failsafe holds the height; each later one
+    (within 5 s of the last) descends at once, so the vehicle comes down."""
+    sim = Sim(land_at=5.0)
+    sim.run(6.0)
+    t = 6.0
+    while sim.contact is None and t < 60.0:
+        sim.run(t + 2.0, cut=(t, t + 1.5))
+        t += 2.0
+    entries = [r.time for r in sim.c.transitions if r.to_phase is Phase.FAILSAFE]
+    assert len(entries) >= 3 and sim.contact is not None and 0.0 < sim.contact[1] <= 0.5
+    for k, t0 in enumerate(entries):
+        stage = next(a for t, a in sim.alarms if t >= t0 and "failsafe" in a)
+        assert ("failsafe hold" if k == 0 else "failsafe descent") in stage, (k, stage)

@@ -29,7 +29,7 @@ from services.controller.delay_margin import DelayMargin
 from services.controller.flow_gate import FlowGate, FlowGateConfig
 from services.controller.gain_condition import GainCondition, check_gain, gain_warning, sine_deck_accel_bound
 from services.controller.hover import ZERO3, HoverPI, ThrustLimits, Vec3, vec3
-from services.controller.land_failsafe import LandFailsafe, LandFailsafeConfig
+from services.controller.land_failsafe import REENTRY, LandFailsafe, LandFailsafeConfig
 from services.controller.landing import LandingLaw
 from services.controller.oscillation import OscillationDetector
 from services.controller.phases import (
@@ -264,6 +264,7 @@ class Controller:
         self._left: Phase = Phase.HOVER  # phase the failsafe was entered from
         self._recovery = 0  # consecutive consistent healthy samples seen in failsafe
         self._imu_t: float | None = None  # receive time of the last IMU sample
+        self._failsafe_end: float | None = None  # time the last failsafe ended
         self._osc = OscillationDetector(cfg.oscillation_window, cfg.oscillation_threshold)
         self._margin = DelayMargin(cfg.period, cfg.delay_margin_window, cfg.delay_margin_safety, cfg.attitude_lag)
         self._flow: FlowSample | None = None
@@ -609,7 +610,10 @@ class Controller:
             self._left = before
             self._recovery = 0
             self._gate.reset()
-            self._land.start(t)
+            again = self._failsafe_end is not None and t - self._failsafe_end < REENTRY
+            self._land.start(t, hold=not again)
+        elif before is Phase.FAILSAFE:
+            self._failsafe_end = t
 
     def _set(self, args: dict[str, str], t: float) -> tuple[bool, str]:
         allowed = ", ".join(SETTABLE)

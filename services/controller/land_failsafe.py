@@ -12,9 +12,12 @@ u = m g e3 + Δ exactly); ∫e takes out what that estimate misses (it starts at
 bounded by integral_bound / m). With m v' = m g e3 - u + Δ_true the loop is
 e'' + K_v e' + K_i e = 0: K_v = 2.5 1/s, K_i = 1.5 1/s^2 damp it critically (ζ = 1.02).
 
+A failsafe entered again within REENTRY (5 s) of the end of the last one skips the hold: a flow
+that comes and goes would otherwise stall the descent in repeated holds.
+
 h_est is eq 34's estimate carried through the gap on the estimated relative velocity
-(PositionEstimator.coast). Touchdown relative to the deck is at most slow_speed plus the deck's
-own speed (0.19 m/s in the default sea state) plus the estimate's error.
+(PositionEstimator.coast). Touchdown relative to the deck is about the set speed plus the deck's
+own speed (0.19 m/s at most in the default sea state) plus the estimate's error.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from services.controller.hover import ThrustLimits, Vec3, vec3
+
+REENTRY = 5.0  # (s) see the module doc
 
 
 @dataclass(frozen=True)
@@ -66,8 +71,9 @@ class LandFailsafe:
     def stage(self, t: float) -> str:
         return "hold" if t - self._t0 < self.config.hold_time else "descent"
 
-    def start(self, t: float) -> None:
-        self._t0 = t
+    def start(self, t: float, hold: bool = True) -> None:
+        """Enter at time t; hold=False skips the height hold (a failsafe again soon after the last)."""
+        self._t0 = t if hold else t - self.config.hold_time
         self._t = None
         self._speed = 0.0
         self._integral = [0.0, 0.0, 0.0]

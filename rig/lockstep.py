@@ -180,6 +180,7 @@ class Master:
         self._order = 0
         self._commands: list[Any] = []
         self._cmd_lock = threading.Lock()
+        self._seen: set[tuple[str, int]] = set()
         self._clock_seq = 0
         self._links_seq = 0
         self._src = b"supervisor"
@@ -198,6 +199,9 @@ class Master:
             return
         if cmd.command == "link":
             with self._cmd_lock:
+                if (cmd.source, cmd.id) in self._seen:  # senders repeat a command (rig cmd link)
+                    return
+                self._seen.add((cmd.source, cmd.id))
                 self._commands.append(cmd)
 
     def _apply_commands(self, t: int) -> None:

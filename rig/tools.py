@@ -32,6 +32,9 @@ def to_plain(msg: Any, max_bytes: int = 16) -> Any:
     return msg
 
 
+LINK_SETTLE = 0.5  # (s) a link command is repeated this long after its answer (send_command)
+
+
 def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: float = 3.0,
                  source: str = "rig-cmd") -> int:
     """Publish a GroundCommand and print the answer; exit code 0 when accepted."""
@@ -65,6 +68,14 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
             if seq == 1 or seq % 10 == 0:
                 bus.put("rig/ground/command", payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
             got.wait(0.05)
+        if command == "link" and answers:
+            # The supervisor answers a link command, but in real time each subscriber applies it,
+            # silently: the first put may have reached the supervisor (beside the router) before
+            # the routes to the services were up. Repeat it a little (they skip a repeated id).
+            settle = time.monotonic() + LINK_SETTLE
+            while time.monotonic() < settle:
+                bus.put("rig/ground/command", payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
+                time.sleep(0.1)
         if not answers:
             print(f"rig cmd {command}: no answer within {timeout} s (is a rig running at "
                   f"{cfg['zenoh']['endpoint']}?)", file=sys.stderr)

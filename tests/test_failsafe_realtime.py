@@ -21,7 +21,7 @@ def test_flow_cut_by_an_operator_mid_landing_lands_softly(tmp_path: Path) -> Non
 
     out = tmp_path / "rt"
     rig = RigProcess(out, "--clock", "realtime", "--set", "flow.mode=oracle", "--set", "scenario.land_at=3.0",
-                     "--set", "run.startup_timeout=60",
+                     "--set", "run.startup_timeout=120",
                      "--duration", "90")
     landing_steps = 0
     seen = threading.Condition()

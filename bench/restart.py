@@ -100,7 +100,7 @@ def main() -> int:
                     raise RuntimeError(f"the rig ended (exit {rig.proc.returncode}); see {rig.log_path}")
                 if args.no_standby:
                     time.sleep(1.0)  # the previous restart's start-up done, as a standby would be ready
-                row = {"round": rnd, **kill_for_restart(rig.pids, rig.session(), tokens, standbys, name)}
+                row = {"round": rnd, **kill_for_restart(rig.pids, rig.session(), tokens, standbys, name, 120.0)}
                 kills.append(row)
                 print(row, flush=True)
         time.sleep(1.0)  # the last restart's events on their way

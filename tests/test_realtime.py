@@ -91,6 +91,9 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
         rig.wait_ready()
         pids = rig.pids()
         seen = {name: _threads(pid) for name, pid in pids.items()}
+        sup = json.loads((tmp_path / "run" / "processes.json").read_text())["supervisor"]
+        sup_policy = os.sched_getscheduler(sup)  # its main thread
+        sup_prio = os.sched_getparam(sup).sched_priority
         params = {name: _param(rig, name) for name in pids}
     finally:
         log = rig.close()
@@ -117,6 +120,11 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
                 assert t[2] == nice, (name, t)
     assert all(t[3] == {cpus[-1]} for t in seen["moving-deck"]), seen["moving-deck"]
     assert all(t[3] == set(cpus) for t in seen["vehicle-plant"])
+    # the supervisor: SCHED_FIFO realtime.supervisor_priority (40), its children start at the normal policy
+    if privileged:
+        assert sup_policy == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK and sup_prio == 40, (sup_policy, sup_prio)
+    else:
+        assert sup_policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER, sup_policy
     # the answers of rig/param/<service> say the same, and why the controller fell back
     ctl = params["controller"]["process"]
     assert ctl["sched"]["requested"] == "fifo" and ctl["sched"]["applied"] == "other", ctl

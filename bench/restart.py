@@ -27,7 +27,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.rigrun import RigRun
-from rig.faults import PhaseWatch, TokenWatch, event_data, kill_for_restart, recorded_back_s
+from rig.faults import PhaseWatch, TokenWatch, event_data, kill_for_restart, recorded_back_s, wait_publishing
 from rig.mcap_tools import recover
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station",
@@ -67,6 +67,7 @@ def main() -> int:
     ap.add_argument("--hogs", type=int, default=0)
     ap.add_argument("--no-standby", action="store_true")
     ap.add_argument("--out", default="runs/bench-restart")
+    ap.add_argument("--without", default="", help="services left out, as rig up --without (e.g. ground-station)")
     args = ap.parse_args()
     out = Path(args.out)
     if out.exists():
@@ -76,7 +77,11 @@ def main() -> int:
     print(f"sum(range(3*10**7)): {speed:.2f} s; hogs {args.hogs}; standby {not args.no_standby}", flush=True)
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
     run = out / "rig"
+    left_out = [x for x in args.without.split(",") if x]
+    services = [x for x in SERVICES if x not in left_out]
     extra = [a for s in SERVICES for a in ("--set", f"services.{s}.max_restarts={10 * args.repeats}")]
+    if left_out:
+        extra += ["--without", ",".join(left_out)]
     if args.no_standby:
         extra += [a for s in SERVICES for a in ("--set", f"services.{s}.standby=false")]
     rig = RigRun(run, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "3600",
@@ -95,12 +100,15 @@ def main() -> int:
         if phases.wait({"hover"}, 0.0, 60.0) is None:
             raise RuntimeError("the rig never hovered")
         for rnd in range(args.repeats):
-            for name in SERVICES:
+            for name in services:
                 if rig.proc.poll() is not None:
                     raise RuntimeError(f"the rig ended (exit {rig.proc.returncode}); see {rig.log_path}")
                 if args.no_standby:
                     time.sleep(1.0)  # the previous restart's start-up done, as a standby would be ready
                 row = {"round": rnd, **kill_for_restart(rig.pids, rig.session(), tokens, standbys, name, 120.0)}
+                # Each kill from a running rig: the restarted service publishing again (a restarted plant
+                # integrates the run's time from 0 first, and the camera and flow wait for its odometry).
+                row["publishing"] = wait_publishing(rig.session(), name, row["wall_ns"], 60.0)
                 kills.append(row)
                 print(row, flush=True)
         time.sleep(1.0)  # the last restart's events on their way
@@ -130,7 +138,7 @@ def main() -> int:
           "median / p90 (s) of the kills after kill -9")
     print("\n| service | kills | standby promoted | answering | token back (seen) | in the recording |"
           "\n|---|---|---|---|---|---|")
-    for name in SERVICES:
+    for name in services:
         rows = [r for r in kills if r["service"] == name]
         seen = sum(1 for r in rows if r["token_back_s"] is not None)
         print(f"| {name} | {len(rows)} | {promoted[name]} | {median_p90([r['answer_s'] for r in rows])} | "

@@ -5,6 +5,7 @@ command timeout)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import threading
@@ -228,17 +229,31 @@ RESTART_TOPIC = {"moving-deck": "rig/deck/odom", "vehicle-plant": "rig/vehicle/o
 def recorded_back_s(files: list[Path], service: str, kill_ns: int) -> float | None:
     """Kill -> the first message of the restarted `service` in the recording (s): its RESTART_TOPIC
     published after the kill, or for the recorder the first message of the file it started after it."""
-    from rig.analysis import records
+    import bisect
 
     if service == "recorder":
-        firsts = [min((r.log_ns for r in records(f)), default=None) for f in files if f.name != "rig.mcap"]
-        after = [t for t in firsts if t is not None and t > kill_ns]
+        after = [t for t in (_first_ns(f) for f in files if f.name != "rig.mcap") if t is not None and t > kill_ns]
         return (min(after) - kill_ns) / 1e9 if after else None
     topic = RESTART_TOPIC.get(service)
     if topic is None:
         return None
-    after = [r.log_ns for f in files for r in records(f, [topic]) if r.log_ns > kill_ns]
-    return (min(after) - kill_ns) / 1e9 if after else None
+    times = _topic_ns(tuple(files), topic)
+    i = bisect.bisect_right(times, kill_ns)
+    return (times[i] - kill_ns) / 1e9 if i < len(times) else None
+
+
+@functools.lru_cache(maxsize=64)
+def _first_ns(path: Path) -> int | None:
+    from rig.analysis import records
+
+    return min((r.log_ns for r in records(path)), default=None)
+
+
+@functools.lru_cache(maxsize=64)
+def _topic_ns(files: tuple[Path, ...], topic: str) -> list[int]:
+    from rig.analysis import records
+
+    return sorted(r.log_ns for f in files for r in records(f, [topic]))
 
 
 def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: TokenWatch,
@@ -291,3 +306,24 @@ def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: T
         back = tokens.wait(service, True, gone, 2.0)
         row["token_back_s"] = back - t0 if back is not None else None
     return row
+
+
+def wait_publishing(session: Any, service: str, after_ns: int, timeout: float) -> bool:
+    """Until `service` publishes its RESTART_TOPIC again, a message stamped (wire header) after `after_ns`
+    (Unix ns): a restarted service is running again, not only up. True at once for a service without one."""
+    topic = RESTART_TOPIC.get(service)
+    if topic is None:
+        return True
+    seen = threading.Event()
+
+    def on(sample: Any) -> None:
+        att = sample.attachment
+        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        if meta is not None and meta.src == service and meta.pub_ns > after_ns:
+            seen.set()
+
+    sub = session.declare_subscriber(topic, on)
+    try:
+        return seen.wait(timeout)
+    finally:
+        sub.undeclare()

@@ -391,7 +391,7 @@ def test_restart_after_kill9_within_1s_median_of_5_per_service(tmp_path: Path) -
     (bench/restart.py prints median and p90, also without standbys and beside CPU hogs)."""
     import statistics
 
-    from rig.faults import kill_for_restart, recorded_back_s
+    from rig.faults import kill_for_restart, recorded_back_s, wait_publishing
 
     out = tmp_path / "restart"
     rig = RigProcess(out, *HOVER, *RESUME, *HIGH, "--set", 'controller.failsafe.behaviour="hold"',
@@ -405,6 +405,8 @@ def test_restart_after_kill9_within_1s_median_of_5_per_service(tmp_path: Path) -
             for name in RESTART_SERVICES:
                 assert rig.proc.poll() is None, rig.proc.stdout.read()[-3000:]
                 kills.append(kill_for_restart(rig.pids, rig.session(), tokens, standbys, name, 120.0))
+                # the next kill from a running rig: the restarted service publishing again
+                kills[-1]["publishing"] = wait_publishing(rig.session(), name, kills[-1]["wall_ns"], 60.0)
                 print(kills[-1])
         tokens.close()
         standbys.close()
@@ -413,7 +415,7 @@ def test_restart_after_kill9_within_1s_median_of_5_per_service(tmp_path: Path) -
     assert rig.proc.returncode == 0, log[-3000:]
     files = sorted(out.glob("rig*.mcap"))
     for k in kills:
-        assert k["new_pid"] is not None and k["answer_s"] is not None, k
+        assert k["new_pid"] is not None and k["answer_s"] is not None and k["publishing"], k
         k["recorded_back_s"] = recorded_back_s(files, k["service"], k["wall_ns"])
     for name in RESTART_SERVICES:
         rows = [k for k in kills if k["service"] == name]

@@ -222,7 +222,12 @@ def test_services_end_when_the_supervisor_is_killed(tmp_path: Path, clock: str) 
     rig = RigProcess(tmp_path / "run", *args)
     try:
         rig.wait_ready()
-        pids = rig.pids()
+        if clock == "realtime":  # the standbys (started one at a time once the rig is up) end too
+            deadline = time.monotonic() + 60.0
+            while not rig.standby_pids() and time.monotonic() < deadline:
+                time.sleep(0.1)  # polling processes.json, rewritten by the supervisor at each spawn
+            assert rig.standby_pids(), "no standby started"
+        pids = {**rig.pids(), **{f"{k} (standby)": v for k, v in rig.standby_pids().items()}}
         assert len(pids) >= 6, pids
         t0 = time.monotonic()
         rig.proc.kill()

@@ -294,7 +294,7 @@ def test_input_stats_message_and_diagnostics_in_a_lockstep_run() -> None:
     assert set(by_service) == {"vehicle-plant", "flow-estimator", "controller"}  # the deck subscribes to nothing
     assert len([d for d in diag if d.service == "controller"]) == 3  # t = 0, 1, 2 s at 1 Hz
     ctl = {t.topic: t for t in by_service["controller"].topics}
-    assert set(ctl) == {"rig/flow", "rig/deck/info", "rig/vehicle/contact"}
+    assert set(ctl) == {"rig/flow", "rig/deck/info", "rig/vehicle/contact", "rig/vehicle/imu"}  # imu: the failsafe
     assert ctl["rig/flow"].received > 50 and ctl["rig/flow"].delivered == ctl["rig/flow"].received
     assert ctl["rig/flow"].rejected == 0 and ctl["rig/flow"].reasons == []
     # and the same counters as the queryable

@@ -6,11 +6,15 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import pytest
+
 from rig.analysis import messages, stamp_s
 from tests.conftest import RigProcess
 from tests.test_ground_station import rig_command
 
 SAFE = 0.5  # (m/s) relative touchdown speed
+
+pytestmark = pytest.mark.faults  # a real-time link cut, with the fault campaign (`make test-faults`)
 
 
 def test_flow_cut_by_an_operator_mid_landing_lands_softly(tmp_path: Path) -> None:

@@ -24,8 +24,9 @@ def test_flow_cut_by_an_operator_mid_landing_lands_softly(tmp_path: Path) -> Non
     from protocol import messages as m
 
     out = tmp_path / "rt"
+    # 3 m up: the landing outlasts `rig cmd` starting up on a busy machine (seconds).
     rig = RigProcess(out, "--clock", "realtime", "--set", "flow.mode=oracle", "--set", "scenario.land_at=3.0",
-                     "--set", "run.startup_timeout=120",
+                     "--set", "run.startup_timeout=120", "--set", "vehicle.initial_position=[0.0, 0.0, -3.0]",
                      "--duration", "90")
     landing_steps = 0
     seen = threading.Condition()
@@ -58,3 +59,5 @@ def test_flow_cut_by_an_operator_mid_landing_lands_softly(tmp_path: Path) -> Non
     after = [p for t, p in status if cut + 0.6 < t < stamp_s(contact)]
     assert after and set(after) == {"failsafe"}, sorted(set(after))  # no flow: it landed on the failsafe
     assert any(p == "landing" for t, p in status if t < cut)
+    entered = [e for e in messages(rec, "rig/events") if e.code == "phase.failsafe"]
+    assert entered and entered[0].text.startswith("failsafe: landing -> failsafe (flow stale")

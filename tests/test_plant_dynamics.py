@@ -379,3 +379,15 @@ def test_imu_determinism_per_seed() -> None:
     assert seq(1) != seq(2)
     noiseless = Imu(ImuParams(accel_bias=(0.0, 0.3, 0.0))).sample((0.1, 0, 0), (0, 0, -G))
     assert noiseless.gyro == (0.1, 0.0, 0.0) and noiseless.accel == (0.0, 0.3, -G)
+
+
+def test_a_plant_started_late_starts_at_that_time_with_its_initial_state() -> None:
+    # A restarted plant service is built at the run's current scenario time: it must not first
+    # integrate the whole run from t = 0 (with no command it would fall and report a touchdown).
+    from rig.config import defaults
+    from services.vehicle_plant.node import plant_from_config
+
+    cfg = defaults()
+    plant = plant_from_config(cfg, 42.5)
+    assert plant.time == pytest.approx(42.5)
+    assert plant.state.position == pytest.approx(tuple(cfg["vehicle"]["initial_position"]))

@@ -39,7 +39,7 @@ def plant_from_config(cfg: dict[str, Any], t0: float = 0.0) -> Plant:
             seed=cfg["run"]["seed"],
         )
     )
-    return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"])
+    return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"], t0=t0)
 
 
 def setup(node: Any) -> None:

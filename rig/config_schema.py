@@ -90,15 +90,16 @@ SERVICE = {
 }
 
 # Real time: the scheduling of each service once it is up (rig.realtime, docs/realtime.md). The control
-# chain runs SCHED_FIFO, the vehicle plant (the flight controller's stand-in) highest; the recorder and
-# the ground station keep the normal policy.
+# chain runs SCHED_FIFO, the vehicle plant (the flight controller's stand-in) highest; the recorder runs
+# SCHED_FIFO below the whole chain (a CPU hog at the normal policy must not starve it into losing
+# messages); the ground station keeps the normal policy.
 SCHED_DEFAULTS: dict[str, tuple[str, int, int, bool]] = {  # policy, priority, nice, mlockall
     "vehicle-plant": ("fifo", 80, -10, True),
     "controller": ("fifo", 70, -8, True),
     "flow-estimator": ("fifo", 60, -6, True),
     "camera-renderer": ("fifo", 50, -4, True),
     "moving-deck": ("fifo", 45, -4, True),
-    "recorder": ("other", 1, 0, False),
+    "recorder": ("fifo", 20, -2, False),
     "ground-station": ("other", 1, 5, False),
     "replay": ("other", 1, 0, False),
 }

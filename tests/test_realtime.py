@@ -102,7 +102,7 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
         "vehicle-plant": ("fifo", SCHED_DEFAULTS["vehicle-plant"][1], None),
         "flow-estimator": ("fifo", SCHED_DEFAULTS["flow-estimator"][1], None),
         "moving-deck": ("rr", 33, None),
-        "recorder": ("other", 0, SCHED_DEFAULTS["recorder"][2]),
+        "recorder": ("fifo", SCHED_DEFAULTS["recorder"][1], None),
         # no CAP_SYS_NICE: SCHED_FIFO refused, the normal policy at its nice level (raising it is allowed)
         "controller": ("other", 0, 3),
     }
@@ -110,6 +110,7 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
         expected["vehicle-plant"] = ("other", 0, None)
         expected["moving-deck"] = ("other", 0, None)
         expected["flow-estimator"] = ("other", 0, None)
+        expected["recorder"] = ("other", 0, None)
     for name, threads in seen.items():
         print(name, sorted({t[:3] for t in threads}), f"{len(threads)} threads")
         policy, prio, nice = expected[name]

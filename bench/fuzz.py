@@ -29,7 +29,8 @@ from rig.validation import limits_from_config
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--per-topic", type=int, default=10_000)
-    ap.add_argument("--rate", type=float, default=1500.0, help="payloads per second")
+    ap.add_argument("--rate", type=float, default=500.0,
+                    help="payloads per second (half of validation.untrusted_rate_hz: content, not a flood)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default="runs/bench-fuzz")
     args = ap.parse_args()

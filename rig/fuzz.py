@@ -40,6 +40,7 @@ from rig import wire
 from rig.validation import Limits
 
 SRC = "fuzz"
+MAX_FLOOD_SHARE = 0.2  # of a topic's payloads that the admission may drop unread (TopicResult._admitted)
 HOUR_NS = 3600 * 10**9
 KINDS = ("bitflip", "truncate", "length", "nan", "extreme", "random", "duplicate", "stale", "future")
 COMMAND_KEY = "rig/ground/command"
@@ -494,9 +495,36 @@ class TopicResult:
                 out.append(f"{service} on {self.topic}: {self.arrived.get(service, 0)} of {self.sent} arrived")
             want = Counter({"decode": self.predicted["decode"]}) if self.topic == COMMAND_KEY else self.predicted
             got_cmp = Counter({"decode": got["decode"]}) if self.topic == COMMAND_KEY else got
+            if self.topic != COMMAND_KEY:
+                got_cmp = self._admitted(got_cmp, want, out, service)
             if +got_cmp != +want:
                 out.append(f"{service} on {self.topic}: rejected {dict(+got_cmp)}, predicted {dict(+want)}")
         return out
+
+    def _admitted(self, got: Counter[str], want: Counter[str], out: list[str], service: str) -> Counter[str]:
+        """The real-time admission (rig.admission) may refuse a payload before its content is judged,
+        and both refusals are right for the campaign's publisher: `foreign` for a valid message (the
+        `duplicate` kind: a valid message under an earlier header) while the topic's own publisher is
+        alive, and `flood` for one dropped unread by the untrusted queue or budget. Those stand in
+        for the predicted reasons they replace; every other payload must get its own. At most
+        MAX_FLOOD_SHARE of the payloads may be dropped unread, or the campaign tested too little."""
+        got = Counter(got)
+        foreign = got.pop("foreign", 0)
+        if foreign > want["duplicate"] - got["duplicate"]:
+            out.append(f"{service} on {self.topic}: {foreign} refused as foreign, more than the "
+                       f"{want['duplicate'] - got['duplicate']} valid duplicates that were not counted as such")
+        got["duplicate"] += foreign
+        flood = got.pop("flood", 0)
+        if flood > MAX_FLOOD_SHARE * self.sent:
+            out.append(f"{service} on {self.topic}: {flood} of {self.sent} dropped unread (flood): the campaign "
+                       "outran the subscriber's admission budget")
+        missing = +(want - got)
+        if flood and flood == sum(missing.values()):
+            got += missing  # every payload not judged was dropped unread, none was accepted
+        elif flood:
+            out.append(f"{service} on {self.topic}: {flood} dropped unread (flood) but {sum(missing.values())} "
+                       "payloads short of the prediction")
+        return got
 
     def as_dict(self) -> dict[str, Any]:
         return {"topic": self.topic, "subscribers": self.subscribers, "sent": self.sent, "kinds": dict(self.kinds),
@@ -548,7 +576,10 @@ class Campaign:
             else:
                 seq += 1
                 hseq, hpub = seq, now
-                sent_headers.append((hseq, hpub))
+                if p.data[:2] == b"\x00\x01":
+                    # Only a header whose payload looks like CDR_LE can be duplicated: the runtime may
+                    # refuse anything else unread on its receiving thread, before it is recorded as seen.
+                    sent_headers.append((hseq, hpub))
             pub.put(p.data, attachment=wire.pack(self._src, hseq, hpub, 0))
             res.sent += 1
             res.kinds[p.kind] += 1

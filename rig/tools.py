@@ -41,7 +41,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
     if command == "link" and (not args or "=" in args[0]):
         print("rig cmd link: expected TOPIC KEY=VALUE...", file=sys.stderr)
         return 2
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = ZenohBus(zenoh_config(cfg, tool=True))
     try:
         cid = random.randrange(1, 2**31)
         answers: list[Any] = []
@@ -93,7 +93,7 @@ def echo(cfg: dict[str, Any], topic: str, count: int = 0, timeout: float = 0.0) 
     except KeyError as exc:
         print(f"rig echo: {exc}", file=sys.stderr)
         return 2
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = ZenohBus(zenoh_config(cfg, tool=True))
     done = threading.Event()
     n = [0]
     lock = threading.Lock()

@@ -132,7 +132,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def top(cfg: dict[str, Any], *, once: bool = False, window: float = 2.0, include_internal: bool = False) -> int:
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = ZenohBus(zenoh_config(cfg, tool=True))
     try:
         mon = Monitor(bus, window, include_internal)
         if once:

@@ -25,19 +25,25 @@ QueryHandler = Callable[[str, bytes | None], bytes]
 
 
 def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | None = None,
-                 service: str | None = None) -> zenoh.Config:
+                 service: str | None = None, tool: bool = False) -> zenoh.Config:
     """The Zenoh config of one rig process: explicit endpoints, multicast scouting off.
 
     listen=True: this process listens on zenoh.endpoint (the supervisor); otherwise it connects
     there. A deployment config file (services.SERVICE.zenoh_config, else zenoh.config) is the base
-    when given."""
+    when given.
+
+    tool=True (rig cmd, rig echo, rig top: short-lived processes): a Zenoh client, whatever
+    zenoh.mode, so that the router forwards its puts to every subscriber. A new peer's puts reach only
+    the peers it is linked with, and gossip links it with the rig's peers some time after it opened:
+    an operator command reached the supervisor (the router) but not the services or the recorder."""
     zcfg = cfg["zenoh"]
     own = cfg.get("services", {}).get(service, {}).get("zenoh_config", "") if service else ""
     path = own or zcfg.get("config") or ""
     conf = zenoh.Config.from_file(path) if path else zenoh.Config()
     ep = endpoint or zcfg["endpoint"]
+    mode = "router" if listen else "client" if tool else zcfg["mode"]
     if not path:
-        conf.insert_json5("mode", json.dumps("router" if listen else zcfg["mode"]))
+        conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     lease = int(zcfg.get("lease_ms") or 0)
     if lease > 0:
@@ -48,7 +54,7 @@ def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | N
         conf.insert_json5("listen/endpoints", json.dumps([ep]))
     else:
         conf.insert_json5("connect/endpoints", json.dumps([ep]))
-        if not path and zcfg["mode"] == "peer":
+        if not path and mode == "peer":
             # Peers listen on an ephemeral loopback port so that gossip can link them directly.
             host = ep.split("/", 1)[1].rsplit(":", 1)[0] if "/" in ep else "127.0.0.1"
             conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:0"]))

@@ -145,3 +145,57 @@ def test_view_opens_ground_rrd_or_converts_the_mcap(recorded: Path) -> None:
         assert entity in stats, entity
     missing = rig_tool("view", str(recorded / "nope"), "--no-spawn")
     assert missing.returncode == 2 and "nope" in missing.stderr
+
+
+# ---------------------------------------------------------------- rig cmd reaches every service
+def test_rig_cmd_puts_reach_the_services_peers_as_well_as_the_router() -> None:
+    """Every operator command put that reached the router (the supervisor, which answers) also reaches
+    a service (a peer linked only through that router, as on a rig): a short-lived `rig cmd` joins as a
+    Zenoh client. As a peer its puts went only where gossip had linked it: the supervisor answered a
+    link command that the services and the recorder never got."""
+    import threading
+    import time
+
+    import zenoh
+
+    from rig.config import defaults
+    from rig.tools import send_command
+    from rig.transport import ZenohBus, zenoh_config
+    from tests.conftest import endpoint
+
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = endpoint()
+    cv = threading.Condition()
+    heard: dict[str, set[tuple[int, int]]] = {"router": set(), "service": set()}
+
+    def note(who: str, att: bytes | None) -> None:
+        meta = wire.unpack(att)
+        assert meta is not None
+        with cv:
+            heard[who].add((meta.seq, meta.pub_ns))
+            cv.notify_all()
+
+    with zenoh.open(zenoh_config(cfg, listen=True)) as router:
+        def on_router(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            note("router", att.to_bytes() if att is not None else None)
+            cmd = codec.decode(m.GroundCommand, sample.payload.to_bytes())
+            res = m.CommandResult(header=m.Header(), id=cmd.id, source="supervisor", accepted=True, message="ok")
+            router.put("rig/ground/command_result", codec.encode(res))
+
+        _sub = router.declare_subscriber("rig/ground/command", on_router)
+        service = ZenohBus(zenoh_config(cfg, service="controller"))
+        try:
+            service.subscribe("rig/ground/command", lambda _k, _p, att: note("service", att))
+            service.liveliness_token("rig/alive/controller")  # after the subscription, on the same link
+            deadline = time.monotonic() + 30.0
+            while not [r for r in router.liveliness().get("rig/alive/controller", timeout=1.0) if r.ok]:
+                assert time.monotonic() < deadline, "the service never joined the router"
+            for _ in range(3):
+                assert send_command(cfg, "hover", []) == 0
+                with cv:
+                    ok = cv.wait_for(lambda: heard["router"] <= heard["service"], timeout=10.0)
+                assert ok, f"puts the router got but the service did not: {sorted(heard['router'] - heard['service'])}"
+            assert len(heard["router"]) >= 3
+        finally:
+            service.close()

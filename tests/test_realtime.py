@@ -8,6 +8,7 @@ import json
 import os
 import resource
 import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -95,6 +96,12 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
         sup_policy = os.sched_getscheduler(sup)  # its main thread
         sup_prio = os.sched_getparam(sup).sched_priority
         params = {name: _param(rig, name) for name in pids}
+        # The collector runs in the plant's idle time once 700 allocations are pending: wait for one
+        # (a condition polled on the service's own counters, 30 s at most).
+        deadline = time.monotonic() + 30.0
+        while sum(params["vehicle-plant"]["process"]["gc"]["idle_collections"]) == 0 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            params["vehicle-plant"] = _param(rig, "vehicle-plant")
     finally:
         log = rig.close()
     assert rig.proc.returncode == 0, log[-3000:]

@@ -318,9 +318,10 @@ SCHEMA: dict[str, Any] = {
                            "began).", min=0.0),
             "descent_speed": F(0.2, "land: descent speed (m/s, over the inertial frame less the deck's mean "
                                "motion).", min=1e-3),
-            "slow_speed": F(0.12, "land: descent speed once the estimated height (eq 34 carried through the gap) "
+            "slow_speed": F(0.08, "land: descent speed once the estimated height (eq 34 carried through the gap) "
                             "is below slow_height (m/s); touchdown relative to the deck is about this plus "
-                            "the deck's speed.", min=1e-3),
+                            "the deck's speed (0.08 + 0.19 m/s at the default sea state's peak: under 0.3).",
+                            min=1e-3),
             "slow_height": F(0.6, "land: estimated height below which the descent slows to slow_speed (m).",
                              min=0.0),
             "ramp": F(0.5, "land: the descent speed is taken up at most this fast (m/s^2).", min=1e-3),

@@ -35,7 +35,7 @@ REENTRY = 5.0  # (s) see the module doc
 class LandFailsafeConfig:
     hold_time: float = 1.0  # (s) height held first: a short flow gap ends where it began
     descent_speed: float = 0.2  # (m/s)
-    slow_speed: float = 0.12  # (m/s) below slow_height
+    slow_speed: float = 0.08  # (m/s) below slow_height
     slow_height: float = 0.6  # (m) estimated h
     ramp: float = 0.5  # (m/s^2) how fast the descent speed is taken up
     speed_gain: float = 2.5  # (1/s) K_v

@@ -37,11 +37,20 @@ def _end_with_supervisor(stop: threading.Event, supervisor: str) -> None:
             elif watched and not process_identity.alive(watched):
                 log.warning("the supervisor (%s) is gone: stopping", watched.rsplit(":", 2)[1])
                 stop.set()
+            else:
+                continue
+            # Nobody is left to SIGKILL a shutdown that hangs (a Zenoh session close waiting on a
+            # callback was seen to keep an orphaned controller alive for 40 min): end it ourselves.
+            time.sleep(ORPHAN_EXIT_S)
+            log.error("still running %.0f s after the supervisor was gone: exiting", ORPHAN_EXIT_S)
+            logging.shutdown()
+            os._exit(1)
 
     threading.Thread(target=watch, daemon=True, name="supervisor-watch").start()
 
 
 STANDBY_KEY = "rig/standby/"
+ORPHAN_EXIT_S = 10.0  # (s) an orphan whose shutdown has not ended by then exits at once
 
 
 def _wait_for_go(stop: threading.Event) -> bool:

@@ -66,6 +66,19 @@ def _as_the_rig_runs(service: str, cfg: dict[str, Any]) -> Any:
     return realtime.apply(service, cfg)
 
 
+def _run_until_stdin_closes(node: Any, applied: Any) -> None:
+    """Start the node's real-time executor with the rig's settings, say ready, run until stdin closes."""
+    node.start()
+    node.idle_hook = applied.keep_gc_off_the_hot_path()
+    stop = threading.Event()
+    loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
+    loop.start()
+    print("ready", flush=True)
+    sys.stdin.read()
+    stop.set()
+    loop.join(5.0)
+
+
 def subscriber(endpoint: str) -> None:
     """The node under test; prints its samples as JSON when its stdin closes."""
     from protocol.stamps import to_ns
@@ -90,15 +103,7 @@ def subscriber(endpoint: str) -> None:
     timer = node.timer(15.0, lambda: ticks.append((timer.next_ns, time.time_ns() - timer.next_ns)))
     node.subscribe(TOPIC, on_flow)
     node.on_params(lambda: {"genuine": len(genuine), "foreign": foreign[0], "ticks": len(ticks)})
-    node.start()
-    node.idle_hook = applied.keep_gc_off_the_hot_path()
-    stop = threading.Event()
-    loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
-    loop.start()
-    print("ready", flush=True)
-    sys.stdin.read()
-    stop.set()
-    loop.join(5.0)
+    _run_until_stdin_closes(node, applied)
     st = node.stats_for(TOPIC)
     adm = getattr(node, "_admission", None)  # (absent before rig.admission: the bench runs on older code too)
     pending = adm.pending_by_source(TOPIC) if adm is not None else {}
@@ -127,15 +132,7 @@ def publisher(endpoint: str) -> None:
         sent.append((node.now_ns(), time.time_ns()))
 
     node.timer(30.0, tick)
-    node.start()
-    node.idle_hook = applied.keep_gc_off_the_hot_path()
-    stop = threading.Event()
-    loop = threading.Thread(target=node.run_realtime, args=(stop,), daemon=True)
-    loop.start()
-    print("ready", flush=True)
-    sys.stdin.read()
-    stop.set()
-    loop.join(5.0)
+    _run_until_stdin_closes(node, applied)
     print(json.dumps({"sent": sent}), flush=True)
     node.bus.close()
 

@@ -536,8 +536,12 @@ class Campaign:
     """Send fuzz payloads on the rig's subscribed topics through one Zenoh session."""
 
     def __init__(self, session: Any, lim: Limits, seed: int = 1, rate_hz: float = 1000.0,
-                 bytes_per_s: float = 8e6) -> None:
+                 bytes_per_s: float = 8e6, burst: int = 0) -> None:
         self.session = session
+        # burst > 0: after every `burst` payloads, wait until every subscriber has judged them (its
+        # counters), so the slowest one never has more than that queued: the campaign then tests the
+        # content checks at any machine speed instead of the admission budget (bench/flood.py does).
+        self.burst = burst
         self.lim = lim
         self.rng = random.Random(seed)
         self.rate_hz = rate_hz
@@ -584,6 +588,8 @@ class Campaign:
             res.sent += 1
             res.kinds[p.kind] += 1
             res.predicted[p.reason] += 1  # commands that decode: "refused" (an unknown command)
+            if self.burst and res.sent % self.burst == 0 and i + 1 < n:
+                self._settle(res, before, settle_timeout)
             # Pace the stream (a load shape, not a synchronisation): at most rate_hz payloads a second.
             ahead = t0 + (i + 1) / rate - time.monotonic()
             if ahead > 0:
@@ -612,14 +618,14 @@ class Campaign:
             time.sleep(0.2)  # polling the counters of other processes
 
 
-def run_campaign(session: Any, lim: Limits, per_topic: int, *, seed: int = 1, rate_hz: float = 1000.0,
+def run_campaign(session: Any, lim: Limits, per_topic: int, *, seed: int = 1, rate_hz: float = 1000.0, burst: int = 0,
                  topics: list[str] | None = None, log: Callable[[str], None] = print) -> list[TopicResult]:
     """Fuzz every topic some service subscribes to (or `topics`), `per_topic` payloads each."""
     params = query_params(session)
     subs = subscribers(params)
     chosen = [t for t in sorted(subs) if topics is None or t in topics]
     captured = capture(session, [t for t in chosen if BY_KEY[t].rate_hz > 0 and t != COMMAND_KEY])
-    camp = Campaign(session, lim, seed, rate_hz)
+    camp = Campaign(session, lim, seed, rate_hz, burst=burst)
     out = []
     for topic in chosen:
         if not query_params(session):
@@ -703,6 +709,7 @@ def _process_alive(pid: int) -> bool:
 
 
 def fuzz_rig(session: Any, out_dir: Any, lim: Limits, per_topic: int, *, seed: int = 1, rate_hz: float = 1000.0,
+             burst: int = 0,
              controller_rate_hz: float = 15.0, phase: str = "hover", tolerate: tuple[str, ...] = (),
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Fuzz a running rig (run folder `out_dir`) and check it survived: the report of one campaign.
@@ -721,7 +728,7 @@ def fuzz_rig(session: Any, out_dir: Any, lim: Limits, per_topic: int, *, seed: i
         watch.close()
         return {"ok": False, "problems": [f"the controller never reached {phase}"], "per_topic": []}
     t0 = time.monotonic()
-    results = run_campaign(session, lim, per_topic, seed=seed, rate_hz=rate_hz, log=log)
+    results = run_campaign(session, lim, per_topic, seed=seed, rate_hz=rate_hz, burst=burst, log=log)
     t1 = time.monotonic()
     pids_after = json.loads(procs.read_text())["services"]
     alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in session.liveliness().get("rig/alive/*", timeout=2.0)

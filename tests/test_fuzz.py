@@ -13,8 +13,9 @@ from rig.validation import limits_from_config
 from tests.conftest import RigProcess
 
 PER_TOPIC = 300
-# A quarter of the admission budget of an untrusted publisher (validation.untrusted_rate_hz, 1000/s): the
-# campaign is about content checks, not a flood (bench/flood.py is).
+# In bursts of 32 (half an untrusted queue, validation.untrusted_queue), each judged by every subscriber
+# before the next: the campaign is about content checks at any machine speed, not a flood
+# (bench/flood.py is); the ground station (nice 5) beside a CPU hog dropped a third at 250/s.
 # As bench/fuzz.py: a flow problem (a failed image pair, an estimator behind on a loaded machine) is a
 # failsafe episode that resumes by itself and is reported, not the end of the hover; any other alarm,
 # a death or a payload accepted against the prediction still fails the test.
@@ -30,7 +31,7 @@ def test_fuzz_every_subscribed_topic_of_every_service_over_zenoh(tmp_path: Path)
         rig.wait_ready()
         rig.wait_alive(["controller", "flow-estimator", "camera-renderer", "vehicle-plant", "moving-deck",
                         "ground-station", "recorder"])
-        report = fuzz_rig(rig.session(), out, limits_from_config(defaults()), PER_TOPIC, seed=8, rate_hz=250,
+        report = fuzz_rig(rig.session(), out, limits_from_config(defaults()), PER_TOPIC, seed=8, rate_hz=1000, burst=32,
                             tolerate=FLOW_ALARMS)
     finally:
         log = rig.close()

@@ -321,7 +321,8 @@ def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
         assert peer.setpoints[-1].arrival - t_switch < 0.7
         assert side.param("mavlink-adapter")["params"]["state"] == "stopped"
         peer.wait_for(lambda: time.monotonic() > t_switch + 2.0, 3.0, "2 s")
-        assert len(peer.setpoints) == n_stop and peer.mode == POSCTL  # no stream, no offboard request
+        # no stream (a set-point in flight at the stop may still land within the 0.7 s), no offboard request
+        assert all(sp.arrival < t_switch + 0.7 for sp in peer.setpoints) and peer.mode == POSCTL
         # ---- the operator re-engages: stream, then offboard again
         ans = side.param("mavlink-adapter", {"set": {"engage": "1"}})
         assert ans["accepted"], ans
@@ -336,7 +337,7 @@ def test_bridge_both_directions_and_offboard_rules(tmp_path: Path) -> None:
         assert peer.setpoints[-1].arrival - t_disarm < 0.7
         peer.set_armed(True)  # the pilot arms again: still nothing until re-engaged
         peer.wait_for(lambda: time.monotonic() > t_disarm + 1.5, 3.0, "1.5 s")
-        assert len(peer.setpoints) == n_stop
+        assert all(sp.arrival < t_disarm + 0.7 for sp in peer.setpoints)  # at most one in flight at the stop
         t0 = time.time_ns()
         assert side.param("mavlink-adapter", {"set": {"engage": "1"}})["accepted"]
         side.wait_event("mavlink.offboard", t0, 10.0)

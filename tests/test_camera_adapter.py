@@ -33,6 +33,11 @@ from tests.conftest import ROOT, RigProcess, rig_cmd, rig_env
 FPS = 30.0
 HEIGHT = 2.0
 VX = 0.4
+VZ = 0.15  # (m/s, NED: descending) the level camera of the video sinks from HEIGHT: w_z = VZ / h > 0
+
+
+def height_at(i: float) -> float:
+    return HEIGHT - VZ * i / FPS
 
 
 def write_video(path: Path, frames: int = 105, seed: int = 1, size: tuple[int, int] = (320, 240)) -> Path:
@@ -44,7 +49,7 @@ def write_video(path: Path, frames: int = 105, seed: int = 1, size: tuple[int, i
     assert w.isOpened()
     for i in range(frames):
         t = i / FPS
-        w.write(r.render((VX * t, 0.0, -HEIGHT), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), frame_index=i))
+        w.write(r.render((VX * t, 0.0, -height_at(i)), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), frame_index=i))
     w.release()
     return path
 
@@ -169,8 +174,10 @@ def test_live_source_reconnects_with_backoff(tmp_path: Path, video: Path) -> Non
 # ------------------------------------------------------------------ the rig on a video file
 def test_video_file_drives_the_flow_estimator_and_controller(video: Path, tmp_path: Path) -> None:
     out = tmp_path / "rig"
+    # The plant may tilt 0.1 deg at most: the estimator takes its attitude for the camera's, and the video's
+    # camera is level (a tilted plant would bend the plane model the flow is fitted with: ~2 tilt w_x in w_z).
     sets = ['deck.vertical=[]', f'vehicle.initial_position=[0, 0, {-HEIGHT}]', 'scenario.land_at=-1',
-            'vehicle.model="translational"']
+            'vehicle.model="translational"', 'vehicle.max_tilt_deg=0.1']
     args = [a for s in sets for a in ("--set", s)]
     rig = RigProcess(out, "--clock", "realtime", "--duration", "60", "--without", "camera-renderer", *args)
     try:
@@ -198,13 +205,30 @@ def test_video_file_drives_the_flow_estimator_and_controller(video: Path, tmp_pa
     ok = [f for f in flow if f.status == 0]
     assert len(ok) >= 0.9 * len(flow)
     w = np.array([(f.w.x, f.w.y, f.w.z) for f in ok])
-    # v / h = (0.4, 0, 0) / 2; w_z picks up the live plant's small tilt (the video is level).
-    assert np.median(w[:, 0]) == pytest.approx(VX / HEIGHT, rel=0.05)
-    assert abs(np.median(w[:, 1])) < 0.01 and abs(np.median(w[:, 2])) < 0.08
+    # What a correct estimator reports for each frame pair: the video's level camera moved at v = (VX, 0, VZ)
+    # at height h(frame), so the flow in the camera's (= the body's) axes is v / h; the estimator turns it
+    # into world axes with the live plant's attitude (the only one it knows, level to 0.1 deg): R_plant v / h.
+    from protocol.frames import quaternion_to_rotation
+
+    odom = messages(mcap, "rig/vehicle/odom")
+    odom_t = np.array([o.header.stamp.sec + o.header.stamp.nanosec * 1e-9 for o in odom])
+    expected = []
+    for f in ok:
+        t = f.header.stamp.sec + f.header.stamp.nanosec * 1e-9
+        frame = (t - stamps[0]) * FPS - 0.5  # the middle of the frame pair
+        q = odom[int(np.argmin(np.abs(odom_t - t)))].pose.pose.orientation
+        r = np.array(quaternion_to_rotation((q.x, q.y, q.z, q.w)))
+        expected.append(r @ np.array([VX, 0.0, VZ]) / height_at(frame))
+    err = w - np.array(expected)
+    # The median error of each axis within 5% of w_x (the accuracy asked of w_x itself, 0.01 1/s): a w_z of
+    # 0, of half its size or of the wrong sign (0.04-0.17 1/s off) fails.
+    tol = 0.05 * VX / HEIGHT
+    assert np.all(np.abs(np.median(err, axis=0)) < tol), (np.median(err, axis=0), np.median(w, axis=0))
+    assert 0.07 < np.median(w[:, 2]) < 0.1  # VZ / h for h from 2.0 to 1.5 m
     flow_stamps = {(f.header.stamp.sec, f.header.stamp.nanosec) for f in flow}
     assert flow_stamps <= {(i.header.stamp.sec, i.header.stamp.nanosec) for i in images}
     status = [s for s in messages(mcap, "rig/controller/status") if s.phase == "hover"]
     assert len(status) > 30
     used = np.array([s.w_measured.x for s in status])
-    assert np.median(used) == pytest.approx(VX / HEIGHT, rel=0.05)  # the controller runs on that flow
+    assert np.median(used) == pytest.approx(np.median(w[:, 0]), rel=0.05)  # the controller runs on that flow
     assert np.median([s.u.x for s in status]) > 0.3  # and pushes against it (eq 8: u = kP w + ...)

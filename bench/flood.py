@@ -242,6 +242,11 @@ def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
     sum(range(3 * 10**7))
     machine_s = time.perf_counter() - t
     phases: list[tuple[str, int, int, dict[str, Any]]] = []
+    # The router at the supervisor's real-time priority, as `rig up --clock realtime` runs it (the
+    # processes it starts begin at the normal policy: the flooder stays there).
+    from rig import realtime
+
+    router_sched = realtime.supervisor_policy(int(_cfg(endpoint)["realtime"]["supervisor_priority"])) or "fifo"
     with zenoh.open(zenoh_config(_cfg(endpoint), listen=True)):
         sub = _child("sub", endpoint)
         pub = _child("pub", endpoint)
@@ -259,7 +264,7 @@ def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
         finally:
             res_sub, res_pub = _finish(sub), _finish(pub)
     out: dict[str, Any] = {"machine_sum_range_s": machine_s, "phase_seconds": phase_seconds, "rounds": rounds,
-                           "topic": TOPIC, "phases": []}
+                           "topic": TOPIC, "router_sched": router_sched, "phases": []}
     pooled: dict[str, list[float]] = {"quiet": [], "flood": []}
     put_done = dict(res_pub["sent"])
     pooled_put: dict[str, list[float]] = {"quiet": [], "flood": []}
@@ -289,6 +294,9 @@ def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
     out["subscriber"] = {k: res_sub[k] for k in ("received", "delivered", "rejected", "rejected_by_source",
                                                  "foreign_delivered")}
     out["subscriber_sched"] = res_sub["process"].get("sched", {})
+    out["subscriber_gc"] = res_sub["process"].get("gc", {})
+    out["late_genuine"] = sorted(((d / 1e6, (at - phases[0][1]) / 1e9) for at, d, _s in res_sub["genuine"]),
+                                 reverse=True)[:8]  # (delay ms, s into the run) of the latest deliveries
     return out
 
 

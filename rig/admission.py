@@ -40,11 +40,29 @@ from rig.config_schema import SERVICES
 
 SCORE_MAX = 20
 SCORE_PENALTY = 5
-BURST_S = 0.25  # token bucket depth, in seconds of its rate
+BURST_S = 0.25  # token bucket depth of a known publisher, in seconds of its rate
+# ... and of the untrusted ones: their payloads are decoded evenly spread, never in a burst that would
+# hold the executor (and the genuine deliveries waiting for it) for milliseconds when a flood begins.
+UNTRUSTED_BURST_S = 0.01
 MAX_TRACKED = 256  # (topic, publisher) states kept; the least recently heard untrusted one is forgotten
 NO_HEADER = "?"  # publisher name of a payload without a runtime header
 RIG_PUBLISHERS = frozenset(SERVICES) | {"supervisor"}
 ADAPTERS = frozenset({"camera-adapter", "mavlink-adapter", "replay"})  # rig/adapters, rig/replay.py
+
+
+@dataclass(slots=True)
+class RxGate:
+    """What the receiving thread knows of one (topic, publisher name) without parsing: whether the
+    publisher is the topic's own, and the refusals it made there, counted here (a few attribute
+    increments per payload: a flood must cost the receiving thread next to nothing) and folded into
+    the node's counters off the hot path (Node.fold_rx)."""
+
+    src: str
+    own: bool
+    echo: bool = False  # the node's own publication
+    arrivals: int = 0
+    decode: int = 0
+    flood: int = 0
 
 
 def cdr_header_ok(payload: bytes) -> bool:
@@ -68,8 +86,8 @@ class Bucket:
         return 0.0 if self.tokens >= 1.0 else (1.0 - self.tokens) / self.rate
 
 
-def _bucket(rate: float, now: float) -> Bucket:
-    depth = max(1.0, rate * BURST_S)
+def _bucket(rate: float, now: float, burst_s: float = BURST_S) -> Bucket:
+    depth = max(1.0, rate * burst_s)
     return Bucket(rate, depth, depth, now)
 
 
@@ -86,7 +104,7 @@ class Source:
 class Admission:
     """Per-(topic, publisher) trust, queues and budgets of one node. Thread-safe."""
 
-    def __init__(self, *, known_hz: float = 2000.0, untrusted_hz: float = 1000.0, untrusted_total_hz: float = 2000.0,
+    def __init__(self, *, known_hz: float = 2000.0, untrusted_hz: float = 200.0, untrusted_total_hz: float = 400.0,
                  queue: int = 64, max_bytes: int = 8_000_000, foreign_hold_s: float = 1.0) -> None:
         self.known_hz = known_hz
         self.untrusted_hz = untrusted_hz
@@ -97,7 +115,7 @@ class Admission:
         self._lock = threading.Lock()
         self._sources: dict[tuple[str, str], Source] = {}
         self._ring: deque[Source] = deque()
-        self._total = _bucket(untrusted_total_hz, time.monotonic())
+        self._total = _bucket(untrusted_total_hz, time.monotonic(), UNTRUSTED_BURST_S)
         self._declared: dict[str, frozenset[str]] = {}
         self._own_heard: dict[str, float] = {}  # topic -> monotonic s of the own publisher's last delivery
         self.scheduled = False
@@ -130,7 +148,7 @@ class Admission:
         if s is None:
             if len(self._sources) >= MAX_TRACKED:
                 self._forget()
-            s = self._sources[key] = Source(topic, src, _bucket(self.untrusted_hz, time.monotonic()))
+            s = self._sources[key] = Source(topic, src, _bucket(self.untrusted_hz, time.monotonic(), UNTRUSTED_BURST_S))
         return s
 
     def _forget(self) -> None:
@@ -140,6 +158,13 @@ class Admission:
                 del self._sources[key]
                 return
         self._sources.pop(next(iter(self._sources)))
+
+    def saturated(self, topic: str, src: str) -> bool:
+        """An untrusted publisher whose queue is full: its next payload is refused unread (flood)
+        rather than pushing out an older one, so that a flood costs a dictionary look-up. Read
+        without the lock: a stale answer refuses or queues one payload too many."""
+        s = self._sources.get((topic, src))
+        return s is not None and s.score <= 0 and len(s.pending) >= self.queue
 
     def offer(self, topic: str, src: str, payload: bytes, meta: Any) -> tuple[int, bool]:
         """Queue the payload of a publisher that is not the topic's own (the newest win: beyond the
@@ -179,7 +204,7 @@ class Admission:
                 known = s.score > 0
                 rate = self.known_hz if known else self.untrusted_hz
                 if rate != s.bucket.rate:  # the publisher changed class: the bucket of its new class
-                    s.bucket = _bucket(rate, now) if known else Bucket(rate, max(1.0, rate * BURST_S),
+                    s.bucket = _bucket(rate, now) if known else Bucket(rate, max(1.0, rate * UNTRUSTED_BURST_S),
                                                                        min(s.bucket.tokens, 1.0), now)
                 s.bucket.refill(now)
                 while (s.pending and len(out) < limit and s.bucket.tokens >= 1.0

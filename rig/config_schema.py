@@ -454,10 +454,12 @@ SCHEMA: dict[str, Any] = {
         "known_rate_hz": F(2000.0, "Real time: payloads per second decoded and validated for a publisher that is "
                            "not the topic's own but has been sending valid messages (rig/admission.py); the "
                            "rest wait in its queue.", min=0.1),
-        "untrusted_rate_hz": F(1000.0, "Real time: the same for a publisher without such a record (a peer sending "
-                               "garbage costs at most this much decoding per second).", min=0.1),
-        "untrusted_total_hz": F(2000.0, "Real time: the same budget for all untrusted publishers of a node "
-                                "together.", min=0.1),
+        "untrusted_rate_hz": F(200.0, "Real time: the same for a publisher without such a record (a peer sending "
+                               "garbage costs at most this much decoding per second; one valid message makes "
+                               "it known).", min=0.1),
+        "untrusted_total_hz": F(400.0, "Real time: the same budget for all untrusted publishers of a node "
+                                "together (bench/flood.py: at 2000/s the decoding of a flood's queued payloads "
+                                "delayed the genuine stream 5-10 ms at p99, at 400/s 1.3 ms).", min=0.1),
         "untrusted_queue": I(64, "Real time: payloads queued per publisher and topic for the budgets above; the "
                              "newest win, the oldest is dropped and counted as flood.", min=1),
         "untrusted_bytes": I(8_000_000, "Real time: payload bytes queued for those budgets in one node, all "

@@ -33,7 +33,7 @@ from protocol import messages as m
 from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
-from rig.admission import NO_HEADER, Admission, cdr_header_ok
+from rig.admission import NO_HEADER, Admission, RxGate, cdr_header_ok
 from rig.links import LinkTable, parse_link_args
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
@@ -48,7 +48,8 @@ OTHER_SOURCES = "(other)"
 LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
-DRAIN_BATCH = 1  # real time: queued payloads decoded per executor action (rig.admission), between the others
+DRAIN_BATCH = 8  # real time: queued payloads decoded per executor action (rig.admission), between the others
+MAX_GATES = 1024  # real time: (topic, publisher) pairs whose classification the receiving thread keeps
 MAX_EXTERNAL = 1024  # lockstep: unmanaged messages held for the next step; beyond, refused as flood
 
 
@@ -160,7 +161,7 @@ class Publisher:
             node._deferred.append((self.key, payload, att))
         else:
             node.bus.put(self.key, payload, att)
-        st = node.stats_for(self.key)
+        st = node._st(self.key)
         st.published += 1
         if node.lockstep:
             node._outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
@@ -183,6 +184,7 @@ class Node:
         self._subs: dict[str, list[Subscription]] = {}
         self._pubs: dict[str, Publisher] = {}
         self._stats: dict[str, TopicStats] = {}
+        self._gates: dict[tuple[str, bytes | None], RxGate] = {}  # real time, the receiving threads'
         self._outbox: list[Any] = []
         # Lockstep: a step's publications are put together at its end, after the acknowledgement.
         # Subscribers act on them only when the master delivers them, so their wall-clock order does
@@ -226,8 +228,8 @@ class Node:
         self.process_info: Callable[[], dict[str, Any]] | None = None
         self._stats_lock = threading.Lock()  # rejections are counted on the receiving threads too
         self._admission = Admission(known_hz=float(vcfg.get("known_rate_hz", 2000.0)),
-                                    untrusted_hz=float(vcfg.get("untrusted_rate_hz", 1000.0)),
-                                    untrusted_total_hz=float(vcfg.get("untrusted_total_hz", 2000.0)),
+                                    untrusted_hz=float(vcfg.get("untrusted_rate_hz", 200.0)),
+                                    untrusted_total_hz=float(vcfg.get("untrusted_total_hz", 400.0)),
                                     queue=int(vcfg.get("untrusted_queue", 64)),
                                     max_bytes=int(vcfg.get("untrusted_bytes", 8_000_000)),
                                     foreign_hold_s=float(vcfg.get("foreign_hold", 1.0)))
@@ -322,18 +324,23 @@ class Node:
             self.event("run.stop_requested", reason)
 
     def stats_for(self, key: str) -> TopicStats:
+        """The input counters of `key`, with what the receiving threads counted so far."""
+        self.fold_rx()
+        return self._st(key)
+
+    def _st(self, key: str) -> TopicStats:
         st = self._stats.get(key)
         if st is None:
             st = TopicStats()
             self._stats[key] = st
         return st
 
-    def reject(self, key: str, reason: str, detail: str = "", src: str | None = None) -> None:
-        """Count a bad input per topic, reason and publisher, and log it once per burst (at most once
+    def reject(self, key: str, reason: str, detail: str = "", src: str | None = None, n: int = 1) -> None:
+        """Count `n` bad inputs per topic, reason and publisher, and log it once per burst (at most once
         a second per topic)."""
-        st = self.stats_for(key)
+        st = self._st(key)
         with self._stats_lock:
-            st.rejected[reason] = st.rejected.get(reason, 0) + 1
+            st.rejected[reason] = st.rejected.get(reason, 0) + n
             if src is not None:
                 per = st.rejected_by_source
                 if src not in per and len(per) >= MAX_SOURCES:
@@ -341,7 +348,7 @@ class Node:
                 counts = per.get(src)
                 if counts is None:
                     counts = per[src] = {}
-                counts[reason] = counts.get(reason, 0) + 1
+                counts[reason] = counts.get(reason, 0) + n
             wall = time.monotonic()
             log_now = wall - st.last_log > 1.0
             if log_now:
@@ -353,10 +360,41 @@ class Node:
     def _refuse(self, key: str, reason: str, detail: str, src: str) -> None:
         """Refused on the receiving thread, undecoded: counted as received and rejected."""
         if key in self._subs:
-            st = self.stats_for(key)
+            st = self._st(key)
             with self._stats_lock:
                 st.received += 1
         self.reject(key, reason, detail, src)
+
+    def _gate(self, key: str, name: bytes | None, att: bytes | None) -> RxGate:
+        """Classify a (topic, publisher name) once (rig.admission); kept for MAX_GATES pairs."""
+        meta = wire.unpack(att)
+        src = meta.src if meta is not None else NO_HEADER
+        gate = RxGate(src, self._admission.own(key, src), echo=src == self.name)
+        if len(self._gates) < MAX_GATES:
+            self._gates[(key, name)] = gate
+        return gate
+
+    def fold_rx(self) -> None:
+        """Move what the receiving threads counted in their gates into the topic counters (and log it
+        once per burst, as every rejection). Called before the counters are read and once a second."""
+        for (key, _name), g in list(self._gates.items()):
+            arrivals, decode, flood = g.arrivals, g.decode, g.flood
+            if not (arrivals or decode or flood):
+                continue
+            g.arrivals -= arrivals
+            g.decode -= decode
+            g.flood -= flood
+            st = self._st(key)
+            with self._stats_lock:
+                counts = st.by_source
+                name = g.src if g.src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
+                counts[name] = counts.get(name, 0) + arrivals
+                if key in self._subs:
+                    st.received += decode + flood
+            if decode:
+                self.reject(key, "decode", "not a CDR_LE payload", g.src, n=decode)
+            if flood:
+                self.reject(key, "flood", f"publisher {g.src} over its budget: its queue is full", g.src, n=flood)
 
     # ---------------------------------------------------------------- wiring
     def start(self) -> None:
@@ -371,6 +409,8 @@ class Node:
         if not self.lockstep and self.links.statuses():
             # Real time: each subscriber shapes its own links, so each one reports what it injects.
             self.timer(1.0, self._publish_links)
+        if not self.lockstep:
+            self.timer(1.0, self.fold_rx)  # the refusals counted on the receiving threads, logged
         # Input counters on rig/diagnostics; in a lockstep run only from the participants (sim time,
         # deterministic), not from wall-clock nodes such as the ground station.
         if self._subs and self._stats_rate > 0 and (self.lockstep or self.cfg["run"]["clock"] != "lockstep"):
@@ -388,6 +428,7 @@ class Node:
     def input_stats(self) -> Any:
         """The input counters of this node's subscriptions (rig_msgs/InputStats)."""
         topics = []
+        self.fold_rx()
         for key in sorted(self._subs):
             st = self._stats.get(key) or TopicStats()
             reasons = [m.RejectCount(reason=r, count=n) for r, n in sorted(st.rejected.items())]
@@ -400,11 +441,32 @@ class Node:
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.admission)."""
+        if not self.lockstep:
+            name = att[wire.HEAD_SIZE:] if att is not None and len(att) >= wire.HEAD_SIZE else None
+            gate = self._gates.get((key, name)) or self._gate(key, name, att)
+            if gate.echo:
+                return
+            if not gate.own:
+                # Another publisher: counted in its gate; refused unread when it cannot be CDR or its
+                # queue is full, else queued for the executor (rig.admission).
+                gate.arrivals += 1
+                if not cdr_header_ok(payload):
+                    gate.decode += 1
+                    return
+                adm = self._admission
+                if adm.saturated(key, gate.src):
+                    gate.flood += 1
+                    return
+                dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att))
+                gate.flood += dropped
+                if schedule:
+                    self._push(time.time_ns(), ("drain",))
+                return
         meta = wire.unpack(att)
         if meta is not None and meta.src == self.name:
             return
         src = meta.src if meta is not None else NO_HEADER
-        counts = self.stats_for(key).by_source
+        counts = self._st(key).by_source
         name = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
         counts[name] = counts.get(name, 0) + 1  # a peer inventing publisher names cannot grow the table
         if self.lockstep:
@@ -420,16 +482,9 @@ class Node:
             if full:
                 self._refuse(key, "flood", f"more than {MAX_EXTERNAL} unmanaged messages in one step", src)
             return
+        # Real time, from here on: the topic's own publisher (the others went through their gate above).
         if not cdr_header_ok(payload):  # random bytes, empty payloads: refused without decoding
             self._refuse(key, "decode", "not a CDR_LE payload", src)
-            return
-        adm = self._admission
-        if not adm.own(key, src):
-            dropped, schedule = adm.offer(key, src, payload, meta)
-            for _ in range(dropped):
-                self._refuse(key, "flood", f"publisher {src} over its budget: oldest queued payload dropped", src)
-            if schedule:
-                self._push(time.time_ns(), ("drain",))
             return
         now = time.time_ns()
         if key in CONTROL_KEYS and key not in self._subs:
@@ -496,6 +551,7 @@ class Node:
                 return json.dumps({"accepted": False, "message": f"bad request: {exc!r}; expected "
                                    '{"set": {"KEY": "VALUE"}}'}).encode()
             return json.dumps(self._run_set(changes)).encode()
+        self.fold_rx()
         info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
                 "now_ns": self._now,
                 "params": self._param_getter() if self._param_getter else {},
@@ -548,7 +604,7 @@ class Node:
         Returns True when a callback got the message, False when it was rejected, None without a
         subscription."""
         subs = self._subs.get(key)
-        st = self.stats_for(key)
+        st = self._st(key)
         st.received += 1
         if not subs:
             return None

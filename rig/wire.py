@@ -11,6 +11,7 @@ import struct
 from typing import NamedTuple
 
 _HEAD = struct.Struct("<QqB")
+HEAD_SIZE = _HEAD.size  # the publisher's name follows
 MANAGED = 1  # published by a lockstep participant: the clock master schedules its delivery
 
 

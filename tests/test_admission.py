@@ -22,7 +22,7 @@ def test_own_publishers_are_the_declared_ones_rig_services_and_adapters() -> Non
 
 
 def test_the_queue_keeps_the_newest_and_counts_what_it_drops() -> None:
-    adm = Admission(queue=8)
+    adm = Admission(queue=8, untrusted_hz=1e4, untrusted_total_hz=1e4)  # budgets that hold all 8 at once
     sent = payloads("x", 100)
     dropped = 0
     schedules = 0
@@ -35,6 +35,21 @@ def test_the_queue_keeps_the_newest_and_counts_what_it_drops() -> None:
     out, delay = adm.take(100)
     assert [p for _t, _s, p, _m in out] == sent[-8:] and delay is None
     assert adm.offer("rig/flow", "x", b"again", None) == (0, True)
+
+
+def test_a_full_untrusted_queue_is_saturated_a_known_one_is_not() -> None:
+    # Saturated: the receiving thread refuses the next payload unread (Node._on_data), instead of
+    # pushing out a queued one; a publisher with a record of valid messages keeps newest-wins.
+    adm = Admission(queue=4)
+    assert not adm.saturated("rig/flow", "x")  # never heard
+    for p in payloads("x", 4):
+        adm.offer("rig/flow", "x", p, None)
+    assert adm.saturated("rig/flow", "x") and not adm.saturated("rig/odom", "x")
+    adm.take(1)
+    assert not adm.saturated("rig/flow", "x")
+    adm.offer("rig/flow", "x", b"x:again", None)
+    adm.verdict("rig/flow", "x", True)
+    assert not adm.saturated("rig/flow", "x")
 
 
 def test_the_byte_bound_covers_every_queue_of_the_node() -> None:

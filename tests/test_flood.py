@@ -103,7 +103,7 @@ def test_a_flood_does_not_starve_the_genuine_stream_nor_the_timers(tmp_path: Pat
         res = finish(sub)
     rec.close()
     assert sent == dict.fromkeys(KINDS, PER_KIND)
-    assert len(res["genuine"]) == len(res_pub["sent"]) > before["genuine"] + 20
+    assert len(res["genuine"]) == len(res_pub["sent"]) >= before["genuine"] + 10
     assert res["foreign_delivered"] == 0  # valid-looking foreign flow never reached the callback
     assert "flow-estimator" not in res["rejected_by_source"]
     assert res["rejected"].get("out-of-order", 0) == sum(

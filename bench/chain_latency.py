@@ -19,12 +19,25 @@ rig-added = camera timer lateness + controller timer lateness
 The end-to-end age of the flow a command uses (ControllerStatus.flow_age, recorded) is printed
 next to it: it also holds the compute and the wait for the controller's tick.
 
+Per command (the p99): the rig runs with realtime.trace, and every node answers the timing of its
+last deliveries, publications and timer ticks (rig/param/NAME?trace). Each thrust command the plant
+received is linked back through the chain, message by message: the controller's publication (seq),
+its tick (the publication time is the tick's due time), the last flow delivered before that tick,
+the flow estimator's publication of it (seq), the image whose arrival time is that flow's publication
+time, the renderer's publication of the image (seq) and its tick. Its rig-added latency is
+
+    (camera tick fired - due) + (image callback - image put done) + (flow callback - flow put done)
+    + (controller tick fired - due) + (thrust callback at the plant - thrust put done)
+
+and the bench prints the median, p99 and maximum over the linked commands.
+
     .venv/bin/python bench/chain_latency.py [--seconds 20] [--out runs/bench-chain] [--hogs 1]
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import math
 import sys
@@ -39,6 +52,7 @@ from bench.rigrun import RigRun
 
 HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
         ("controller", None), ("vehicle-plant", "rig/control/thrust"))
+TARGET_P99_MS = 5.0
 PRODUCER = {"rig/camera/image": "camera-renderer", "rig/flow": "flow-estimator", "rig/control/thrust": "controller"}
 
 
@@ -58,9 +72,93 @@ def flow_ages(mcap: Path) -> list[float]:
     return sorted(ages)
 
 
+def traces(rig: RigRun, service: str, attempts: int = 3) -> dict[str, Any]:
+    for _ in range(attempts):
+        for r in rig.session().get(f"rig/param/{service}?trace", timeout=5.0):
+            if r.ok is not None:
+                answer = json.loads(r.ok.payload.to_bytes())
+                if "trace" not in answer:
+                    raise RuntimeError(f"{service}: {answer.get('error', answer)}")
+                return dict(answer["trace"])
+    raise RuntimeError(f"no trace from rig/param/{service}")
+
+
+def _pct(xs: list[float], q: float) -> float:
+    ys = sorted(xs)
+    return ys[min(len(ys) - 1, max(0, math.ceil(q * len(ys)) - 1))] if ys else math.nan
+
+
+def linked_commands(tr: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Every thrust command the plant received, linked back to its image's exposure (see the module
+    doc): the rig-added latency per command (ms) and its parts, and what could not be linked."""
+    def ticks(svc: str) -> dict[int, int]:
+        return {due: fired for ring in tr[svc]["timer"].values() for due, fired in ring}
+
+    def tx(svc: str, topic: str) -> dict[int, tuple[int, int]]:
+        return {seq: (pub, done) for seq, pub, done in tr[svc]["tx"].get(topic, [])}
+
+    cam_ticks, ctl_ticks = ticks("camera-renderer"), ticks("controller")
+    img_tx, flow_tx = tx("camera-renderer", "rig/camera/image"), tx("flow-estimator", "rig/flow")
+    thr_tx = tx("controller", "rig/control/thrust")
+    img_rx = {arr: (seq, pub, cb) for src, seq, pub, arr, cb in tr["flow-estimator"]["rx"].get("rig/camera/image", [])
+              if src == "camera-renderer"}
+    flow_rx = sorted((cb, seq, pub) for src, seq, pub, _arr, cb in tr["controller"]["rx"].get("rig/flow", [])
+                     if src == "flow-estimator")
+    flow_cb = [cb for cb, _s, _p in flow_rx]
+    rows: list[dict[str, float]] = []
+    unlinked: dict[str, int] = {}
+
+    def miss(why: str) -> None:
+        unlinked[why] = unlinked.get(why, 0) + 1
+
+    for src, seq, pub, _arr, cb3 in tr["vehicle-plant"]["rx"].get("rig/control/thrust", []):
+        if src != "controller" or seq not in thr_tx or thr_tx[seq][0] != pub:
+            miss("thrust publication")
+            continue
+        put3 = thr_tx[seq][1]
+        fired = ctl_ticks.get(pub)
+        if fired is None:
+            miss("controller tick")
+            continue
+        i = bisect.bisect_right(flow_cb, fired) - 1
+        if i < 0:
+            miss("flow before the tick")
+            continue
+        cb2, fseq, fpub = flow_rx[i]
+        if fseq not in flow_tx or flow_tx[fseq][0] != fpub:
+            miss("flow publication")
+            continue
+        put2 = flow_tx[fseq][1]
+        img = img_rx.get(fpub)
+        if img is None:
+            miss("image of the flow")
+            continue
+        iseq, ipub, cb1 = img
+        if iseq not in img_tx or img_tx[iseq][0] != ipub:
+            miss("image publication")
+            continue
+        put1 = img_tx[iseq][1]
+        cam_fired = cam_ticks.get(ipub)
+        if cam_fired is None:
+            miss("camera tick")
+            continue
+        parts = {"camera_tick": cam_fired - ipub, "image_hop": cb1 - put1, "flow_hop": cb2 - put2,
+                 "controller_tick": fired - pub, "thrust_hop": cb3 - put3}
+        rows.append({k: v / 1e6 for k, v in parts.items()} | {"total": sum(parts.values()) / 1e6})
+    out: dict[str, Any] = {"linked": len(rows), "unlinked": unlinked}
+    for k in ("total", "camera_tick", "image_hop", "flow_hop", "controller_tick", "thrust_hop"):
+        xs = [r[k] for r in rows]
+        out[k] = {"median_ms": _pct(xs, 0.5), "p99_ms": _pct(xs, 0.99), "max_ms": max(xs, default=math.nan)}
+    return out
+
+
 def run(seconds: float = 20.0, out: Path | None = None, without: str = "") -> dict[str, Any]:
     out = out or Path("runs/bench-chain")
+    t = time.perf_counter()
+    sum(range(3 * 10**7))  # (the hogs run already, the rig not yet)
+    machine_s = time.perf_counter() - t
     rig = RigRun(out, "--clock", "realtime", *(["--without", without] if without else []),
+                 "--set", "realtime.trace=true",
                  "--set", "scenario.land_at=-1", "--duration", str(seconds + 60),
                  "--set", "run.startup_timeout=60",
                  "--set", "controller.failsafe.auto_resume=true", "--set", "scenario.stop_after_touchdown=-1")
@@ -68,6 +166,7 @@ def run(seconds: float = 20.0, out: Path | None = None, without: str = "") -> di
         rig.wait_ready()
         time.sleep(seconds)  # the rig runs on its own: the bench only samples its counters at the end
         stats = {svc: params(rig, svc) for svc in {s for s, _ in HOPS} | set(PRODUCER.values())}
+        tr = {svc: traces(rig, svc) for svc in ("camera-renderer", "flow-estimator", "controller", "vehicle-plant")}
     finally:
         rig.close()
     hops = []
@@ -87,11 +186,13 @@ def run(seconds: float = 20.0, out: Path | None = None, without: str = "") -> di
     ages = flow_ages(out / "rig.mcap")
     res = {
         "seconds": seconds,
+        "machine_sum_range_s": machine_s,
         "hops": hops,
         "rig_added_median_ms": sum(h["rig_us"] for h in hops) / 1e3 if ok else math.nan,
         "rig_added_p99_sum_ms": sum(h.get("p99_us", math.nan) for h in hops) / 1e3 if ok else math.nan,
         "flow_age_median_ms": ages[len(ages) // 2] if ages else math.nan,
         "flow_age_n": len(ages),
+        "per_command": linked_commands(tr),
     }
     return res
 
@@ -114,6 +215,12 @@ def main() -> None:
     print(f"rig-added, exposure -> thrust at the plant: median {res['rig_added_median_ms']:.2f} ms "
           f"(sum of p99s {res['rig_added_p99_sum_ms']:.2f} ms); flow age of the commands "
           f"(with compute and the 15 Hz tick): median {res['flow_age_median_ms']:.1f} ms")
+    pc = res["per_command"]
+    print(f"per command, linked through the chain ({pc['linked']} commands, unlinked {pc['unlinked']}): "
+          + ", ".join(f"{k} median {pc[k]['median_ms']:.2f} p99 {pc[k]['p99_ms']:.2f} max {pc[k]['max_ms']:.2f} ms"
+                      for k in ("total", "camera_tick", "image_hop", "flow_hop", "controller_tick", "thrust_hop")))
+    print(f"rig-added p99 per command {pc['total']['p99_ms']:.2f} ms (target <= {TARGET_P99_MS} ms); "
+          f"sum(range(3*10**7)) {res['machine_sum_range_s']:.2f} s, hogs {args.hogs}")
     print(json.dumps(res, indent=2))
 
 

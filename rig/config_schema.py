@@ -182,6 +182,9 @@ SCHEMA: dict[str, Any] = {
     "services": {name: Key("table", None, f"Process settings of {name}.", schema=service_schema(name))
                  for name in SERVICES},
     "realtime": {
+        "trace": B(False, "Real time: every node keeps the timing of its last deliveries, publications and timer "
+                   "ticks (per topic and timer, 4096 each) and answers them on rig/param/NAME?trace; "
+                   "bench/chain_latency.py links them into per-command exposure -> thrust latencies."),
         "enabled": B(True, "Real time: apply each service's scheduling settings (services.NAME.sched, "
                      "priority, nice, cpus, mlockall) and keep the garbage collector off the hot path; "
                      "false = every process as Python and the kernel start it."),

@@ -49,6 +49,7 @@ LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent one
 SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
 STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
 DRAIN_BATCH = 8  # real time: queued payloads decoded per executor action (rig.admission), between the others
+TRACE_LEN = 4096  # realtime.trace: entries kept per topic and per timer
 MAX_GATES = 1024  # real time: (topic, publisher) pairs whose classification the receiving thread keeps
 MAX_EXTERNAL = 1024  # lockstep: unmanaged messages held for the next step; beyond, refused as flood
 
@@ -166,7 +167,10 @@ class Publisher:
         if node.lockstep:
             node._outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
         else:
-            st.publish_lag_ns.append(time.time_ns() - now)
+            done = time.time_ns()
+            st.publish_lag_ns.append(done - now)
+            if node._rt_trace is not None:
+                node._traced("tx", self.key).append((self.seq, now, done))
 
 
 class Node:
@@ -185,6 +189,12 @@ class Node:
         self._pubs: dict[str, Publisher] = {}
         self._stats: dict[str, TopicStats] = {}
         self._gates: dict[tuple[str, bytes | None], RxGate] = {}  # real time, the receiving threads'
+        # realtime.trace: (src, seq, pub_ns, arrival_ns, callback_ns) per delivery, (seq, pub_ns, put_done_ns)
+        # per publication, (due_ns, fired_ns) per timer tick; the node's time at a delivery (arrival_ns)
+        # is the publication time of what its callback publishes, which links the hops of a chain.
+        self._rt_trace: dict[str, dict[str, deque[tuple[Any, ...]]]] | None = None
+        if not lockstep and (cfg.get("realtime") or {}).get("trace"):
+            self._rt_trace = {"rx": {}, "tx": {}, "timer": {}}
         self._outbox: list[Any] = []
         # Lockstep: a step's publications are put together at its end, after the acknowledgement.
         # Subscribers act on them only when the master delivers them, so their wall-clock order does
@@ -374,6 +384,13 @@ class Node:
             self._gates[(key, name)] = gate
         return gate
 
+    def _traced(self, kind: str, key: str) -> deque[tuple[Any, ...]]:
+        assert self._rt_trace is not None
+        ring = self._rt_trace[kind].get(key)
+        if ring is None:
+            ring = self._rt_trace[kind][key] = deque(maxlen=TRACE_LEN)
+        return ring
+
     def fold_rx(self) -> None:
         """Move what the receiving threads counted in their gates into the topic counters (and log it
         once per burst, as every rejection). Called before the counters are read and once a second."""
@@ -552,6 +569,12 @@ class Node:
                                    '{"set": {"KEY": "VALUE"}}'}).encode()
             return json.dumps(self._run_set(changes)).encode()
         self.fold_rx()
+        if "trace" in params.split(";"):  # realtime.trace: the rings, and the timers' periods (ns)
+            if self._rt_trace is None:
+                return json.dumps({"service": self.name, "error": "realtime.trace is off"}).encode()
+            trace = {kind: {k: list(v) for k, v in list(rings.items())} for kind, rings in self._rt_trace.items()}
+            trace["timer_period_ns"] = {str(i): float(getattr(t, "period", 0)) for i, t in enumerate(self._timers)}
+            return json.dumps({"service": self.name, "trace": trace}).encode()
         info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
                 "now_ns": self._now,
                 "params": self._param_getter() if self._param_getter else {},
@@ -615,7 +638,10 @@ class Node:
                 self.reject(key, "duplicate", f"{meta.src} #{meta.seq}", src)
                 return False
             if not self.lockstep:
-                st.latency_ns.append(time.time_ns() - meta.pub_ns)
+                t_cb = time.time_ns()
+                st.latency_ns.append(t_cb - meta.pub_ns)
+                if self._rt_trace is not None:
+                    self._traced("rx", key).append((src, meta.seq, meta.pub_ns, self._now, t_cb))
         try:
             msg = codec.decode(subs[0].cls, payload)
         except Exception as exc:  # DecodeError; anything else from a hostile payload is the same
@@ -902,8 +928,11 @@ class Node:
                 self._now = max(self._now, due)
                 kind = action[0]
                 if kind == "timer":
-                    self._timer_lateness.append(time.time_ns() - due)
+                    fired = time.time_ns()
+                    self._timer_lateness.append(fired - due)
                     tm = action[1]
+                    if self._rt_trace is not None:
+                        self._traced("timer", str(self._timers.index(tm))).append((due, fired))
                     tm.callback()
                     tm.advance()
                     self._push_timer(tm)

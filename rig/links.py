@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -187,7 +188,39 @@ class LinkTable:
         return sorted(rows, key=lambda r: (r["topic"], r["subscriber"]))
 
 
-def parse_link_args(args: list[str]) -> dict[str, Any]:
+@dataclass(frozen=True, slots=True)
+class LinkCommand:
+    """`rig cmd link TOPIC [subscriber=NAME] KEY=VALUE...`, parsed once for every place that applies
+    or answers it (the real-time nodes, the lockstep master, the supervisor)."""
+
+    topic: str
+    subscriber: str  # "*": every subscriber of the topic
+    changes: dict[str, Any]
+
+
+def parse_link_command(args: Sequence[str]) -> LinkCommand:
+    """The arguments of a link command (GroundCommand.args): a topic of the contract first, then at
+    most one `subscriber=NAME` (a rig service or `*`) anywhere, then settings (parse_link_args).
+    ValueError names what is wrong."""
+    from protocol.topics import BY_KEY
+    from rig.config_schema import SERVICES
+
+    if not args or "=" in args[0]:
+        raise ValueError("expected TOPIC [subscriber=NAME] KEY=VALUE...")
+    topic = args[0]
+    if topic not in BY_KEY:
+        raise ValueError(f"unknown topic {topic!r}")
+    subs = [a.split("=", 1)[1].strip() for a in args[1:] if a.startswith("subscriber=")]
+    if len(subs) > 1:
+        raise ValueError(f"more than one subscriber= ({', '.join(subs)})")
+    sub = subs[0] if subs else "*"
+    if sub != "*" and sub not in SERVICES:
+        raise ValueError(f"unknown subscriber {sub!r} (services: {', '.join(SERVICES)})")
+    changes = parse_link_args([a for a in args[1:] if not a.startswith("subscriber=")])
+    return LinkCommand(topic, sub, changes)
+
+
+def parse_link_args(args: Sequence[str]) -> dict[str, Any]:
     """`latency_ms=80 rate_hz=15 rate_mode=hold` -> settings changes (numbers as floats)."""
     out: dict[str, Any] = {}
     for arg in args:

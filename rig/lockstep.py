@@ -32,7 +32,7 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig.links import LinkTable, parse_link_args
+from rig.links import LinkTable, parse_link_command
 from rig.node import ACK_KEY, STEP_KEY
 
 log = logging.getLogger("rig.lockstep")
@@ -213,17 +213,12 @@ class Master:
             self._publish_links(t)
 
     def _link_command(self, cmd: Any) -> tuple[bool, str]:
-        if not cmd.args:
-            return False, "link: expected TOPIC KEY=VALUE..."
-        topic, rest = cmd.args[0], list(cmd.args[1:])
-        sub = "*"
-        if rest and rest[0].startswith("subscriber="):
-            sub = rest.pop(0).split("=", 1)[1]
         try:
-            new = self.links.set(topic, sub, **parse_link_args(rest))
+            lc = parse_link_command(cmd.args)
+            new = self.links.set(lc.topic, lc.subscriber, **lc.changes)
         except ValueError as exc:
-            return False, f"link {topic}: {exc}"
-        return True, f"link {topic} ({sub}): {new}"
+            return False, f"link refused: {exc}"
+        return True, f"link {lc.topic} ({lc.subscriber}): {new}"
 
     def _publish_result(self, cmd: Any, ok: bool, text: str, t: int) -> None:
         self._result_seq += 1

@@ -34,7 +34,7 @@ from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
 from rig.admission import NO_HEADER, Admission, RxGate, cdr_header_ok
-from rig.links import LinkTable, parse_link_args
+from rig.links import LinkTable, parse_link_command
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
@@ -720,17 +720,12 @@ class Node:
 
     def _apply_link_command(self, cmd: Any) -> None:
         """Real time: each subscriber shapes its own links. (Lockstep: the master does.)"""
-        if self.lockstep or not cmd.args:
+        if self.lockstep:
             return
-        topic = cmd.args[0]
-        rest = cmd.args[1:]
-        sub = "*"
-        if rest and rest[0].startswith("subscriber="):
-            sub = rest[0].split("=", 1)[1]
-            rest = rest[1:]
         try:
-            self.links.set(topic, sub, **parse_link_args(rest))
-        except ValueError as exc:
+            lc = parse_link_command(cmd.args)
+            self.links.set(lc.topic, lc.subscriber, **lc.changes)
+        except ValueError as exc:  # the supervisor answers the sender with the same reason
             self.log.warning("link command refused: %s", exc)
 
     # ---------------------------------------------------------------- lockstep loop

@@ -429,16 +429,11 @@ class Supervisor:
         if cmd.command != "link" or (cmd.source, cmd.id) in self._answered:
             return
         self._answered.add((cmd.source, cmd.id))
-        from rig.links import parse_link_args
+        from rig.links import parse_link_command
 
-        args = list(cmd.args)
         try:
-            if not args or "=" in args[0]:
-                raise ValueError("expected TOPIC KEY=VALUE...")
-            _check_link_target(args)
-            rest = [a for a in args[1:] if not a.startswith("subscriber=")]
-            changes = parse_link_args(rest)
-            ok, text = True, f"link {args[0]}: {changes}"
+            lc = parse_link_command(cmd.args)
+            ok, text = True, f"link {lc.topic} ({lc.subscriber}): {lc.changes}"
         except ValueError as exc:
             ok, text = False, f"link refused: {exc}"
         self.events_seq += 1
@@ -572,20 +567,6 @@ class Supervisor:
         while not self.stop.is_set() and not stop_requested.is_set() and time.monotonic() < deadline:
             stop_requested.wait(0.05)
         self.stop_reason = self.stop_reason or ("interrupted" if self.stop.is_set() else "duration")
-
-
-def _check_link_target(args: list[str]) -> None:
-    """A link command names a topic of the table and, optionally, a known subscriber."""
-    from protocol.topics import BY_KEY
-    from rig.config_schema import SERVICES
-
-    if args[0] not in BY_KEY:
-        raise ValueError(f"unknown topic {args[0]!r}")
-    for a in args[1:]:
-        if a.startswith("subscriber="):
-            sub = a.split("=", 1)[1]
-            if sub != "*" and sub not in SERVICES:
-                raise ValueError(f"unknown subscriber {sub!r} (services: {', '.join(SERVICES)})")
 
 
 def _tail(path: Path, lines: int = 15) -> str:

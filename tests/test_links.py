@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rig.links import LinkSettings, LinkShaper, LinkTable, parse_link_args
+from rig.links import LinkCommand, LinkSettings, LinkShaper, LinkTable, parse_link_args, parse_link_command
 
 NS = 1_000_000_000
 
@@ -87,6 +87,20 @@ def test_bad_settings_are_refused_with_the_key_named() -> None:
     with pytest.raises(ValueError, match="latency_ms"):
         parse_link_args(["latency_ms=abc"])
     assert parse_link_args(["latency_ms=80", "rate_mode=hold"]) == {"latency_ms": 80.0, "rate_mode": "hold"}
+
+
+def test_one_parser_for_the_link_command_with_the_offending_part_named() -> None:
+    # The nodes, the lockstep master and the supervisor all parse `rig cmd link` with this.
+    assert parse_link_command(["rig/flow", "drop=1.0", "subscriber=controller"]) == LinkCommand(
+        "rig/flow", "controller", {"drop": 1.0})
+    assert parse_link_command(["rig/flow", "subscriber=controller", "latency_ms=80"]).changes == {"latency_ms": 80.0}
+    assert parse_link_command(["rig/vehicle/imu", "rate_hz=15"]).subscriber == "*"
+    for args, why in ((["rig/nope", "drop=1"], "unknown topic 'rig/nope'"), ([], "expected TOPIC"),
+                      (["drop=1"], "expected TOPIC"), (["rig/flow", "subscriber=nobody"], "unknown subscriber"),
+                      (["rig/flow", "subscriber=controller", "subscriber=recorder"], "more than one"),
+                      (["rig/flow", "latency_ms=abc"], "latency_ms")):
+        with pytest.raises(ValueError, match=why):
+            parse_link_command(args)
 
 
 def test_a_time_window_shapes_only_messages_published_inside_it() -> None:

@@ -49,6 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.hogs import cpu_hogs
 from bench.rigrun import RigRun
+from rig.discovery import query_service
 
 HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
         ("controller", None), ("vehicle-plant", "rig/control/thrust"))
@@ -57,11 +58,10 @@ PRODUCER = {"rig/camera/image": "camera-renderer", "rig/flow": "flow-estimator",
 
 
 def params(rig: RigRun, service: str, attempts: int = 3) -> dict[str, Any]:
-    for _ in range(attempts):  # a loaded machine may miss one 5 s query
-        for r in rig.session().get(f"rig/param/{service}", timeout=5.0):
-            if r.ok is not None:
-                return json.loads(r.ok.payload.to_bytes())
-    raise RuntimeError(f"no answer from rig/param/{service}")
+    answer = query_service(rig.session(), service, 5.0, attempts)  # a loaded machine may miss one query
+    if answer is None:
+        raise RuntimeError(f"no answer from rig/param/{service}")
+    return dict(answer)
 
 
 def flow_ages(mcap: Path) -> list[float]:
@@ -73,14 +73,13 @@ def flow_ages(mcap: Path) -> list[float]:
 
 
 def traces(rig: RigRun, service: str, attempts: int = 3) -> dict[str, Any]:
-    for _ in range(attempts):
-        for r in rig.session().get(f"rig/param/{service}?trace", timeout=5.0):
-            if r.ok is not None:
-                answer = json.loads(r.ok.payload.to_bytes())
-                if "trace" not in answer:
-                    raise RuntimeError(f"{service}: {answer.get('error', answer)}")
-                return dict(answer["trace"])
-    raise RuntimeError(f"no trace from rig/param/{service}")
+    answer: dict[str, Any] | None = query_service(rig.session(), service, 5.0, attempts,  # type: ignore[assignment]
+                                                  parameters="trace")  # (the trace answer is its own shape)
+    if answer is None:
+        raise RuntimeError(f"no trace from rig/param/{service}")
+    if "trace" not in answer:
+        raise RuntimeError(f"{service}: {answer.get('error', answer)}")
+    return dict(answer["trace"])
 
 
 def _pct(xs: list[float], q: float) -> float:

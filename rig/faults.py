@@ -19,6 +19,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_ns
 from rig import wire
+from rig.discovery import query_service
 
 
 class TokenWatch:
@@ -264,7 +265,6 @@ def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: T
     queryable is declared just before the liveliness token), and the liveliness token back. A restart
     faster than Zenoh's detection of the dead session can leave the token without a gap (the router
     still had it from the dead process): then `token_back_s` is None and `answer_s` still says."""
-    import json
 
     ready = standbys.wait_present(service, standby_timeout) if standbys is not None else False
     for _ in range(50):
@@ -288,15 +288,9 @@ def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: T
             break
         time.sleep(0.005)  # polling processes.json, rewritten by the supervisor at each spawn
     while new is not None and new != old and time.monotonic() < deadline:
-        for r in session.get(f"rig/param/{service}", timeout=1.0):
-            if r.ok is None:
-                continue
-            try:
-                answer = json.loads(r.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            if answer.get("process", {}).get("pid") == new:
-                row["answer_s"] = time.monotonic() - t0
+        answer = query_service(session, service, timeout=1.0)
+        if answer is not None and answer.get("process", {}).get("pid") == new:
+            row["answer_s"] = time.monotonic() - t0
         if row["answer_s"] is not None:
             break
         time.sleep(0.005)  # asking again: the new process declares its queryable once set up

@@ -37,6 +37,7 @@ from protocol.definitions import PRIMITIVES, SEQUENCE
 from protocol.stamps import to_ns, to_time
 from protocol.topics import BY_KEY, topic_for
 from rig import wire
+from rig.discovery import ParamAnswer, query_params, subscriber_map
 from rig.validation import Limits
 
 SRC = "fuzz"
@@ -439,40 +440,17 @@ def flip_bits(payload: bytes, rng: random.Random, max_bits: int = 8) -> bytes:
 
 
 # ------------------------------------------------------------------ the campaign
-def query_params(session: Any, timeout: float = 2.0) -> dict[str, dict[str, Any]]:
-    import zenoh
-
-    out: dict[str, dict[str, Any]] = {}
-    replies = session.get("rig/param/*", timeout=timeout, target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE)
-    for reply in replies:
-        if reply.ok is None:
-            continue
-        try:
-            info = json.loads(reply.ok.payload.to_bytes())
-        except ValueError:
-            continue
-        if "service" in info:
-            out[info["service"]] = info
-    return out
-
-
-def subscribers(params: dict[str, dict[str, Any]]) -> dict[str, list[str]]:
+def subscribers(params: dict[str, ParamAnswer]) -> dict[str, list[str]]:
     """topic -> services subscribed to it (operator commands reach every node)."""
-    out: dict[str, list[str]] = {COMMAND_KEY: sorted(params)}
-    for service, info in sorted(params.items()):
-        for topic in info.get("subscriptions", []):
-            if topic != COMMAND_KEY:
-                out.setdefault(topic, []).append(service)
-    return out
+    return subscriber_map(params, everyone=COMMAND_KEY)
 
 
-def _rejected(params: dict[str, dict[str, Any]], service: str, topic: str) -> Counter[str]:
+def _rejected(params: dict[str, ParamAnswer], service: str, topic: str) -> Counter[str]:
     st = params.get(service, {}).get("stats", {}).get(topic, {})
     return Counter(st.get("rejected", {}))
 
 
-def _arrived(params: dict[str, dict[str, Any]], service: str, topic: str) -> int:
+def _arrived(params: dict[str, ParamAnswer], service: str, topic: str) -> int:
     return int(params.get(service, {}).get("stats", {}).get(topic, {}).get("by_source", {}).get(SRC, 0))
 
 

@@ -9,7 +9,6 @@ come from each service's `rig/param/<service>` queryable.
 
 from __future__ import annotations
 
-import json
 import sys
 import threading
 import time
@@ -17,9 +16,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-import zenoh
-
 from rig import wire
+from rig.discovery import ParamAnswer, query_params, subscriber_map
 from rig.transport import ZenohBus, key_matches, zenoh_config
 
 INTERNAL = ("rig/lockstep/**",)
@@ -75,30 +73,15 @@ class Monitor:
             st = self.streams.setdefault((key, meta.src if meta else "?"), Stream())
             st.add(now, meta)
 
-    def params(self, timeout: float = 1.0) -> dict[str, dict[str, Any]]:
-        out: dict[str, dict[str, Any]] = {}
-        # Every queryable answers on the query's key expression: no consolidation, or one answer is left.
-        replies = self.bus.session.get("rig/param/*", timeout=timeout, target=zenoh.QueryTarget.ALL,
-                                       consolidation=zenoh.ConsolidationMode.NONE)
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            try:
-                info = json.loads(reply.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            if "service" in info:
-                out[info["service"]] = info
-        return out
+    def params(self, timeout: float = 1.0) -> dict[str, ParamAnswer]:
+        return query_params(self.bus.session, timeout)
 
-    def rows(self, params: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    def rows(self, params: dict[str, ParamAnswer]) -> list[dict[str, Any]]:
         now = time.time_ns()
         span = min(self.window_ns, max(now - self.started, 1))
         rejected: dict[str, list[str]] = {}
-        subscribers: dict[str, list[str]] = {}
+        subscribers = subscriber_map(params)
         for service, info in sorted(params.items()):
-            for topic in info.get("subscriptions", []):
-                subscribers.setdefault(topic, []).append(service)
             for topic, st in info.get("stats", {}).items():
                 reasons = st.get("rejected", {})
                 n = sum(reasons.values())

@@ -10,13 +10,13 @@ them, and names the topics still silent run.startup_timeout seconds after start-
 from __future__ import annotations
 
 import contextlib
-import json
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.topics import BY_KEY
+from rig.discovery import query_service, subscriptions
 
 # Services that only observe (they consume everything, nothing waits on them).
 OBSERVERS = ("recorder", "ground-station", "replay")
@@ -36,18 +36,9 @@ def required_topics(subscriptions: dict[str, list[str]]) -> dict[str, list[str]]
 
 
 def query_subscriptions(session: Any, services: list[str], timeout: float = 3.0) -> dict[str, list[str]]:
-    """What each service subscribes to, from its parameter queryable."""
-    out: dict[str, list[str]] = {}
-    for name in services:
-        for reply in session.get(f"rig/param/{name}", timeout=timeout):
-            if reply.ok is None:
-                continue
-            try:
-                info = json.loads(reply.ok.payload.to_bytes())
-            except ValueError:
-                continue
-            out[name] = [str(k) for k in info.get("subscriptions", [])]
-    return out
+    """What each service subscribes to, from its parameter queryable (rig.discovery)."""
+    answers = {name: a for name in services if (a := query_service(session, name, timeout)) is not None}
+    return subscriptions(answers)
 
 
 @dataclass

@@ -18,7 +18,7 @@ from __future__ import annotations
 import linecache
 import struct
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 from protocol import definitions
 from protocol.definitions import FIXED, INT_RANGES, PRIMITIVES, FieldDef
@@ -67,7 +67,7 @@ def _pack_seq(code: str, values: Any, pad: int) -> bytes:
     return struct.pack(f"<{pad}x{n}{code}", *values)
 
 
-def _unpack_seq(code: str, size: int, n: int, buf: bytes, pos: int) -> list:
+def _unpack_seq(code: str, size: int, n: int, buf: bytes, pos: int) -> list[Any]:
     if pos + n * size > len(buf):
         raise DecodeError(f"sequence of {n} elements runs past the end of the payload")
     return list(struct.unpack_from(f"<{n}{code}", buf, pos))
@@ -82,7 +82,7 @@ def _input_bytes(data: Any) -> bytes:
 # --- slow path: locate the field an encoder choked on ----------------------------------------------
 
 
-def _check_scalar(value: Any, fd: FieldDef, deps: dict[str, type], path: str) -> str | None:
+def _check_scalar(value: Any, fd: FieldDef, deps: dict[str, type[Any]], path: str) -> str | None:
     if fd.is_message:
         return _check_message(value, deps[fd.type], path)
     if fd.type == "string":
@@ -115,7 +115,7 @@ def _check_length(n: int, fd: FieldDef, path: str) -> str | None:
     return None
 
 
-def _check_field(value: Any, fd: FieldDef, deps: dict[str, type], path: str) -> str | None:
+def _check_field(value: Any, fd: FieldDef, deps: dict[str, type[Any]], path: str) -> str | None:
     if fd.array is None:
         return _check_scalar(value, fd, deps, path)
     if fd.is_bytes:
@@ -134,7 +134,7 @@ def _check_field(value: Any, fd: FieldDef, deps: dict[str, type], path: str) -> 
     return None
 
 
-def _check_message(obj: Any, cls: type, path: str) -> str | None:
+def _check_message(obj: Any, cls: type[Any], path: str) -> str | None:
     mdef = cls.__msgdef__
     if not isinstance(obj, cls) and not all(hasattr(obj, f.name) for f in mdef.fields):
         return f"{path or 'message'}: expected {cls.__name__}, got {type(obj).__name__}"
@@ -145,7 +145,7 @@ def _check_message(obj: Any, cls: type, path: str) -> str | None:
     return None
 
 
-def _fail(cls: type, msg: Any, exc: Exception) -> None:
+def _fail(cls: type[Any], msg: Any, exc: Exception) -> None:
     error = _check_message(msg, cls, "")
     raise EncodeError(error or f"cannot encode {cls.__msgtype__}: {exc!r}") from exc
 
@@ -382,7 +382,7 @@ class _EncGen(_Gen):
             self.emit(f"return b\"\".join(({', '.join(self.parts)}))")
 
 
-def _enc_message(g: _EncGen, cls: type, obj: str) -> None:
+def _enc_message(g: _EncGen, cls: type[Any], obj: str) -> None:
     mdef = cls.__msgdef__
     if not mdef.fields:  # ROS adds `uint8 structure_needs_at_least_one_member`
         g.add(_PAD1)
@@ -390,7 +390,7 @@ def _enc_message(g: _EncGen, cls: type, obj: str) -> None:
         _enc_field(g, fd, f"{obj}.{fd.name}", cls.__msgdeps__)
 
 
-def _enc_field(g: _EncGen, fd: FieldDef, expr: str, deps: dict[str, type]) -> None:
+def _enc_field(g: _EncGen, fd: FieldDef, expr: str, deps: dict[str, type[Any]]) -> None:
     if fd.array is None:
         if fd.is_message:
             _enc_message(g, deps[fd.type], g.local(expr))
@@ -405,12 +405,12 @@ def _enc_field(g: _EncGen, fd: FieldDef, expr: str, deps: dict[str, type]) -> No
         if fd.array == FIXED:
             g.emit(f"if {value}.__class__ is not bytes: {value} = bytes(_as_bytes({value}))")
             g.emit(f"if len({value}) != {fd.size}: raise _Invalid")
-            g.add(_Item(f"{fd.size}s", 1, fd.size, 1), value)
+            g.add(_Item(f"{fd.fixed_size}s", 1, fd.fixed_size, 1), value)
             return
         g.emit(f"if {value}.__class__ is not bytes: {value} = _as_bytes({value})")
     if fd.array == FIXED and fd.type in PRIMITIVES:
         code, size = PRIMITIVES[fd.type]
-        g.add_fixed(_Item(f"{fd.size}{code}", size, size * fd.size, fd.size), value, fd.size)
+        g.add_fixed(_Item(f"{fd.fixed_size}{code}", size, size * fd.fixed_size, fd.fixed_size), value, fd.fixed_size)
         return
     if fd.type == "string":  # a str would pass as a sequence of 1-character strings
         g.emit(f"if {value}.__class__ is str: raise _Invalid")
@@ -541,7 +541,7 @@ class _DecGen(_Gen):
         return s
 
 
-def _dec_message(g: _DecGen, cls: type) -> str | _Ref | list:
+def _dec_message(g: _DecGen, cls: type[Any]) -> str | _Ref | list[Any]:
     """Returns a constructor tree: [class constant, args...]."""
     mdef = cls.__msgdef__
     if not mdef.fields:
@@ -550,13 +550,13 @@ def _dec_message(g: _DecGen, cls: type) -> str | _Ref | list:
     return [g.const(cls, "K"), *(_dec_field(g, fd, deps) for fd in mdef.fields)]
 
 
-def _render(tree: str | _Ref | list) -> str:
+def _render(tree: str | _Ref | list[Any]) -> str:
     if isinstance(tree, list):
         return f"{tree[0]}({', '.join(_render(arg) for arg in tree[1:])})"
     return str(tree)
 
 
-def _dec_field(g: _DecGen, fd: FieldDef, deps: dict[str, type]) -> str | _Ref | list:
+def _dec_field(g: _DecGen, fd: FieldDef, deps: dict[str, type[Any]]) -> str | _Ref | list[Any]:
     if fd.array is None:
         if fd.is_message:
             return _dec_message(g, deps[fd.type])
@@ -565,10 +565,10 @@ def _dec_field(g: _DecGen, fd: FieldDef, deps: dict[str, type]) -> str | _Ref | 
         code, size = PRIMITIVES[fd.type]
         return g.add(_Item(code, size, size, 1))
     if fd.array == FIXED and fd.is_bytes:
-        return g.add(_Item(f"{fd.size}s", 1, fd.size, 1))
+        return g.add(_Item(f"{fd.fixed_size}s", 1, fd.fixed_size, 1))
     if fd.array == FIXED and fd.type in PRIMITIVES:
         code, size = PRIMITIVES[fd.type]
-        return g.add(_Item(f"{fd.size}{code}", size, size * fd.size, fd.size, True))
+        return g.add(_Item(f"{fd.fixed_size}{code}", size, size * fd.fixed_size, fd.fixed_size, True))
     out = g.var("v")
     if fd.array == FIXED:
         n = str(fd.size)
@@ -626,14 +626,14 @@ _NS_BASE: dict[str, object] = {
 }
 
 
-def _compile(source: str, name: str, ns: dict[str, object]) -> Callable:
+def _compile(source: str, name: str, ns: dict[str, object]) -> Callable[..., Any]:
     filename = f"<protocol.codec {name}>"
     linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
     exec(compile(source, filename, "exec"), ns)
-    return ns[name]
+    return cast(Callable[..., Any], ns[name])
 
 
-def _build_encoder(cls: type) -> Callable[[Any], bytes]:
+def _build_encoder(cls: type[Any]) -> Callable[[Any], bytes]:
     ns = dict(_NS_BASE, CLS=cls)
     g = _EncGen(ns)
     _enc_message(g, cls, "m")
@@ -645,7 +645,7 @@ def _build_encoder(cls: type) -> Callable[[Any], bytes]:
     return _compile(source + "\n", name, ns)
 
 
-def _build_decoder(cls: type) -> Callable[[Any], Any]:
+def _build_decoder(cls: type[Any]) -> Callable[[Any], Any]:
     ns = dict(_NS_BASE)
     g = _DecGen(ns)
     tree = _dec_message(g, cls)
@@ -674,7 +674,7 @@ _ENCODERS: dict[type, Callable[[Any], bytes]] = {}
 _DECODERS: dict[type | str, Callable[[Any], Any]] = {}
 
 
-def _message_type(cls_or_type_name: type | str) -> type:
+def _message_type(cls_or_type_name: type[Any] | str) -> type[Any]:
     if isinstance(cls_or_type_name, str):
         return message_class(cls_or_type_name)
     if not isinstance(cls_or_type_name, type) or not hasattr(cls_or_type_name, "__msgdef__"):
@@ -682,7 +682,7 @@ def _message_type(cls_or_type_name: type | str) -> type:
     return cls_or_type_name
 
 
-def encoder(cls: type) -> Callable[[Any], bytes]:
+def encoder(cls: type[Any]) -> Callable[[Any], bytes]:
     """The generated encoder of a message class (what encode() calls)."""
     fn = _ENCODERS.get(cls)
     if fn is None:
@@ -692,7 +692,7 @@ def encoder(cls: type) -> Callable[[Any], bytes]:
     return fn
 
 
-def decoder(cls_or_type_name: type | str) -> Callable[[Any], Any]:
+def decoder(cls_or_type_name: type[Any] | str) -> Callable[[Any], Any]:
     """The generated decoder of a message class or type name (what decode() calls)."""
     fn = _DECODERS.get(cls_or_type_name)
     if fn is None:
@@ -711,7 +711,7 @@ def encode(msg: Any) -> bytes:
     return fn(msg)
 
 
-def decode(cls_or_type_name: type | str, data: Any) -> Any:
+def decode(cls_or_type_name: type[Any] | str, data: Any) -> Any:
     """Message from a CDR payload (bytes-like). Raises DecodeError for any malformed payload;
     bytes after the message (alignment padding) are ignored."""
     try:

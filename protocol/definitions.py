@@ -63,6 +63,13 @@ class FieldDef:
         return "/" in self.type
 
     @property
+    def fixed_size(self) -> int:
+        """The length of a fixed array."""
+        if self.size is None:
+            raise ValueError(f"{self.name}: not a fixed array")
+        return self.size
+
+    @property
     def is_bytes(self) -> bool:
         """uint8/byte/char arrays, carried as `bytes`."""
         return self.array is not None and self.type in BYTE_TYPES

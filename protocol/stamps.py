@@ -17,9 +17,11 @@ def to_time(ns: int) -> Time:
 
 def to_ns(t: Any) -> int:
     """Time (or anything with sec, nanosec) -> nanoseconds."""
-    return t.sec * NS_PER_S + t.nanosec
+    ns: int = t.sec * NS_PER_S + t.nanosec
+    return ns
 
 
 def to_sec(t: Any) -> float:
     """Time -> float seconds (ns-exact only below ~104 days; ~0.2 us steps at Unix times)."""
-    return t.sec + t.nanosec / NS_PER_S
+    sec: float = t.sec + t.nanosec / NS_PER_S
+    return sec

@@ -117,4 +117,9 @@ def write_docs(root: Path) -> list[Path]:
         p = docs / name
         p.write_text(text)
         out.append(p)
+    from protocol import generate  # the static message classes, from the same .msg files
+
+    classes = root / "protocol" / generate.TARGET.name
+    classes.write_text(generate.render())
+    out.append(classes)
     return out

@@ -30,6 +30,7 @@ run: setup
 
 test: setup
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/pytest -q -m "not faults and not unsteady"
 
 # The real-time fault campaign of docs/reliability.md (kill -9 each service, SIGSTOP, recorder kill, link cut).
@@ -38,6 +39,7 @@ test-faults: setup
 
 lint: setup
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 bench: setup
 	$(BIN)/python bench/run_all.py

@@ -27,7 +27,7 @@ def default_out(tag: str) -> Path:
     return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{tag}"
 
 
-def _link_sets(items: list[str], field: str) -> list[str]:
+def _link_sets(items: list[str], field: str) -> list[tuple[str, str, str, str]]:
     out = []
     for item in items:
         topic, sep, value = item.rpartition("=")
@@ -38,7 +38,7 @@ def _link_sets(items: list[str], field: str) -> list[str]:
             topic, subscriber = topic.split("@", 1)
         float(value)
         out.append((topic, subscriber, field, value))
-    return out  # type: ignore[return-value]
+    return out
 
 
 def cmd_up(args: argparse.Namespace) -> int:

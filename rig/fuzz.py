@@ -576,7 +576,7 @@ class Campaign:
         self._settle(res, before, settle_timeout)
         return res
 
-    def _settle(self, res: TopicResult, before: dict[str, dict[str, Any]], timeout: float) -> None:
+    def _settle(self, res: TopicResult, before: dict[str, ParamAnswer], timeout: float) -> None:
         """Wait until every subscriber has counted every payload, then record what it rejected."""
         deadline = time.monotonic() + timeout
         while True:

@@ -56,7 +56,7 @@ class ChunkedWriter:
             self._zstd = zstandard.ZstdCompressor()  # mcap's level (3)
             self._compression_name = "zstd"
         elif compression == CompressionType.LZ4:
-            import lz4.frame  # type: ignore[import-untyped]
+            import lz4.frame
 
             self._lz4 = lz4.frame
             self._compression_name = "lz4"

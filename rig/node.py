@@ -304,7 +304,7 @@ class Node:
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("schedule times must be strictly increasing")
         t = ScheduleTimer(times, callback)
-        self._timers.append(t)  # type: ignore[arg-type]
+        self._timers.append(t)  # type: ignore[arg-type]  # (the executors take a ScheduleTimer as a Timer: the same next_ns/advance/start_at)
         return t
 
     def event(self, code: str, text: str = "", level: int = 20, **data: Any) -> None:
@@ -484,8 +484,8 @@ class Node:
             return
         src = meta.src if meta is not None else NO_HEADER
         counts = self._st(key).by_source
-        name = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
-        counts[name] = counts.get(name, 0) + 1  # a peer inventing publisher names cannot grow the table
+        counted = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
+        counts[counted] = counts.get(counted, 0) + 1  # a peer inventing publisher names cannot grow the table
         if self.lockstep:
             full = False
             with self._cv:
@@ -552,7 +552,7 @@ class Node:
         row = [step.step, time.perf_counter_ns(), 0, 0, 0] if self._trace is not None else None
         with self._cv:
             if row is not None:
-                self._trace.append(row)  # type: ignore[union-attr]
+                self._trace.append(row)  # type: ignore[union-attr]  # (row is made only when the trace is on)
             self._steps.append((step, row))
             self._cv.notify_all()
 
@@ -572,7 +572,8 @@ class Node:
         if "trace" in params.split(";"):  # realtime.trace: the rings, and the timers' periods (ns)
             if self._rt_trace is None:
                 return json.dumps({"service": self.name, "error": "realtime.trace is off"}).encode()
-            trace = {kind: {k: list(v) for k, v in list(rings.items())} for kind, rings in self._rt_trace.items()}
+            trace: dict[str, Any] = {kind: {k: list(v) for k, v in list(rings.items())}
+                                     for kind, rings in self._rt_trace.items()}
             trace["timer_period_ns"] = {str(i): float(getattr(t, "period", 0)) for i, t in enumerate(self._timers)}
             return json.dumps({"service": self.name, "trace": trace}).encode()
         info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
@@ -830,7 +831,7 @@ class Node:
             self._put_deferred()
             if row is not None:
                 row[3] = row[4] = time.perf_counter_ns()
-                self._trace.append(row)  # type: ignore[union-attr]
+                self._trace.append(row)  # type: ignore[union-attr]  # (row is made only when the trace is on)
                 if step.stop:
                     self._write_trace()
 

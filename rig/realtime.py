@@ -99,6 +99,10 @@ def _each_thread(fn: Any) -> int:
     return len(done)
 
 
+def _errname(exc: OSError) -> str:
+    return errno.errorcode.get(exc.errno, str(exc.errno)) if exc.errno is not None else str(exc)
+
+
 def set_policy(policy: str, priority: int, nice: int) -> dict[str, Any]:
     """Every thread to `policy` (fifo, rr: at `priority`), falling back to the normal policy at `nice`."""
     out: dict[str, Any] = {"requested": policy, "priority": priority if policy != "other" else 0,
@@ -112,7 +116,7 @@ def set_policy(policy: str, priority: int, nice: int) -> dict[str, Any]:
                 _each_thread(lambda tid: os.setpriority(os.PRIO_PROCESS, tid, nice))
             return out
         except PermissionError as exc:
-            out["fallback"] = (f"SCHED_{policy.upper()} not permitted ({errno.errorcode.get(exc.errno, exc.errno)}: "
+            out["fallback"] = (f"SCHED_{policy.upper()} not permitted ({_errname(exc)}: "
                                "no CAP_SYS_NICE, RLIMIT_RTPRIO "
                                f"{_rlimit('RLIMIT_RTPRIO')}): normal policy at nice {nice} instead")
             # back to the normal policy on any thread already changed
@@ -128,7 +132,7 @@ def set_policy(policy: str, priority: int, nice: int) -> dict[str, Any]:
         out["nice"] = nice
     except PermissionError as exc:
         now = os.getpriority(os.PRIO_PROCESS, 0)
-        reason = (f"nice {nice} not permitted ({errno.errorcode.get(exc.errno, exc.errno)}: no CAP_SYS_NICE, "
+        reason = (f"nice {nice} not permitted ({_errname(exc)}: no CAP_SYS_NICE, "
                   f"RLIMIT_NICE {_rlimit('RLIMIT_NICE')}): stays at {now}")
         out["fallback"] = f"{out['fallback']}; {reason}" if out["fallback"] else reason
         out["nice"] = now
@@ -189,7 +193,7 @@ def supervisor_policy(priority: int) -> str:
         _each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
         os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
     except PermissionError as exc:
-        return f"SCHED_FIFO not permitted ({errno.errorcode.get(exc.errno, exc.errno)}): normal policy"
+        return f"SCHED_FIFO not permitted ({_errname(exc)}): normal policy"
     return ""
 
 
@@ -220,7 +224,7 @@ def set_affinity(text: str) -> dict[str, Any]:
         try:
             _each_thread(lambda tid: os.sched_setaffinity(tid, cpus))
         except OSError as exc:  # EINVAL: none of these CPUs exists (or is allowed here)
-            out["error"] = f"affinity {text!r} refused ({errno.errorcode.get(exc.errno, exc.errno)}): every CPU kept"
+            out["error"] = f"affinity {text!r} refused ({_errname(exc)}): every CPU kept"
     out["applied"] = sorted(os.sched_getaffinity(0))
     return out
 

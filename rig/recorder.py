@@ -205,7 +205,7 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
-            ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]
+            ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
             if bad is not None:
                 self.rejected[(key, bad[0])] = self.rejected.get((key, bad[0]), 0) + 1
             else:

@@ -178,7 +178,7 @@ def _plumbing(topic: str) -> bool:
 
 
 # ------------------------------------------------------------------ the replay node
-def setup(node: Any) -> None:
+def setup(node: Any) -> threading.Event:
     """The "replay" pseudo-service: publishes the recorded messages at their recorded times."""
     rc = node.cfg["replay"]
     mcap = Path(rc["file"])
@@ -212,11 +212,11 @@ def setup(node: Any) -> None:
             done.set()
 
     node.schedule(times, fire)
-    node.replay_done = done
     if not groups:
         done.set()
     node.log.info("replaying %d messages of %s from %s", len(recs), ", ".join(pubs), mcap)
     node.on_params(lambda: {"file": str(mcap), "topics": sorted(pubs), "messages": len(recs), **state})
+    return done
 
 
 def _recorded_order(mcap: Path) -> list[str]:
@@ -254,9 +254,9 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
         # schedule skips what is already past, so an earlier origin could skip the whole recording.
         run["run"]["epoch_ns"] = time.time_ns() + round(lead_s * 1e9)
         node = Node(NAME, run, bus, lockstep=False)
-        setup(node)
+        done = setup(node)  # set once every message is out
         node.start()
-        node.run_realtime(node.replay_done)
+        node.run_realtime(done)
         return len(recs)
     finally:
         bus.close()

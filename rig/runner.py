@@ -143,7 +143,13 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s set up in %.3f s%s", args.service, time.monotonic() - t_start,
                  " since the go" if args.standby else "")
         log.info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
-        run = (lambda: node.run_lockstep(stop)) if lockstep else (lambda: node.run_realtime(stop))
+
+        def run() -> None:
+            if lockstep:
+                node.run_lockstep(stop)
+            else:
+                node.run_realtime(stop)
+
         try:
             profile_dir = os.environ.get("RIG_PROFILE")  # a folder: write SERVICE.prof (cProfile)
             if profile_dir:

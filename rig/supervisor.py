@@ -581,4 +581,4 @@ try:
 
     _PUT = _zenoh.SampleKind.PUT
 except Exception:  # pragma: no cover
-    _PUT = None
+    _PUT = None  # type: ignore[assignment]  # (zenoh absent: no sample is ever a put)

@@ -91,13 +91,13 @@ class Monitor:
                     rejected.setdefault(topic, []).append(f"{service}:{n}({detail})")
         out = []
         with self._lock:
-            for (topic, src), st in sorted(self.streams.items()):
-                st.trim(now - self.window_ns)
-                lat = [x for _, x in st.latencies]
+            for (topic, src), stream in sorted(self.streams.items()):
+                stream.trim(now - self.window_ns)
+                lat = [x for _, x in stream.latencies]
                 out.append({
-                    "topic": topic, "publisher": src, "rate_hz": len(st.arrivals) / (span / 1e9),
-                    "latency_ms": (sum(lat) / len(lat) / 1e6) if lat else None, "sim": st.sim,
-                    "drops": st.drops, "total": st.total,
+                    "topic": topic, "publisher": src, "rate_hz": len(stream.arrivals) / (span / 1e9),
+                    "latency_ms": (sum(lat) / len(lat) / 1e6) if lat else None, "sim": stream.sim,
+                    "drops": stream.drops, "total": stream.total,
                     "rejected": rejected.get(topic, []), "subscribers": subscribers.get(topic, [])})
         return out
 

@@ -97,7 +97,8 @@ class ZenohBus:
         self.put_publisher(key)
         pub = self._pubs[key]
         deadline = time.monotonic() + timeout
-        while not pub.matching_status.matching:
+        # (zenoh's stub types matching_status as bool; at run time it is a MatchingStatus)
+        while not pub.matching_status.matching:  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.01)  # polling a status flag: Zenoh has no blocking wait for it here

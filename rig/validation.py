@@ -85,7 +85,7 @@ FloatCheck = Callable[[Any], str | None]
 _FLOAT_TYPES = ("float32", "float64")
 
 
-def _float_checker(cls: type, allow: frozenset[str], prefix: str = "") -> FloatCheck | None:
+def _float_checker(cls: type[Any], allow: frozenset[str], prefix: str = "") -> FloatCheck | None:
     """A function returning the dotted name of the first non-finite float field of a message (None:
     all finite); None when the type has no float fields outside `allow`."""
     parts: list[FloatCheck] = []
@@ -98,7 +98,10 @@ def _float_checker(cls: type, allow: frozenset[str], prefix: str = "") -> FloatC
             if sub is None:
                 continue
             if fd.array is None:
-                parts.append(lambda msg, f=fd.name, sub=sub: sub(getattr(msg, f)))
+                def one(msg: Any, f: str = fd.name, sub: FloatCheck = sub) -> str | None:
+                    return sub(getattr(msg, f))
+
+                parts.append(one)
             else:
                 def seq(msg: Any, f: str = fd.name, sub: FloatCheck = sub) -> str | None:
                     for item in getattr(msg, f):
@@ -110,10 +113,15 @@ def _float_checker(cls: type, allow: frozenset[str], prefix: str = "") -> FloatC
                 parts.append(seq)
         elif fd.type in _FLOAT_TYPES:
             if fd.array is None:
-                parts.append(lambda msg, f=fd.name, n=name: None if math.isfinite(getattr(msg, f)) else n)
+                def scalar(msg: Any, f: str = fd.name, n: str = name) -> str | None:
+                    return None if math.isfinite(getattr(msg, f)) else n
+
+                parts.append(scalar)
             else:
-                parts.append(lambda msg, f=fd.name, n=name: None if all(map(math.isfinite, getattr(msg, f)))
-                             else n)
+                def floats(msg: Any, f: str = fd.name, n: str = name) -> str | None:
+                    return None if all(map(math.isfinite, getattr(msg, f))) else n
+
+                parts.append(floats)
     if not parts:
         return None
 
@@ -133,7 +141,7 @@ _FLOAT_CHECKERS: dict[tuple[str, frozenset[str]], FloatCheck | None] = {}
 _FAST_FINITE: dict[tuple[str, frozenset[str]], Callable[[Any], bool]] = {}
 
 
-def _sum_terms(cls: type, allow: frozenset[str], var: str, prefix: str, depth: int) -> list[str]:
+def _sum_terms(cls: type[Any], allow: frozenset[str], var: str, prefix: str, depth: int) -> list[str]:
     """Python expressions whose sum is finite only if every float field is (NaN and inf propagate)."""
     terms: list[str] = []
     for fd in cls.__msgdef__.fields:
@@ -155,7 +163,7 @@ def _sum_terms(cls: type, allow: frozenset[str], var: str, prefix: str, depth: i
     return terms
 
 
-def _fast_finite(cls: type, allow: frozenset[str]) -> Callable[[Any], bool]:
+def _fast_finite(cls: type[Any], allow: frozenset[str]) -> Callable[[Any], bool]:
     """A generated check: True guarantees every float field is finite (a sum of finite values is never
     NaN, and inf only by overflow); False means "look closer" (the exact checker names the field)."""
     terms = _sum_terms(cls, allow, "msg", "", 0)
@@ -164,7 +172,7 @@ def _fast_finite(cls: type, allow: frozenset[str]) -> Callable[[Any], bool]:
     source = f"def fast(msg):\n    return _isfinite({' + '.join(terms)})\n"
     ns: dict[str, Any] = {"_isfinite": math.isfinite}
     exec(compile(source, f"<rig.validation finite {cls.__msgtype__}>", "exec"), ns)
-    return ns["fast"]  # type: ignore[no-any-return]
+    return ns["fast"]  # type: ignore[no-any-return]  # (the function compiled just above)
 
 
 def nonfinite_field(msg: Any, allow: frozenset[str] = frozenset()) -> str | None:

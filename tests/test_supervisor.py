@@ -65,10 +65,13 @@ def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_pa
         deadline = time.monotonic() + 90.0
         while "controller" not in rig.standby_pids() and time.monotonic() < deadline:
             time.sleep(0.1)  # polling processes.json, rewritten by the supervisor at each spawn
-        standby = rig.standby_pids().get("controller")
-        assert standby is not None, "no standby of the controller"
+        assert rig.standby_pids().get("controller") is not None, "no standby of the controller"
         rig.wait_alive([], 60.0, key="rig/standby/controller")
         assert before.wait(10.0), "no controller status before the kill"
+        # The standby to be promoted: the current one (a standby that died at its start was replaced, and
+        # a killed process's token outlives it for a lease: standby.died in the events says so).
+        standby = rig.standby_pids().get("controller")
+        assert standby is not None and pid_alive(standby), rig.standby_pids()
         n_before[0] = max(seqs)
         old = rig.pids()["controller"]
         t_kill = time.monotonic()
@@ -86,7 +89,9 @@ def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_pa
     finally:
         out = rig.close()
     assert rig.proc.returncode == 0, out[-3000:]
-    events = [e for e in messages(tmp_path / "run" / "rig.mcap", "rig/events") if e.code.startswith("service.")]
+    all_events = list(messages(tmp_path / "run" / "rig.mcap", "rig/events"))
+    print("standby events:", [(e.code, e.text) for e in all_events if e.code.startswith("standby.")])
+    events = [e for e in all_events if e.code.startswith("service.")]
     assert [e.code for e in events] == ["service.died", "service.restarted"], events
     assert {kv.key: kv.value for kv in events[1].data}["standby"] == "True"
 

@@ -61,8 +61,8 @@ class Case:
 
 
 def _cases(quick: bool) -> list[Case]:
-    att10 = {"roll_amp": 10 * DEG, "pitch_amp": 10 * DEG, "att_freq": 1.8}  # |Omega| ~ 2 rad/s
-    small_att = {"roll_amp": 3 * DEG, "pitch_amp": 3 * DEG, "att_freq": 0.5}
+    att10: dict[str, Any] = {"roll_amp": 10 * DEG, "pitch_amp": 10 * DEG, "att_freq": 1.8}  # |Omega| ~ 2 rad/s
+    small_att: dict[str, Any] = {"roll_amp": 3 * DEG, "pitch_amp": 3 * DEG, "att_freq": 0.5}
     n = 30 if quick else 90
     board = [
         Case("hover_0.3m", "board", Trajectory(h0=0.3, xy_amp=(0.01, 0.01), xy_freq=0.5, **small_att), n,

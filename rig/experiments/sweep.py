@@ -129,7 +129,7 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def build_specs(args: argparse.Namespace) -> list[RunSpec]:
-    specs = []
+    specs: list[RunSpec] = []
     for lat in parse_floats(args.latency):
         for rate in parse_floats(args.rate):
             for gain in parse_floats(args.gain):
@@ -205,7 +205,8 @@ def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, 
         "predicted_onset_height": pred["predicted_onset_height"],
         "predicted_onset_height_exact": discrete_onset_height(spec.gain, age, spec.rate_hz),
         "onset_ratio": measured / pred["predicted_onset_height"] if measured is not None else None,
-        "onset_time": onset.time - sig.start if onset is not None and onset.detected and sig else None,
+        "onset_time": onset.time - sig.start if onset is not None and onset.detected and sig and onset.time is not None
+        else None,
         "oscillation_hz": onset.frequency_hz if onset is not None and onset.detected else None,
         "predicted_oscillation_hz": pred["predicted_oscillation_hz"],
         "predicted_oscillation_hz_exact": discrete_oscillation_hz(age, spec.rate_hz),

@@ -101,7 +101,7 @@ class Renderer:
         return self.camera.camera_info()
 
     # -- geometry ----------------------------------------------------------------------------
-    def camera_rotation(self, quaternion_body_to_world: Sequence[float]) -> np.ndarray:
+    def camera_rotation(self, quaternion_body_to_world: Sequence[float] | np.ndarray) -> np.ndarray:
         """R_wc = R_wb r_body_camera (camera -> world)."""
         return quat_to_matrix(quaternion_body_to_world) @ self.camera.r_body_camera
 
@@ -165,9 +165,9 @@ class Renderer:
     # -- rendering ---------------------------------------------------------------------------
     def render(
         self,
-        position_world: Sequence[float],
-        quaternion_body_to_world: Sequence[float],
-        deck_position_world: Sequence[float],
+        position_world: Sequence[float] | np.ndarray,
+        quaternion_body_to_world: Sequence[float] | np.ndarray,
+        deck_position_world: Sequence[float] | np.ndarray,
         frame_index: int = 0,
     ) -> np.ndarray:
         """Image (height, width) uint8 of the deck for the camera pose and deck position (world NED).
@@ -190,7 +190,8 @@ class Renderer:
         noise: np.ndarray | float = 0.0
         if self.noise_std > 0.0:
             cv2.setRNGSeed(self._noise_seed(frame_index))
-            noise = cv2.randn(self._noise, 0.0, self.noise_std)
+            # (OpenCV's stub asks for Scalar sequences for the mean and std; floats are what it takes)
+            noise = cv2.randn(self._noise, 0.0, self.noise_std)  # type: ignore[call-overload]
         # One pass: the sum, rounded to nearest and saturated to 0..255 (a separate clip and cast
         # cost nine times as much, 136 against 15 us at 320x240).
         return cv2.add(img, noise, dtype=cv2.CV_8U)

@@ -82,7 +82,7 @@ def build_pyramid(image: np.ndarray, max_levels: int = 10, min_size: int = 16) -
     Halving stops before a side would drop below ``min_size`` or become odd (an odd side would break
     the period of the coarser level).
     """
-    levels = [np.ascontiguousarray(image, dtype=np.uint8)]
+    levels: list[np.ndarray] = [np.ascontiguousarray(image, dtype=np.uint8)]
     while len(levels) < max_levels:
         h, w = levels[-1].shape
         if h % 2 or w % 2 or h // 2 < min_size or w // 2 < min_size:
@@ -170,6 +170,7 @@ def load_texture(source: str | Path | np.ndarray, metres_per_pixel: float, name:
     The image is tiled; it is cropped to sides that are multiples of 2**k (k up to 4) so that the
     pyramid keeps its period.
     """
+    img: np.ndarray | None
     if isinstance(source, np.ndarray):
         img = source
         label = name or "array"

@@ -116,7 +116,8 @@ class Trajectory:
 
     def quaternion(self, t: float) -> tuple[float, float, float, float]:
         r = self.rotation(t)
-        return rotation_to_quaternion(tuple(tuple(float(v) for v in row) for row in r))
+        rows = tuple((float(row[0]), float(row[1]), float(row[2])) for row in r)
+        return rotation_to_quaternion((rows[0], rows[1], rows[2]))
 
     def body_rate(self, t: float, eps: float = 1e-5) -> np.ndarray:
         """Omega (body) from Omega_x = R^T Rdot (eq 3), central difference."""

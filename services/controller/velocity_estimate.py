@@ -226,7 +226,7 @@ class VelocityEstimator:
         self._shift(stamp, [0.0, 0.0, 0.0], dr)
 
     def reset(self) -> None:
-        self.__init__(self.config)  # type: ignore[misc]
+        self.__init__(self.config)  # type: ignore[misc]  # (a reset is a fresh start with the same config)
 
     # -- internals -------------------------------------------------------------------------------
     def _store(self) -> None:
@@ -254,7 +254,7 @@ class VelocityEstimator:
             if t0 <= stamp:
                 t1, v1, r1 = h[k]
                 f = (stamp - t0) / (t1 - t0) if t1 > t0 else 1.0
-                return (tuple(a + (b - a) * f for a, b in zip(v0, v1, strict=True)),  # type: ignore[return-value]
+                return (tuple(a + (b - a) * f for a, b in zip(v0, v1, strict=True)),  # type: ignore[return-value]  # (3-vectors in, 3-vectors out)
                         tuple(a + (b - a) * f for a, b in zip(r0, r1, strict=True)))
         return h[0][1], h[0][2]
 

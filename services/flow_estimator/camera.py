@@ -86,14 +86,15 @@ class CameraModel:
         if isinstance(intrinsics, CameraModel):
             if mounting is None:
                 return intrinsics
-            return cls(*(getattr(intrinsics, a) for a in ("fx", "fy", "cx", "cy", "width", "height")), mounting)
+            i = intrinsics
+            return cls(i.fx, i.fy, i.cx, i.cy, i.width, i.height, mounting)
         if isinstance(intrinsics, Mapping):
             return cls.from_camera_info(intrinsics, mounting)
         vals = [getattr(intrinsics, a) for a in ("fx", "fy", "cx", "cy", "width", "height")]
         if mounting is None:
             mounting = getattr(intrinsics, "r_body_camera", None)
         return cls(
-            *[float(v) for v in vals[:4]],
+            float(vals[0]), float(vals[1]), float(vals[2]), float(vals[3]),
             int(vals[4]),
             int(vals[5]),
             R_BODY_CAMERA_DEFAULT.copy() if mounting is None else np.asarray(mounting, float),

@@ -45,7 +45,7 @@ class LKTracker:
         under sensor noise scales as its inverse.
         """
         p0 = np.ascontiguousarray(p0, dtype=np.float32).reshape(-1, 1, 2)
-        p1 = np.ascontiguousarray(p1_guess, dtype=np.float32).reshape(-1, 1, 2).copy()
+        p1: np.ndarray = np.ascontiguousarray(p1_guess, dtype=np.float32).reshape(-1, 1, 2).copy()
         p1, st, err = cv2.calcOpticalFlowPyrLK(
             prev,
             nxt,

@@ -89,7 +89,7 @@ def setup(node: Any) -> None:
     def every(rate_hz: float, mapping: Callable[[Any], Logged]) -> Callable[[Any], Logged]:
         """Keep a message when a full period of sim time has passed since the last kept one."""
         period = 1e9 / float(rate_hz) * 0.995  # slack: a 30 Hz stream at 10 Hz keeps every third
-        last = [None]
+        last: list[int | None] = [None]
 
         def keep(msg: Any) -> Logged:
             stamp = to_ns(msg.header.stamp)

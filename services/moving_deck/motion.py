@@ -212,6 +212,7 @@ def component_from_dict(d: Mapping[str, Any]) -> Component:
     """A Term from keys amplitude, frequency_hz, phase, start, stop, ramp, or a VelocitySegment
     from keys velocity, start, stop, ramp. Times in s, phase in rad; missing start/stop = forever."""
     keys = set(d) - {"axis"}
+    cls: type[VelocitySegment] | type[Term]
     if "velocity" in keys:
         cls, allowed = VelocitySegment, _SEGMENT_KEYS
     else:

@@ -39,7 +39,7 @@ class DisturbanceParams:
     def __post_init__(self) -> None:
         if isinstance(self.gust_std, int | float):
             object.__setattr__(self, "gust_std", (float(self.gust_std),) * 3)
-        if any(s < 0.0 for s in self.gust_std):  # type: ignore[union-attr]
+        if any(s < 0.0 for s in self.gust_std):  # type: ignore[union-attr]  # (a float was made a 3-vector above)
             raise ValueError("gust_std must be >= 0")
         if self.gust_correlation_time <= 0.0 or self.gust_sample_period <= 0.0:
             raise ValueError("gust_correlation_time and gust_sample_period must be > 0")
@@ -56,7 +56,7 @@ class Disturbance:
         self._c = p.constant
         self._d = p.drift
         self._has_drift = any(x != 0.0 for x in p.drift)
-        self._has_gust = any(s != 0.0 for s in p.gust_std)  # type: ignore[union-attr]
+        self._has_gust = any(s != 0.0 for s in p.gust_std)  # type: ignore[union-attr]  # (a 3-vector after __post_init__)
         self._ts = p.gust_sample_period
         self._a = math.exp(-p.gust_sample_period / p.gust_correlation_time)
         self._b = math.sqrt(1.0 - self._a * self._a)
@@ -123,7 +123,7 @@ class Disturbance:
 
     def _extend(self, k: int) -> None:
         gx, gy, gz = self._g
-        sx, sy, sz = self.params.gust_std  # type: ignore[misc]
+        sx, sy, sz = self.params.gust_std  # type: ignore[misc]  # (a 3-vector after __post_init__)
         gauss = self._rng.gauss
         if not gx:
             # Start from the stationary distribution so the gust statistics do not depend on t.

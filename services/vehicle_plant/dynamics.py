@@ -118,7 +118,7 @@ def limit_thrust_vector(u: Vec3, params: PlantParams) -> Vec3:
 def applied_command(u: Vec3, yaw: float, params: PlantParams) -> AppliedCommand:
     u_applied = limit_thrust_vector(u, params)
     thrust, attitude = thrust_to_attitude(u_applied, yaw)
-    return AppliedCommand(tuple(u), u_applied, thrust, attitude, yaw)
+    return AppliedCommand((float(u[0]), float(u[1]), float(u[2])), u_applied, thrust, attitude, yaw)
 
 
 def _rigid_step(params: PlantParams) -> _StepFn:
@@ -295,10 +295,11 @@ class Plant:
             q = (0.0, 0.0, math.sin(0.5 * initial_yaw), math.cos(0.5 * initial_yaw))
         else:
             n = math.sqrt(sum(c * c for c in initial_quaternion))
-            q = tuple(c / n for c in initial_quaternion)
+            qx, qy, qz, qw = (c / n for c in initial_quaternion)
+            q = (qx, qy, qz, qw)
             r = quaternion_to_rotation(q)
             initial_yaw = math.atan2(r[1][0], r[0][0])
-        self._s: _State = (*initial_position, *initial_velocity, *q, *initial_omega)  # type: ignore[assignment]
+        self._s: _State = (*initial_position, *initial_velocity, *q, *initial_omega)
         hold = (0.0, 0.0, p.mass * p.gravity) if p.hold_until_first_command else _ZERO
         self._apply(applied_command(hold, initial_yaw, p))  # translational: attitude := R_d
         self._has_command = False
@@ -356,7 +357,7 @@ class Plant:
     @property
     def state(self) -> PlantState:
         s = self._s
-        return PlantState(self._t, s[0:3], s[3:6], s[6:10], s[10:13])  # type: ignore[arg-type]
+        return PlantState(self._t, s[0:3], s[3:6], s[6:10], s[10:13])
 
     @property
     def command(self) -> AppliedCommand:
@@ -378,7 +379,7 @@ class Plant:
         it is R^T (-g e3): the deck acceleration is not known to the plant (linear extrapolation).
         """
         s = self._s
-        r = quaternion_to_rotation(s[6:10])  # type: ignore[arg-type]
+        r = quaternion_to_rotation(s[6:10])
         if self._in_contact:
             fx, fy, fz = 0.0, 0.0, -self.params.gravity
         else:
@@ -408,13 +409,13 @@ class Plant:
             self._packed: tuple[float, ...] = (cmd.thrust, *r[0], *r[1], *r[2])
         else:
             self._packed = (*cmd.u, *cmd.attitude)
-            self._s = (*self._s[:6], *cmd.attitude, 0.0, 0.0, 0.0)  # type: ignore[assignment]
+            self._s = (*self._s[:6], *cmd.attitude, 0.0, 0.0, 0.0)
         return cmd
 
     def _disturbance_at(self, t: float) -> Vec3:
         if self._const_dist is not None:
             return self._const_dist
-        return self._disturbance.at(t)  # type: ignore[union-attr]
+        return self._disturbance.at(t)  # type: ignore[union-attr]  # (set whenever _const_dist is None)
 
     def _step_once(self, dt: float) -> None:
         t0 = self._t
@@ -458,7 +459,7 @@ class Plant:
         self._offset = (sc[0] - xd, sc[1] - yd)
         self._in_contact = True
         touch = (sc[0], sc[1], zd - gear, *sc[3:])
-        self._record(TOUCHDOWN, tc, touch, (sc[3] - deck.vx, sc[4] - deck.vy, sc[5] - deck.vz))  # type: ignore[arg-type]
+        self._record(TOUCHDOWN, tc, touch, (sc[3] - deck.vx, sc[4] - deck.vy, sc[5] - deck.vz))
         # The rotation does not depend on the translation: keep s1's, carry the rest of the step.
         return self._carried(s1, t0 + dt)
 
@@ -467,12 +468,12 @@ class Plant:
         assert deck is not None
         xd, yd, zd = deck.position_at(t)
         return (xd + self._offset[0], yd + self._offset[1], zd - self.params.gear_height,
-                deck.vx, deck.vy, deck.vz, *s[6:])  # type: ignore[return-value]  # fmt: skip
+                deck.vx, deck.vy, deck.vz, *s[6:])  # fmt: skip
 
     def _record(self, kind: str, t: float, s: _State, rel: Vec3) -> None:
         deck = self._deck
         assert deck is not None
-        event = ContactEvent(kind, t, deck.z_at(t) - s[2], rel, (s[0], s[1], s[2]))  # type: ignore[arg-type]
+        event = ContactEvent(kind, t, deck.z_at(t) - s[2], rel, (s[0], s[1], s[2]))  # type: ignore[arg-type]  # (rel is a 3-tuple of floats built from the state)
         self.contact_events.append(event)
         if self._on_contact is not None:
             self._on_contact(event)

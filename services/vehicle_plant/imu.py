@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 Vec3 = tuple[float, float, float]
 
@@ -26,7 +26,8 @@ class ImuParams:
             value = getattr(self, name)
             if isinstance(value, int | float):
                 object.__setattr__(self, name, (float(value),) * 3)
-        if any(s < 0.0 for s in (*self.gyro_noise_std, *self.accel_noise_std)):
+        stds = cast(tuple[float, ...], self.gyro_noise_std) + cast(tuple[float, ...], self.accel_noise_std)
+        if any(s < 0.0 for s in stds):  # (floats were made 3-vectors above)
             raise ValueError("noise std must be >= 0")
 
 
@@ -48,10 +49,10 @@ class Imu:
         gauss = self._rng.gauss
         gyro = tuple(
             w + b + s * gauss(0.0, 1.0)
-            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise_std, strict=True)  # type: ignore[arg-type]
+            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise_std, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
         )
         accel = tuple(
             f + b + s * gauss(0.0, 1.0)
-            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise_std, strict=True)  # type: ignore[arg-type]
+            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise_std, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
         )
-        return ImuSample(gyro, accel)  # type: ignore[arg-type]
+        return ImuSample(gyro, accel)  # type: ignore[arg-type]  # (two 3-tuples, from 3-vectors)

@@ -60,7 +60,7 @@ def setup(node: Any) -> None:
     imu_pub = node.publisher("rig/vehicle/imu")
     contact_pub = node.publisher("rig/vehicle/contact")
     timeout = v["command_timeout"]
-    state = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
+    state: dict[str, Any] = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
 
     def advance() -> Any:
         t = node.elapsed()

@@ -103,7 +103,7 @@ def runtime_hop(n: int = 3000) -> dict[str, Any]:
         pub = node.publisher(f"bench/typed/{kind}/pong")
         node.subscribe(f"bench/typed/{kind}/ping", lambda msg, p=pub: p.publish(msg))
     node.start()
-    node._rt_running = True  # deliver in this thread, as run_realtime's node does on Zenoh's threads
+    node._realtime_exec().running = True  # deliver in this thread, as run_realtime's node does on Zenoh's threads
     junk = np.ones(1 << 20)
     seq = 0
 

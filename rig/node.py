@@ -4,17 +4,14 @@ A service is plain logic plus a thin `setup(node)` that declares publishers, sub
 timers. The node runs every callback on one executor thread, in time order, and `node.now_ns()`
 is the time of the action being run: sim time in lockstep, Unix time in real time.
 
-Lockstep: the clock master (rig.lockstep) sends the node a step with the deliveries it must make
-and the sim time it may advance to; the node delivers them, fires its due timers, publishes, and
-acknowledges with what it published and its next timer. Real time: timers run on the wall clock
-(drift-free, aligned to multiples of their period) and incoming messages pass this node's link
-shapers before delivery.
+This module holds the service API (Node, Publisher), the checks every input passes before a
+callback (decode, rig.validation, rig.admission's verdicts), operator commands and the rig/param
+answer. The executors that run the callbacks are rig.exec_lockstep (the clock master's steps) and
+rig.exec_realtime (the wall clock, the link shapers); a node builds the one its clock needs.
 """
 
 from __future__ import annotations
 
-import bisect
-import heapq
 import itertools
 import json
 import logging
@@ -25,7 +22,6 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
-from pathlib import Path
 from typing import Any
 
 from protocol import codec
@@ -33,76 +29,28 @@ from protocol import messages as m
 from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
 from rig import wire
-from rig.admission import NO_HEADER, Admission, RxGate, cdr_header_ok
+from rig.admission import NO_HEADER, Admission, RxGate
+from rig.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
+from rig.exec_realtime import RealtimeExecutor
 from rig.links import LinkTable, parse_link_command
+from rig.timers import SCHEDULE_DONE, AnyTimer, ScheduleTimer, Timer
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
 
-STEP_KEY = "rig/lockstep/step/"
-ACK_KEY = "rig/lockstep/ack/"
-TRACE_FIELDS = ["step", "received_ns", "began_ns", "ended_ns", "acknowledged_ns"]
 CONTROL_KEYS = ("rig/ground/command",)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
 OTHER_SOURCES = "(other)"
-LATENCY_SAMPLES = 4096  # per topic, and for timer lateness: the most recent ones
-SPIN_S = 0.0004  # real time: busy-wait at most this long before an action is due
-STOP_POLL_S = 0.2  # lockstep: how often a wait for an announced message checks the stop event
-DRAIN_BATCH = 8  # real time: queued payloads decoded per executor action (rig.admission), between the others
+LATENCY_SAMPLES = 4096  # per topic: the most recent ones
 TRACE_LEN = 4096  # realtime.trace: entries kept per topic and per timer
 MAX_GATES = 1024  # real time: (topic, publisher) pairs whose classification the receiving thread keeps
-MAX_EXTERNAL = 1024  # lockstep: unmanaged messages held for the next step; beyond, refused as flood
+
+__all__ = ["ACK_KEY", "CONTROL_KEYS", "SCHEDULE_DONE", "STEP_KEY", "Node", "Publisher", "ScheduleTimer",
+           "StepInterrupted", "StopNode", "Timer", "TopicStats"]
 
 
 class StopNode(Exception):
     """Raised inside the executor to end the node's run loop."""
-
-
-class StepInterrupted(Exception):
-    """Lockstep: the node was stopped while a step waited for a message the master announced."""
-
-
-@dataclass(slots=True)
-class Timer:
-    period: Fraction  # ns
-    callback: Callable[[], None]
-    phase_ns: int
-    k: int = 0
-    next_ns: int = 0
-
-    def start_at(self, t_ns: int) -> None:
-        """First tick at or after t_ns on the grid phase + k * period."""
-        k = math.ceil(Fraction(t_ns - self.phase_ns) / self.period)
-        self.k = max(k, 0)
-        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
-
-    def advance(self) -> None:
-        self.k += 1
-        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
-
-
-SCHEDULE_DONE = 2**62  # next_ns of an exhausted ScheduleTimer: never due
-
-
-@dataclass(slots=True)
-class ScheduleTimer:
-    """Fires once at each of a sorted list of node-clock times (ns): replay of a recording."""
-
-    times: list[int]
-    callback: Callable[[], None]
-    k: int = 0
-    next_ns: int = SCHEDULE_DONE
-
-    def start_at(self, t_ns: int) -> None:
-        self.k = bisect.bisect_left(self.times, t_ns)
-        self._update()
-
-    def advance(self) -> None:
-        self.k += 1
-        self._update()
-
-    def _update(self) -> None:
-        self.next_ns = self.times[self.k] if self.k < len(self.times) else SCHEDULE_DONE
 
 
 @dataclass(slots=True)
@@ -158,14 +106,15 @@ class Publisher:
         now = node.now_ns()
         flags = wire.MANAGED if node.lockstep else 0
         att = wire.pack(self._src, self.seq, now, flags)
-        if node._deferred is not None:
-            node._deferred.append((self.key, payload, att))
+        ls = node._ls
+        if ls is not None and ls.deferred is not None:
+            ls.deferred.append((self.key, payload, att))
         else:
             node.bus.put(self.key, payload, att)
         st = node._st(self.key)
         st.published += 1
-        if node.lockstep:
-            node._outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
+        if ls is not None:
+            ls.outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
         else:
             done = time.time_ns()
             st.publish_lag_ns.append(done - now)
@@ -184,7 +133,7 @@ class Node:
         self._now = 0 if lockstep else time.time_ns()
         # Scenario time 0: sim time 0 in lockstep, the supervisor's start in real time.
         self.epoch_ns = 0 if lockstep else int(cfg["run"].get("epoch_ns") or time.time_ns())
-        self._timers: list[Timer] = []
+        self._timers: list[AnyTimer] = []
         self._subs: dict[str, list[Subscription]] = {}
         self._pubs: dict[str, Publisher] = {}
         self._stats: dict[str, TopicStats] = {}
@@ -195,12 +144,6 @@ class Node:
         self._rt_trace: dict[str, dict[str, deque[tuple[Any, ...]]]] | None = None
         if not lockstep and (cfg.get("realtime") or {}).get("trace"):
             self._rt_trace = {"rx": {}, "tx": {}, "timer": {}}
-        self._outbox: list[Any] = []
-        # Lockstep: a step's publications are put together at its end, after the acknowledgement.
-        # Subscribers act on them only when the master delivers them, so their wall-clock order does
-        # not matter, and Zenoh sends a burst for a fraction of what it charges for a put on an idle
-        # link (about 2 against 35 us each here, bench/put_burst.py).
-        self._deferred: list[tuple[str, bytes, bytes]] | None = None
         self._stop_request: str | None = None
         self._command_handler: Callable[[str, dict[str, str]], tuple[bool, str] | None] | None = None
         self._param_getter: Callable[[], dict[str, Any]] | None = None
@@ -208,21 +151,9 @@ class Node:
         self._started = False
         self._shutdown_hooks: list[Callable[[], None]] = []
         self.links = LinkTable(cfg["links"], self.seed, self.epoch_ns)
-        # lockstep inbox: buffered messages by (topic, src, seq), plus unmanaged (external) ones
-        self._cv = threading.Condition()
-        self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
-        self._external: list[tuple[str, bytes, wire.Meta | None]] = []
-        self._steps: list[tuple[Any, list[int] | None]] = []  # with its trace row (lockstep.trace)
-        # lockstep.trace: per step [step, received, began, ended, acknowledged] (perf_counter ns)
-        self._trace: list[list[int]] | None = [] if lockstep and cfg["lockstep"].get("trace") else None
-        self._calls: list[Callable[[], None]] = []
-        self._lockstep_stop: threading.Event | None = None  # run_lockstep's: ends a wait for a message
-        # real-time executor queue
-        self._heap: list[tuple[int, int, int, Any]] = []
-        self._exec_lock = threading.RLock()  # real time: callbacks run one at a time, in any thread
-        self._rt_running = False
-        self._timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # real time: fired - due, ns
-        self._order = itertools.count()
+        # The executor of the node's clock (exactly one of the two).
+        self._ls = LockstepExecutor(self, CONTROL_KEYS) if lockstep else None
+        self._rt = None if lockstep else RealtimeExecutor(self, CONTROL_KEYS)
         self._seen_commands: set[tuple[str, int]] = set()
         self._events_pub: Publisher | None = None
         self._results_pub: Publisher | None = None
@@ -304,7 +235,7 @@ class Node:
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("schedule times must be strictly increasing")
         t = ScheduleTimer(times, callback)
-        self._timers.append(t)  # type: ignore[arg-type]  # (the executors take a ScheduleTimer as a Timer: the same next_ns/advance/start_at)
+        self._timers.append(t)
         return t
 
     def event(self, code: str, text: str = "", level: int = 20, **data: Any) -> None:
@@ -420,8 +351,8 @@ class Node:
         keys = set(self._subs) | set(CONTROL_KEYS)
         for key in sorted(keys):
             self.bus.subscribe(key, self._on_data)
-        if self.lockstep:
-            self.bus.subscribe(STEP_KEY + self.name, self._on_step)
+        if self._ls is not None:
+            self.bus.subscribe(STEP_KEY + self.name, self._ls.on_step)
         self.bus.queryable(f"rig/param/{self.name}", self._on_param_query)
         if not self.lockstep and self.links.statuses():
             # Real time: each subscriber shapes its own links, so each one reports what it injects.
@@ -457,104 +388,24 @@ class Node:
         self.publisher("rig/diagnostics").publish(self.input_stats())
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
-        """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.admission)."""
-        if not self.lockstep:
-            name = att[wire.HEAD_SIZE:] if att is not None and len(att) >= wire.HEAD_SIZE else None
-            gate = self._gates.get((key, name)) or self._gate(key, name, att)
-            if gate.echo:
-                return
-            if not gate.own:
-                # Another publisher: counted in its gate; refused unread when it cannot be CDR or its
-                # queue is full, else queued for the executor (rig.admission).
-                gate.arrivals += 1
-                if not cdr_header_ok(payload):
-                    gate.decode += 1
-                    return
-                adm = self._admission
-                if adm.saturated(key, gate.src):
-                    gate.flood += 1
-                    return
-                dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att))
-                gate.flood += dropped
-                if schedule:
-                    self._push(time.time_ns(), ("drain",))
-                return
+        """The receiving thread (Zenoh's): handed to the executor, after the count by publisher."""
+        if self._rt is not None:
+            self._rt.receive(key, payload, att)
+            return
         meta = wire.unpack(att)
         if meta is not None and meta.src == self.name:
             return
+        src = self._count_source(key, meta)
+        assert self._ls is not None
+        self._ls.receive(key, payload, meta, src)
+
+    def _count_source(self, key: str, meta: wire.Meta | None) -> str:
+        """Count an arrival by its publisher (the wire header's name); returns that name."""
         src = meta.src if meta is not None else NO_HEADER
         counts = self._st(key).by_source
-        counted = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
-        counts[counted] = counts.get(counted, 0) + 1  # a peer inventing publisher names cannot grow the table
-        if self.lockstep:
-            full = False
-            with self._cv:
-                if meta is not None and meta.managed:
-                    self._buffer[(key, meta.src, meta.seq)] = (payload, meta)
-                elif len(self._external) < MAX_EXTERNAL:
-                    self._external.append((key, payload, meta))
-                else:
-                    full = True
-                self._cv.notify_all()
-            if full:
-                self._refuse(key, "flood", f"more than {MAX_EXTERNAL} unmanaged messages in one step", src)
-            return
-        # Real time, from here on: the topic's own publisher (the others went through their gate above).
-        if not cdr_header_ok(payload):  # random bytes, empty payloads: refused without decoding
-            self._refuse(key, "decode", "not a CDR_LE payload", src)
-            return
-        now = time.time_ns()
-        if key in CONTROL_KEYS and key not in self._subs:
-            self._push(now, ("control", key, payload, meta))
-            return
-        if meta is None:
-            self._push(now, ("data", key, payload, meta))
-            return
-        decision = self.links.shaper(key, self.name).offer(meta.seq, meta.pub_ns)
-        if decision.due is None:
-            return
-        if decision.due <= now and self._rt_running and getattr(self.bus, "direct_delivery", False):
-            # Due already (an unshaped link): run the callback here, under the executor lock, rather
-            # than waking the executor thread (one thread hop less on every message).
-            with self._exec_lock:
-                self._now = max(self._now, now)
-                self._dispatch(key, payload, meta)
-            return
-        self._push(max(decision.due, now), ("data", key, payload, meta))
-
-    def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
-        """Real time: deliver and/or run a command; a publisher that is not the topic's declared one
-        is judged by the outcome (rig.admission)."""
-        ok = None
-        if key in self._subs:
-            ok = self._deliver(key, payload, meta)
-        if key in CONTROL_KEYS:
-            decoded = self._control(key, payload, meta.src if meta is not None else NO_HEADER)
-            ok = decoded if ok is None else ok
-        src = meta.src if meta is not None else NO_HEADER
-        if ok is not None and not self._admission.own(key, src):
-            self._admission.verdict(key, src, ok)
-
-    def _drain(self) -> None:
-        """Real time: decode and validate a few queued untrusted payloads, within their budgets."""
-        batch, delay = self._admission.take(DRAIN_BATCH)
-        for key, _src, payload, meta in batch:
-            self._dispatch(key, payload, meta)
-        if delay is not None:
-            self._push(time.time_ns() + round(delay * 1e9), ("drain",))
-
-    def _on_step(self, key: str, payload: bytes, att: bytes | None) -> None:
-        try:
-            step = codec.decode(m.LockstepStep, payload)
-        except codec.DecodeError as exc:
-            self.log.error("bad lockstep step: %s", exc)
-            return
-        row = [step.step, time.perf_counter_ns(), 0, 0, 0] if self._trace is not None else None
-        with self._cv:
-            if row is not None:
-                self._trace.append(row)  # type: ignore[union-attr]  # (row is made only when the trace is on)
-            self._steps.append((step, row))
-            self._cv.notify_all()
+        name = src if src in counts or len(counts) < MAX_SOURCES else OTHER_SOURCES
+        counts[name] = counts.get(name, 0) + 1  # a peer inventing publisher names cannot grow the table
+        return src
 
     def _on_param_query(self, params: str, payload: bytes | None) -> bytes:
         """GET: the node's parameters, counters and links (JSON). With a JSON payload
@@ -588,7 +439,7 @@ class Node:
                               "latency": percentiles_us(list(s.latency_ns)),
                               "publish_lag": percentiles_us(list(s.publish_lag_ns))}
                           for k, s in list(self._stats.items())},
-                "timer_lateness": percentiles_us(list(self._timer_lateness)),
+                "timer_lateness": percentiles_us(list(self._rt.timer_lateness) if self._rt else []),
                 "links": self.links.statuses(),
                 "process": self.process_info() if self.process_info else {}}
         return json.dumps(info).encode()
@@ -610,9 +461,8 @@ class Node:
                        via="queryable")
             done.set()
 
-        if self.lockstep:
-            with self._cv:
-                self._calls.append(call)
+        if self._ls is not None:
+            self._ls.call(call)
         else:
             self.call_soon(call)
         if not done.wait(timeout):
@@ -729,226 +579,35 @@ class Node:
         except ValueError as exc:  # the supervisor answers the sender with the same reason
             self.log.warning("link command refused: %s", exc)
 
-    # ---------------------------------------------------------------- lockstep loop
-    def _handle_step(self, step: Any) -> Any:
-        t = step.time_ns
-        externals: list[tuple[str, bytes, wire.Meta | None]] = []
-        calls: list[Callable[[], None]] = []
-        with self._cv:
-            if self._external:
-                externals, self._external = self._external, []
-            if self._calls:
-                calls, self._calls = self._calls, []
-        first = step.step == 0
-        if first:
-            for tm in self._timers:
-                tm.start_at(0)
-        actions: list[tuple[int, int, int, Any]] = []
-        if not first:
-            # Operator input from outside the lockstep arrives at the node's current time.
-            for i, (key, payload, meta) in enumerate(externals):
-                actions.append((self._now, 0, i, ("ext", key, payload, meta)))
-            for i, fn in enumerate(calls):
-                actions.append((self._now, 0, len(externals) + i, ("call", fn)))
-            for i, d in enumerate(step.deliveries):
-                if d.target == self.name:
-                    actions.append((d.due_ns, 1, i, ("delivery", d)))
-            for i, tm in enumerate(self._timers):
-                while tm.next_ns <= t:
-                    actions.append((tm.next_ns, 2, i, ("timer", tm)))
-                    tm.advance()
-            actions.sort(key=lambda a: (a[0], a[1], a[2]))
-        self._outbox = []
-        self._deferred = []
-        try:
-            self._run_actions(actions)
-        except BaseException:
-            self._put_deferred()
-            raise
-        next_timer = min((tm.next_ns for tm in self._timers), default=-1)
-        subs: list[str] = []
-        pubs: list[str] = []
-        if first:
-            subs = [k + ("!" if any(s.reactive for s in v) else "") for k, v in sorted(self._subs.items())]
-            subs += [k for k in CONTROL_KEYS if k not in self._subs]
-            pubs = sorted(self._pubs)
-        ack = m.LockstepAck(step=step.step, service=self.name, next_timer_ns=next_timer,
-                            published=self._outbox, subscriptions=subs, publications=pubs,
-                            request_stop=self._stop_request is not None,
-                            stop_reason=self._stop_request or "")
-        self._outbox = []
-        return ack
-
-    def _put_deferred(self) -> None:
-        deferred, self._deferred = self._deferred, None
-        for key, payload, att in deferred or ():
-            self.bus.put(key, payload, att)
-
-    def _run_actions(self, actions: list[tuple[int, int, int, Any]]) -> None:
-        for when, _kind, _i, action in actions:
-            self._now = max(self._now, when)
-            if action[0] == "delivery":
-                d = action[1]
-                payload = self._wait_buffered(d.topic, d.src, d.seq)
-                if d.topic in CONTROL_KEYS and d.topic not in self._subs:
-                    self._control(d.topic, payload)
-                else:
-                    self._deliver(d.topic, payload)
-                    if d.topic in CONTROL_KEYS:
-                        self._control(d.topic, payload)
-            elif action[0] == "timer":
-                action[1].callback()
-            elif action[0] == "call":
-                action[1]()
-            else:
-                _, key, payload, meta = action
-                if key in CONTROL_KEYS:
-                    self._control(key, payload)
-                if key in self._subs:
-                    self._deliver(key, payload, meta)
-
-    def _wait_buffered(self, topic: str, src: str, seq: int, timeout: float = 30.0) -> bytes:
-        key = (topic, src, seq)
-        with self._cv:
-            deadline = time.monotonic() + timeout
-            while key not in self._buffer:
-                stop = self._lockstep_stop
-                if stop is not None and stop.is_set():  # SIGTERM, or the supervisor is gone
-                    raise StepInterrupted(f"{self.name}: stopped while waiting for {topic} #{seq} from {src}")
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RuntimeError(f"{self.name}: message {topic} #{seq} from {src} never arrived")
-                self._cv.wait(min(left, STOP_POLL_S))
-            payload, _meta = self._buffer.pop(key)
-        return payload
-
-    def step_inline(self, step: Any) -> Any:
-        """In-process lockstep: the master calls the node directly."""
-        row = [step.step, 0, time.perf_counter_ns(), 0, 0] if self._trace is not None else None
-        try:
-            return self._handle_step(step)
-        finally:
-            self._put_deferred()
-            if row is not None:
-                row[3] = row[4] = time.perf_counter_ns()
-                self._trace.append(row)  # type: ignore[union-attr]  # (row is made only when the trace is on)
-                if step.stop:
-                    self._write_trace()
-
+    # ---------------------------------------------------------------- running (the executors)
     def run_lockstep(self, stop: threading.Event) -> None:
-        self._lockstep_stop = stop
-        while not stop.is_set():
-            with self._cv:
-                while not self._steps and not stop.is_set():
-                    self._cv.wait(0.2)
-                if stop.is_set():
-                    return
-                step, row = self._steps.pop(0)
-            if row is not None:
-                row[2] = time.perf_counter_ns()
-            try:
-                try:
-                    ack = self._handle_step(step)
-                except StepInterrupted as exc:
-                    self.log.info("%s (step %d): no acknowledgement", exc, step.step)
-                    return
-                if row is not None:
-                    row[3] = time.perf_counter_ns()
-                if step.stop:
-                    self._write_trace()  # before the acknowledgement, after which the master reads it
-                # The acknowledgement first: the master can send the next step while the data is on
-                # its way (a subscriber waits for the messages it is told to deliver).
-                self.bus.put(ACK_KEY + self.name, codec.encode(ack))
-                if row is not None:
-                    row[4] = time.perf_counter_ns()
-            finally:
-                self._put_deferred()
-            if step.stop:
-                return
+        """Run the clock master's steps until a stop step or `stop` (rig.exec_lockstep)."""
+        self._lockstep_exec().run(stop)
 
-    def _write_trace(self) -> None:
-        """lockstep.trace: this node's step times (rig.lockstep_profile reads them)."""
-        if self._trace is None or not self.cfg["run"].get("out"):
-            return
-        path = Path(self.cfg["run"]["out"]) / "logs" / f"{self.name}.steps.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"service": self.name, "fields": TRACE_FIELDS, "rows": self._trace}))
-
-    # ---------------------------------------------------------------- real-time loop
-    def _push(self, due: int, action: Any) -> None:
-        with self._cv:
-            heapq.heappush(self._heap, (due, 0, next(self._order), action))
-            self._cv.notify_all()
+    def step_inline(self, step: m.LockstepStep) -> m.LockstepAck:
+        """In-process lockstep: the master calls the node directly."""
+        return self._lockstep_exec().step_inline(step)
 
     def run_realtime(self, stop: threading.Event, until_ns: int | None = None) -> None:
-        now = time.time_ns()
-        for tm in self._timers:
-            tm.start_at(now)
-            self._push_timer(tm)
-        self._rt_running = True
-        try:
-            self._realtime_loop(stop, until_ns)
-        finally:
-            self._rt_running = False
-
-    def _realtime_loop(self, stop: threading.Event, until_ns: int | None) -> None:
-        while not stop.is_set():
-            with self._cv:
-                while True:
-                    if stop.is_set():
-                        return
-                    wait = 0.2
-                    if self._heap:
-                        wait = (self._heap[0][0] - time.time_ns()) / 1e9
-                        if wait <= 0:
-                            break
-                    if wait > SPIN_S:
-                        if self.idle_hook is not None and self.idle_hook(wait):
-                            continue  # it took some of the wait: look again
-                        self._cv.wait(min(wait - SPIN_S / 2, 0.2))
-                    else:
-                        break
-                if not self._heap:
-                    continue
-                due = self._heap[0][0]
-            # Spin the last stretch (at most SPIN_S, on the monotonic clock too, so that a step of the
-            # wall clock cannot make a SCHED_FIFO thread spin): condition waits overshoot by ~0.1 ms.
-            spin_end = time.perf_counter_ns() + int(SPIN_S * 1e9)
-            while time.time_ns() < due and time.perf_counter_ns() < spin_end:
-                pass
-            with self._cv:
-                _due, _kind, _n, action = heapq.heappop(self._heap)
-            if until_ns is not None and due > until_ns:
-                return
-            with self._exec_lock:
-                self._now = max(self._now, due)
-                kind = action[0]
-                if kind == "timer":
-                    fired = time.time_ns()
-                    self._timer_lateness.append(fired - due)
-                    tm = action[1]
-                    if self._rt_trace is not None:
-                        self._traced("timer", str(self._timers.index(tm))).append((due, fired))
-                    tm.callback()
-                    tm.advance()
-                    self._push_timer(tm)
-                elif kind == "data":
-                    self._dispatch(action[1], action[2], action[3])
-                elif kind == "drain":
-                    self._drain()
-                elif kind == "control":
-                    self._dispatch(action[1], action[2], action[3])
-                elif kind == "call":
-                    action[1]()
-
-    def _push_timer(self, tm: Timer) -> None:
-        with self._cv:
-            heapq.heappush(self._heap, (tm.next_ns, 1, next(self._order), ("timer", tm)))
-            self._cv.notify_all()
+        """Run on the wall clock until `stop`, or the first action due after until_ns (rig.exec_realtime)."""
+        self._realtime_exec().run(stop, until_ns)
 
     def call_soon(self, fn: Callable[[], None]) -> None:
-        """Run fn on the executor thread (real time)."""
-        self._push(time.time_ns(), ("call", fn))
+        """Run fn on the executor thread: soon in real time, at the start of the next step in lockstep."""
+        if self._ls is not None:
+            self._ls.call(fn)
+        else:
+            self._realtime_exec().call_soon(fn)
+
+    def _lockstep_exec(self) -> LockstepExecutor:
+        if self._ls is None:
+            raise RuntimeError(f"{self.name} runs in real time, not in lockstep")
+        return self._ls
+
+    def _realtime_exec(self) -> RealtimeExecutor:
+        if self._rt is None:
+            raise RuntimeError(f"{self.name} runs in lockstep, not in real time")
+        return self._rt
 
     def close(self) -> None:
         for hook in self._shutdown_hooks:

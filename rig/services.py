@@ -7,6 +7,8 @@ import importlib.util
 from collections.abc import Callable
 from typing import Any
 
+from protocol.service_api import ServiceNode
+
 MODULES: dict[str, str] = {
     "moving-deck": "services.moving_deck.node",
     "vehicle-plant": "services.vehicle_plant.node",
@@ -19,12 +21,14 @@ MODULES: dict[str, str] = {
 }
 
 
-def setup_function(name: str) -> Callable[[Any], None]:
+def setup_function(name: str) -> Callable[[ServiceNode], object]:
+    """The service's `setup(node)` (node: what protocol.service_api.ServiceNode names)."""
     try:
         module = importlib.import_module(MODULES[name])
     except KeyError:
         raise KeyError(f"unknown service {name!r}; known: {', '.join(MODULES)}") from None
-    return module.setup
+    setup: Callable[[ServiceNode], object] = module.setup
+    return setup
 
 
 def needed(cfg: dict[str, Any], name: str) -> bool:

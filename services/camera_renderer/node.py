@@ -11,6 +11,7 @@ import cv2
 
 from protocol import frames
 from protocol import messages as m
+from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns
 from services.camera_renderer import Renderer, default_texture, load_texture
 
@@ -53,7 +54,7 @@ def renderer_from_config(cfg: dict[str, Any]) -> Renderer:
                     blur_sigma_px=c["blur_sigma"], noise_std=c["noise_std"], seed=seed)
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     cv2.setNumThreads(1)
     cfg = node.cfg
     renderer = renderer_from_config(cfg)
@@ -65,12 +66,12 @@ def setup(node: Any) -> None:
     stats = {"frames": 0, "skipped": 0, "late": 0}
     last = {"t": -math.inf}
 
-    def on_vehicle(msg: Any) -> None:
+    def on_vehicle(msg: m.Odometry) -> None:
         if latest["vehicle"] is not None:
             latest["accel"] = odom_acceleration(latest["vehicle"], msg)
         latest["vehicle"] = msg
 
-    def on_deck(msg: Any) -> None:
+    def on_deck(msg: m.Odometry) -> None:
         latest["deck"] = msg
 
     def render() -> None:

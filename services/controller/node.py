@@ -8,6 +8,7 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.service_api import ServiceNode
 from services.controller.controller import Controller, ControllerConfig
 from services.controller.flow_gate import FlowGateConfig
 from services.controller.land_failsafe import LandFailsafeConfig
@@ -80,7 +81,7 @@ def _v3(t: tuple[float, float, float]) -> m.Vector3:
     return m.Vector3(x=t[0], y=t[1], z=t[2])
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     ctl = Controller(controller_config(cfg))
     thrust_pub = node.publisher("rig/control/thrust")
@@ -92,19 +93,19 @@ def setup(node: Any) -> None:
         for ev in events:
             node.event(ev.code, ev.text, level=ev.level, **ev.data)
 
-    def on_flow(msg: Any) -> None:
+    def on_flow(msg: m.OpticalFlow) -> None:
         ctl.on_flow(node.elapsed(), (msg.w.x, msg.w.y, msg.w.z), msg.quality, msg.status,
                     node.model_time(msg.header.stamp))
 
-    def on_imu(msg: Any) -> None:
+    def on_imu(msg: m.Imu) -> None:
         a, q = msg.linear_acceleration, msg.orientation
         ctl.on_imu(node.elapsed(), node.model_time(msg.header.stamp), (a.x, a.y, a.z), (q.x, q.y, q.z, q.w))
 
-    def on_deck_info(msg: Any) -> None:
+    def on_deck_info(msg: m.DeckInfo) -> None:
         ctl.set_deck_bound(msg.max_vertical_acceleration, node.elapsed())
         publish_events(ctl.pop_events())
 
-    def on_contact(msg: Any) -> None:
+    def on_contact(msg: m.Contact) -> None:
         if msg.in_contact:
             ctl.on_contact(node.elapsed())
             publish_events(ctl.pop_events())

@@ -10,11 +10,12 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns, to_time
 from services.flow_estimator.oracle import OracleFlow
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     if node.cfg["flow"]["mode"] == "vision":
         from services.flow_estimator.vision_node import setup_vision
 
@@ -29,10 +30,10 @@ def setup_oracle(node: Any) -> None:
     pub = node.publisher("rig/flow")
     latest: dict[str, Any] = {"vehicle": None, "deck": None, "prev_ns": None}
 
-    def on_vehicle(msg: Any) -> None:
+    def on_vehicle(msg: m.Odometry) -> None:
         latest["vehicle"] = msg
 
-    def on_deck(msg: Any) -> None:
+    def on_deck(msg: m.Odometry) -> None:
         latest["deck"] = msg
 
     def tick() -> None:

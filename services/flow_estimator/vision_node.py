@@ -78,11 +78,11 @@ def setup_vision(node: Any) -> None:
     imu: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = deque(maxlen=2000)
     state: dict[str, Any] = {"est": None, "info": None, "prev": None, "frames": 0, "failed": 0, "dropped": 0}
 
-    def on_imu(msg: Any) -> None:
+    def on_imu(msg: m.Imu) -> None:
         g, q = msg.angular_velocity, msg.orientation
         imu.append((node.model_time(msg.header.stamp), (g.x, g.y, g.z), (q.x, q.y, q.z, q.w)))
 
-    def check_info(msg: Any) -> str | None:
+    def check_info(msg: m.CameraInfo) -> str | None:
         # A new camera: build its estimator here, so that intrinsics it cannot work with (an
         # aperture too small for flow.n_points, a singular K) are refused and the old one is kept.
         key = (msg.width, msg.height, tuple(msg.k))
@@ -95,12 +95,12 @@ def setup_vision(node: Any) -> None:
             return "out-of-range"
         return None
 
-    def on_info(msg: Any) -> None:
+    def on_info(msg: m.CameraInfo) -> None:
         pending = state.pop("next", None)
         if pending is not None:
             state["info"], state["est"] = pending
 
-    def check_image(msg: Any) -> str | None:
+    def check_image(msg: m.Image) -> str | None:
         # After the runtime's standard checks (sizes vs step * height, stamps): what this estimator needs.
         if msg.encoding not in ("mono8", "8UC1"):
             return "encoding"
@@ -109,7 +109,7 @@ def setup_vision(node: Any) -> None:
             return "mismatch"  # not the camera the estimator was built for
         return None
 
-    def on_image(msg: Any) -> None:
+    def on_image(msg: m.Image) -> None:
         est = state["est"]
         if est is None:
             return

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns
 from services.ground_station.blueprint import SIM_TIME, WALL_TIME
 from services.ground_station.recording import open_recording, writes_footer
@@ -25,7 +26,7 @@ from services.ground_station.scene import Logged, Scene
 PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong to
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     g = cfg["ground"]
     out = Path(cfg["run"]["out"] or ".")

@@ -6,6 +6,7 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.service_api import ServiceNode
 from services.moving_deck.motion import DeckMotion
 
 
@@ -20,7 +21,7 @@ def motion_from_config(deck: dict[str, Any]) -> DeckMotion:
     return DeckMotion.from_config({"z0": deck["z0"], "vertical": vertical, "lateral": lateral})
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     deck = node.cfg["deck"]
     motion = motion_from_config(deck)
     bounds = motion.bounds()

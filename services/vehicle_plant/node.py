@@ -7,6 +7,7 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.service_api import ServiceNode
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams
@@ -42,7 +43,7 @@ def plant_from_config(cfg: dict[str, Any], t0: float = 0.0) -> Plant:
     return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"], t0=t0)
 
 
-def setup(node: Any) -> None:
+def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     v = cfg["vehicle"]
     plant = plant_from_config(cfg, node.elapsed())
@@ -100,7 +101,7 @@ def setup(node: Any) -> None:
             )
         return st
 
-    def on_thrust(msg: Any) -> None:
+    def on_thrust(msg: m.ThrustCommand) -> None:
         st = advance()
         del st
         state["last_cmd_ns"] = node.now_ns()
@@ -108,7 +109,7 @@ def setup(node: Any) -> None:
         state["commands"] += 1
         plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.elapsed())
 
-    def on_deck(msg: Any) -> None:
+    def on_deck(msg: m.Odometry) -> None:
         p, tw = msg.pose.pose.position, msg.twist.twist.linear
         plant.set_deck(node.model_time(msg.header.stamp), p.z, tw.z, p.x, p.y, tw.x, tw.y)
 

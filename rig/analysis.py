@@ -66,17 +66,24 @@ def _records_truncated(path: Path, wanted: set[str] | None) -> Iterator[Record]:
 def messages(path: Path, topic: str) -> list[Any]:
     """The decoded messages of `topic`; payloads that do not decode (what a fuzzer or a broken
     publisher put on the wire: the recorder keeps everything) are skipped, with a warning."""
+    return messages_of(path, [topic])[topic]
+
+
+def messages_of(path: Path, topics: Iterable[str]) -> dict[str, list[Any]]:
+    """The decoded messages of each of `topics`, in one pass over the file (as messages())."""
     from protocol.topics import topic_for
 
-    cls = m.message_class(topic_for(topic).type)
-    out, bad = [], 0
-    for r in records(path, [topic]):
+    wanted = list(topics)
+    classes = {t: m.message_class(topic_for(t).type) for t in wanted}
+    out: dict[str, list[Any]] = {t: [] for t in wanted}
+    bad: dict[str, int] = {}
+    for r in records(path, wanted):
         try:
-            out.append(codec.decode(cls, r.data))
+            out[r.topic].append(codec.decode(classes[r.topic], r.data))
         except codec.DecodeError:
-            bad += 1
-    if bad:
-        logging.getLogger("rig.analysis").warning("%s: %d payloads on %s do not decode, skipped", path, bad, topic)
+            bad[r.topic] = bad.get(r.topic, 0) + 1
+    for topic, n in bad.items():
+        logging.getLogger("rig.analysis").warning("%s: %d payloads on %s do not decode, skipped", path, n, topic)
     return out
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.analysis import fit_decay_rate, height_series, messages, odom_series, relative_position, stamp_s
+from rig.analysis import fit_decay_rate, height_series, messages_of, odom_series, relative_position, stamp_s
 
 
 def predicted_alpha(cfg: dict[str, Any]) -> float:
@@ -34,8 +34,12 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     # away (the recorder keeps every payload on the wire) do not make a touchdown or a phase.
     lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
 
+    # One pass over the file for every topic the summary reads.
+    got = messages_of(mcap_path, ["rig/vehicle/odom", "rig/deck/odom", "rig/controller/status",
+                                  "rig/vehicle/contact", "rig/flow"])
+
     def read(topic: str) -> list[Any]:
-        return [x for x in messages(mcap_path, topic) if lo <= stamp_s(x) <= hi]
+        return [x for x in got[topic] if lo <= stamp_s(x) <= hi]
 
     vehicle = read("rig/vehicle/odom")
     deck = read("rig/deck/odom")

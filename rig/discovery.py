@@ -17,7 +17,7 @@ class Percentiles(TypedDict, total=False):
 
 
 class TopicCounters(TypedDict, total=False):
-    """One topic's input and output counters in a node (rig.node.TopicStats)."""
+    """One topic's input and output counters in a node (rig.topic_stats.TopicStats)."""
 
     received: int
     delivered: int
@@ -31,7 +31,7 @@ class TopicCounters(TypedDict, total=False):
 
 
 class ParamAnswer(TypedDict, total=False):
-    """What a node answers on rig/param/<service> (rig.node.Node._on_param_query)."""
+    """What a node answers on rig/param/<service> (rig.param_answer)."""
 
     service: str
     clock: str  # "lockstep" | "realtime"

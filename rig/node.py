@@ -13,14 +13,12 @@ rig.exec_realtime (the wall clock, the link shapers); a node builds the one its 
 from __future__ import annotations
 
 import itertools
-import json
 import logging
-import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
@@ -28,12 +26,13 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_ns, to_time
 from protocol.topics import topic_for
-from rig import wire
+from rig import operator_commands, param_answer, wire
 from rig.admission import NO_HEADER, Admission, RxGate
 from rig.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
 from rig.exec_realtime import RealtimeExecutor
-from rig.links import LinkTable, parse_link_command
+from rig.links import LinkTable
 from rig.timers import SCHEDULE_DONE, AnyTimer, ScheduleTimer, Timer
+from rig.topic_stats import TopicStats
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
@@ -41,7 +40,6 @@ log = logging.getLogger("rig.node")
 CONTROL_KEYS = ("rig/ground/command",)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
 OTHER_SOURCES = "(other)"
-LATENCY_SAMPLES = 4096  # per topic: the most recent ones
 TRACE_LEN = 4096  # realtime.trace: entries kept per topic and per timer
 MAX_GATES = 1024  # real time: (topic, publisher) pairs whose classification the receiving thread keeps
 
@@ -60,31 +58,6 @@ class Subscription:
     callback: Callable[[Any], None]
     reactive: bool
     validate: Callable[[Any], str | None] | None = None
-
-
-@dataclass
-class TopicStats:
-    received: int = 0
-    delivered: int = 0
-    rejected: dict[str, int] = field(default_factory=dict)
-    published: int = 0
-    last_log: float = 0.0
-    by_source: dict[str, int] = field(default_factory=dict)  # arrivals per publishing node (wire header)
-    rejected_by_source: dict[str, dict[str, int]] = field(default_factory=dict)  # publisher -> reason -> n
-    # Real time: publication (wire header) -> the callback, ns, for the latest deliveries.
-    latency_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
-    # Real time, published topics: the header's publication time (the node's time: the timer's due
-    # time or the input's arrival) -> the put, ns: the work of the callback that published.
-    publish_lag_ns: deque[int] = field(default_factory=lambda: deque(maxlen=LATENCY_SAMPLES))
-
-
-def percentiles_us(samples: Any) -> dict[str, float | int]:
-    """n, median and p99 (µs) of a collection of ns durations."""
-    xs = sorted(samples)
-    if not xs:
-        return {"n": 0}
-    return {"n": len(xs), "median_us": xs[len(xs) // 2] / 1e3,
-            "p99_us": xs[min(len(xs) - 1, math.ceil(0.99 * len(xs)) - 1)] / 1e3}
 
 
 class Publisher:
@@ -408,66 +381,8 @@ class Node:
         return src
 
     def _on_param_query(self, params: str, payload: bytes | None) -> bytes:
-        """GET: the node's parameters, counters and links (JSON). With a JSON payload
-        {"set": {"KEY": "VALUE", ...}} the service's `set` command runs on the executor thread
-        (in the next step in lockstep) and the answer is {"accepted": bool, "message": str}."""
-        if payload:
-            try:
-                req = json.loads(payload)
-                changes = {str(k): str(v) for k, v in dict(req["set"]).items()}
-            except (ValueError, KeyError, TypeError) as exc:
-                return json.dumps({"accepted": False, "message": f"bad request: {exc!r}; expected "
-                                   '{"set": {"KEY": "VALUE"}}'}).encode()
-            return json.dumps(self._run_set(changes)).encode()
-        self.fold_rx()
-        if "trace" in params.split(";"):  # realtime.trace: the rings, and the timers' periods (ns)
-            if self._rt_trace is None:
-                return json.dumps({"service": self.name, "error": "realtime.trace is off"}).encode()
-            trace: dict[str, Any] = {kind: {k: list(v) for k, v in list(rings.items())}
-                                     for kind, rings in self._rt_trace.items()}
-            trace["timer_period_ns"] = {str(i): float(getattr(t, "period", 0)) for i, t in enumerate(self._timers)}
-            return json.dumps({"service": self.name, "trace": trace}).encode()
-        info = {"service": self.name, "clock": "lockstep" if self.lockstep else "realtime",
-                "now_ns": self._now,
-                "params": self._param_getter() if self._param_getter else {},
-                "subscriptions": sorted(self._subs), "publications": sorted(self._pubs),
-                "stats": {k: {"received": s.received, "delivered": s.delivered,
-                              "published": s.published, "rejected": s.rejected,
-                              "by_source": dict(s.by_source),
-                              "rejected_by_source": {k: dict(v) for k, v in list(s.rejected_by_source.items())},
-                              "queued": self._admission.pending_by_source(k),
-                              "latency": percentiles_us(list(s.latency_ns)),
-                              "publish_lag": percentiles_us(list(s.publish_lag_ns))}
-                          for k, s in list(self._stats.items())},
-                "timer_lateness": percentiles_us(list(self._rt.timer_lateness) if self._rt else []),
-                "links": self.links.statuses(),
-                "process": self.process_info() if self.process_info else {}}
-        return json.dumps(info).encode()
-
-    def _run_set(self, changes: dict[str, str], timeout: float = 5.0) -> dict[str, Any]:
-        if self._command_handler is None:
-            return {"accepted": False, "message": f"{self.name} has no settable parameters"}
-        done = threading.Event()
-        result: dict[str, Any] = {}
-
-        def call() -> None:
-            try:
-                res = self._command_handler("set", changes) if self._command_handler else None
-            except Exception as exc:  # the asker gets the reason, the service keeps running
-                res = (False, f"set failed: {exc}")
-            accepted, message = res if res is not None else (False, "set not handled")
-            result.update(accepted=accepted, message=message)
-            self.event("param." + ("set" if accepted else "refused"), message, level=20 if accepted else 30,
-                       via="queryable")
-            done.set()
-
-        if self._ls is not None:
-            self._ls.call(call)
-        else:
-            self.call_soon(call)
-        if not done.wait(timeout):
-            return {"accepted": False, "message": f"{self.name} did not run the request within {timeout} s"}
-        return result
+        """The rig/param/<service> queryable (rig.param_answer)."""
+        return param_answer.answer(self, params, payload)
 
     # ---------------------------------------------------------------- delivery
     def _deliver(self, key: str, payload: bytes, meta: wire.Meta | None = None) -> bool | None:
@@ -534,50 +449,8 @@ class Node:
         return ok
 
     def _control(self, key: str, payload: bytes, src: str | None = None) -> bool:
-        """Run an operator command; False when it does not decode."""
-        try:
-            cmd = codec.decode(m.GroundCommand, payload)
-        except codec.DecodeError as exc:
-            self.reject(key, "decode", str(exc), src)
-            return False
-        ident = (cmd.source, cmd.id)
-        if ident in self._seen_commands:
-            return True  # senders repeat a command until it is answered
-        self._seen_commands.add(ident)
-        if cmd.command == "link":
-            self._apply_link_command(cmd)
-            return True
-        if self._command_handler is None:
-            return True
-        args: dict[str, str] = {}
-        for a in cmd.args:
-            k, _, v = a.partition("=")
-            args[k.strip()] = v.strip()
-        try:
-            result = self._command_handler(cmd.command, args)
-        except Exception as exc:  # a bad command must not take the service down
-            result = (False, f"{cmd.command} failed: {exc}")
-        if result is None:
-            return True
-        accepted, message = result
-        if self._results_pub is None:
-            self._results_pub = self.publisher("rig/ground/command_result")
-        self._results_pub.publish(m.CommandResult(
-            header=m.Header(stamp=self.stamp()), id=cmd.id, source=self.name, accepted=accepted,
-            message=message))
-        self.event("command." + ("accepted" if accepted else "refused"), message,
-                   level=20 if accepted else 30, command=cmd.command, id=cmd.id)
-        return True
-
-    def _apply_link_command(self, cmd: Any) -> None:
-        """Real time: each subscriber shapes its own links. (Lockstep: the master does.)"""
-        if self.lockstep:
-            return
-        try:
-            lc = parse_link_command(cmd.args)
-            self.links.set(lc.topic, lc.subscriber, **lc.changes)
-        except ValueError as exc:  # the supervisor answers the sender with the same reason
-            self.log.warning("link command refused: %s", exc)
+        """Run an operator command (rig.operator_commands); False when it does not decode."""
+        return operator_commands.run_command(self, key, payload, src)
 
     # ---------------------------------------------------------------- running (the executors)
     def run_lockstep(self, stop: threading.Event) -> None:

@@ -96,6 +96,11 @@ def linked_commands(tr: dict[str, dict[str, Any]]) -> dict[str, Any]:
     def tx(svc: str, topic: str) -> dict[int, tuple[int, int]]:
         return {seq: (pub, done) for seq, pub, done in tr[svc]["tx"].get(topic, [])}
 
+    def put_done(sent: dict[int, tuple[int, int]], seq: int, pub: int) -> int | None:
+        """When the publication `seq` stamped `pub` left its publisher (None: not in its ring)."""
+        row = sent.get(seq)
+        return row[1] if row is not None and row[0] == pub else None
+
     cam_ticks, ctl_ticks = ticks("camera-renderer"), ticks("controller")
     img_tx, flow_tx = tx("camera-renderer", "rig/camera/image"), tx("flow-estimator", "rig/flow")
     thr_tx = tx("controller", "rig/control/thrust")
@@ -111,10 +116,10 @@ def linked_commands(tr: dict[str, dict[str, Any]]) -> dict[str, Any]:
         unlinked[why] = unlinked.get(why, 0) + 1
 
     for src, seq, pub, _arr, cb3 in tr["vehicle-plant"]["rx"].get("rig/control/thrust", []):
-        if src != "controller" or seq not in thr_tx or thr_tx[seq][0] != pub:
+        put3 = put_done(thr_tx, seq, pub) if src == "controller" else None
+        if put3 is None:
             miss("thrust publication")
             continue
-        put3 = thr_tx[seq][1]
         fired = ctl_ticks.get(pub)
         if fired is None:
             miss("controller tick")
@@ -124,19 +129,19 @@ def linked_commands(tr: dict[str, dict[str, Any]]) -> dict[str, Any]:
             miss("flow before the tick")
             continue
         cb2, fseq, fpub = flow_rx[i]
-        if fseq not in flow_tx or flow_tx[fseq][0] != fpub:
+        put2 = put_done(flow_tx, fseq, fpub)
+        if put2 is None:
             miss("flow publication")
             continue
-        put2 = flow_tx[fseq][1]
         img = img_rx.get(fpub)
         if img is None:
             miss("image of the flow")
             continue
         iseq, ipub, cb1 = img
-        if iseq not in img_tx or img_tx[iseq][0] != ipub:
+        put1 = put_done(img_tx, iseq, ipub)
+        if put1 is None:
             miss("image publication")
             continue
-        put1 = img_tx[iseq][1]
         cam_fired = cam_ticks.get(ipub)
         if cam_fired is None:
             miss("camera tick")

@@ -46,6 +46,7 @@ from services.controller.phases import (
     flow_problem,
 )
 from services.controller.position_estimate import PositionEstimator
+from services.controller.sections import NESTED, schema_field
 from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
 
 # Event levels of rig_msgs/Event.
@@ -61,70 +62,71 @@ GATE_MIN_HEIGHT = 0.05  # (m) the spike gate's predicted flow uses at least this
 class ControllerConfig:
     """Static configuration. Units: kg, m/s^2, N, s, rad, 1/s."""
 
-    mass: float = 0.85  # (kg) m, the paper's X4-flyer
-    gravity: float = 9.81  # (m/s^2) g
+    # Schema fields (rig/config_schema.py holds their docs and ranges; defaults equal the schema's).
+    mass: float = schema_field("vehicle", 0.85)  # (kg) m, the paper's X4-flyer
+    gravity: float = schema_field("vehicle", 9.81)  # (m/s^2) g
+    rate_hz: float = schema_field("controller", 15.0)  # (Hz) controller rate, the experiment's outer loop
+    autostart: bool = schema_field("controller", True)  # fire "start" at the first step with healthy flow
+    yaw: float = schema_field("controller", 0.0)  # (radians) yaw held
     # Hover, eq 8. Damping rate of the velocity loop kP/(m d): 3.5 1/s at d = 1 m, 1.2 1/s at 3 m;
     # kP dt/(m d) = 0.24 at d = 1 m and 15 Hz (sampled-loop bound 2). Damping ratio
     # kP / (2 sqrt(kI m d)): 1.33 at d = 1 m, 0.77 at d = 3 m.
-    kp: float = 3.0  # (N s) k_P
-    ki: float = 1.5  # (N) k_I; d_inf = d0 exp(-Δz/kI) (eq 11)
-    integral_bound: float = 3.0  # (N) anti-windup bound on |kI ∫w| per axis
-    # Landing, eq 25-26 (the paper's Fig 1 values: k = 10, ω* = 0.5, |Δz| = 0.9, deck 0.1 m at 0.3 Hz).
-    k: float = 10.0  # (1/s) k of eq 25
-    omega_star: float = 0.5  # (1/s) ω* of eq 25
-    disturbance_bound_z: float = 0.9  # (N) |Δz|max of eq 26
-    deck_accel_bound: float = FIG1_DECK_ACCEL  # (m/s^2) |zG''|max of eq 26, updated from DeckInfo
-    # Thrust vector limits.
-    max_thrust: float = 18.0  # (N) max |u|
-    min_thrust_z: float = 1.0  # (N) min u_z
-    max_tilt: float = math.radians(30.0)  # (radians)
-    # Failsafe.
-    stale_periods: int = 5  # flow silent for more than this many controller periods -> failsafe
-    min_quality: float = 0.2  # flow quality below this -> failsafe
-    max_flow_age: float = math.inf  # (s) t - stamp above this -> failsafe (inf = off)
-    failsafe_behaviour: str = "land"  # land (closed loop, land_failsafe.py), descend, hold, climb
-    land_failsafe: LandFailsafeConfig = field(default_factory=LandFailsafeConfig)
-    descent_fraction: float = 0.05  # descend: u_z = m g (1 - f)
-    climb_fraction: float = 0.05  # climb: u_z = m g (1 + f)
-    auto_resume: bool = True  # failsafe -> the phase it left, after resume_samples good samples
-    resume_samples: int = 3  # consecutive healthy, mutually consistent flow samples
-    gate: FlowGateConfig = field(default_factory=FlowGateConfig)  # innovation gate on each sample
-    velocity: VelocityConfig = field(default_factory=VelocityConfig)  # IMU + flow velocity estimate
-    imu_timeout: float = 0.5  # (s) no IMU for this long: the estimate runs on the thrust model
-    # Abort: eq 25 with set-point -abort_omega for abort_duration, then hover.
-    abort_omega: float = 0.5  # (1/s)
-    abort_duration: float = 2.0  # (s) h grows by about exp(abort_omega abort_duration)
-    touchdown_thrust: float = 0.0  # (N) u_z after contact (limits not applied)
+    kp: float = schema_field("controller.hover", 3.0)  # (N s) k_P
+    ki: float = schema_field("controller.hover", 1.5)  # (N) k_I; d_inf = d0 exp(-Δz/kI) (eq 11)
+    integral_bound: float = schema_field("controller.hover", 3.0)  # (N) anti-windup bound on |kI ∫w| per axis
+    # Landing, eq 25-26 (the paper's Fig 1 values are the preset rig.presets.FIG1).
+    k: float = schema_field("controller.landing", 6.0)  # (1/s) k of eq 25
+    omega_star: float = schema_field("controller.landing", 0.3)  # (1/s) ω* of eq 25
+    disturbance_bound: float = schema_field("controller.landing", 0.5)  # (N) |Δz|max of eq 26
     # Final approach: below final_height (estimated, gamma h0 of eq 35) the vertical law hands over
     # to a slow descent, as flow-landing autopilots do once the divergence loop nears its delay
     # limit (docs/theory.md). 0 = off. Its thrust u_z = m g (1 - final_descent_fraction)
     # + m final_speed_gain w_z h_est is a speed loop on the estimated descent rate w_z h_est, whose
     # gain, unlike eq 25's k / h, does not grow as h shrinks; it settles at
     # g final_descent_fraction / final_speed_gain (0.15 m/s by default). Gain 0: open loop.
-    final_height: float = 0.0  # (m)
-    final_descent_fraction: float = 0.06
-    final_speed_gain: float = 4.0  # (1/s)
-    final_on_oscillation: bool = False  # also enter it when the oscillation detector fires
+    final_height: float = schema_field("controller.landing", 0.25)  # (m)
+    final_descent_fraction: float = schema_field("controller.landing", 0.06)
+    final_speed_gain: float = schema_field("controller.landing", 4.0)  # (1/s)
     # Delay margin (delay_margin.py, docs/theory.md T5, T12): the final approach begins above
     # safety * 2 k τ / π for the measured loop delay τ, and the lateral k_P term is scaled below the
     # lateral margin height. Off: the paper's laws as they are (lockstep experiments).
-    delay_margin: bool = False
-    delay_margin_safety: float = 1.5  # (1) factor on the margin heights
-    delay_margin_window: float = 3.0  # (s) window of the flow-age quantile
-    attitude_lag: float = 0.07  # (s) inner attitude loop lag added to τ for the lateral loop
-    # Loop.
-    rate_hz: float = 15.0  # (Hz) controller rate, the experiment's outer loop
-    yaw: float = 0.0  # (radians) yaw held
+    delay_margin_safety: float = schema_field("controller.landing", 1.5)  # (1) factor on the margin heights
+    delay_margin_window: float = schema_field("controller.landing", 3.0)  # (s) window of the flow-age quantile
+    attitude_lag: float = schema_field("controller.landing", 0.07)  # (s) attitude loop lag added to τ laterally
+    # Thrust vector limits.
+    max_thrust: float = schema_field("controller.limits", 18.0)  # (N) max |u|
+    min_thrust_z: float = schema_field("controller.limits", 1.0)  # (N) min u_z
+    max_tilt_deg: float = schema_field("controller.limits", 30.0)  # (deg)
+    # Failsafe.
+    stale_periods: int = schema_field("controller.failsafe", 5)  # flow silent this many periods -> failsafe
+    min_quality: float = schema_field("controller.failsafe", 0.2)  # flow quality below this -> failsafe
+    max_age: float = schema_field("controller.failsafe", 0.5)  # (s) t - stamp above this -> failsafe; 0 = off
+    behaviour: str = schema_field("controller.failsafe", "land")  # land (land_failsafe.py), descend, hold, climb
+    descent_fraction: float = schema_field("controller.failsafe", 0.05)  # descend: u_z = m g (1 - f)
+    climb_fraction: float = schema_field("controller.failsafe", 0.05)  # climb: u_z = m g (1 + f)
+    auto_resume: bool = schema_field("controller.failsafe", True)  # failsafe -> the phase it left
+    resume_samples: int = schema_field("controller.failsafe", 3)  # consecutive consistent healthy samples
+    imu_timeout: float = schema_field("controller.failsafe", 0.5)  # (s) then the estimate runs on thrust
+    land_failsafe: LandFailsafeConfig = field(default_factory=LandFailsafeConfig, metadata=NESTED)
+    gate: FlowGateConfig = field(default_factory=FlowGateConfig, metadata=NESTED)  # innovation gate on each sample
+    velocity: VelocityConfig = field(default_factory=VelocityConfig, metadata=NESTED)  # IMU + flow velocity estimate
+    # Abort: eq 25 with set-point -abort_omega for abort_duration, then hover.
+    abort_omega: float = schema_field("controller.abort", 0.5, prefix="abort_")  # (1/s)
+    abort_duration: float = schema_field("controller.abort", 2.0, prefix="abort_")  # (s) h grows ~exp(ω d)
+    # Self-induced oscillation detector (de Croon 2016).
+    oscillation_enabled: bool = schema_field("controller.oscillation", False, prefix="oscillation_")
+    oscillation_window: float = schema_field("controller.oscillation", 1.0, prefix="oscillation_")  # (s)
+    oscillation_threshold: float = schema_field("controller.oscillation", 0.5, prefix="oscillation_")  # (N/s)
+    oscillation_trigger_final: bool = schema_field("controller.oscillation", False, prefix="oscillation_")
+    # Run-time fields: the node derives them from the config (node.py); the defaults are what it
+    # derives from the schema defaults (a test checks).
+    deck_accel_bound: float = 0.0  # (m/s^2) |zG''|max of eq 26, updated from DeckInfo
+    delay_margin: bool = False  # controller.landing.delay_margin resolved (auto: on in real time)
+    touchdown_thrust: float = 0.0  # (N) u_z after contact (limits not applied)
     # Position estimate eq 34: initial relative position ξ~0 (z = -h0) and height h0.
     h0: float = 2.0  # (m)
     xi0: Vec3 = (0.0, 0.0, -2.0)  # (m, world NED)
-    # Scenario automation.
-    autostart: bool = False  # fire "start" at the first step with healthy flow
-    land_at: float | None = None  # (s) fire "land" at the first hover step with t >= land_at
-    # Self-induced oscillation detector (de Croon 2016).
-    oscillation_enabled: bool = False
-    oscillation_window: float = 1.0  # (s)
-    oscillation_threshold: float = 0.5  # (N/s) |cov(u_z, w_z)| for metric = 1
+    land_at: float | None = 5.0  # (s) fire "land" at the first hover step with t >= land_at
 
     def __post_init__(self) -> None:
         positive = ("mass", "gravity", "kp", "ki", "integral_bound", "k", "omega_star", "rate_hz", "h0",
@@ -136,7 +138,7 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be positive and finite, got {value!r}")
         if not (math.isfinite(self.delay_margin_safety) and self.delay_margin_safety >= 1.0):
             raise ValueError(f"delay_margin_safety must be finite and >= 1, got {self.delay_margin_safety!r}")
-        for name in ("disturbance_bound_z", "deck_accel_bound", "touchdown_thrust", "attitude_lag"):
+        for name in ("disturbance_bound", "deck_accel_bound", "touchdown_thrust", "attitude_lag"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
@@ -148,11 +150,10 @@ class ControllerConfig:
             raise ValueError(f"stale_periods must be an integer >= 1, got {self.stale_periods!r}")
         if not 0.0 <= self.min_quality <= 1.0:
             raise ValueError(f"min_quality must be in [0, 1], got {self.min_quality!r}")
-        if not self.max_flow_age > 0.0:
-            raise ValueError(f"max_flow_age must be positive, got {self.max_flow_age!r}")
-        if self.failsafe_behaviour not in tuple(FailsafeBehaviour):
-            raise ValueError(f"failsafe_behaviour must be one of {', '.join(FailsafeBehaviour)}, "
-                             f"got {self.failsafe_behaviour!r}")
+        if not self.max_age >= 0.0:
+            raise ValueError(f"max_age must be >= 0 (0 = off), got {self.max_age!r}")
+        if self.behaviour not in tuple(FailsafeBehaviour):
+            raise ValueError(f"behaviour must be one of {', '.join(FailsafeBehaviour)}, got {self.behaviour!r}")
         if not (math.isfinite(self.final_height) and self.final_height >= 0.0):
             raise ValueError(f"final_height must be finite and >= 0, got {self.final_height!r}")
         if not (math.isfinite(self.final_speed_gain) and self.final_speed_gain >= 0.0):
@@ -168,7 +169,7 @@ class ControllerConfig:
     @property
     def limits(self) -> ThrustLimits:
         return ThrustLimits(max_thrust=self.max_thrust, min_thrust_z=self.min_thrust_z,
-                            max_tilt=self.max_tilt)
+                            max_tilt=math.radians(self.max_tilt_deg))
 
     @property
     def period(self) -> float:
@@ -337,7 +338,7 @@ class Controller:
     def flow_problem(self, t: float) -> str:
         """"" when the latest flow sample is usable at time t, else the reason."""
         c = self._cfg
-        return (flow_problem(self._flow, t, c.stale_periods * c.period, c.min_quality, c.max_flow_age)
+        return (flow_problem(self._flow, t, c.stale_periods * c.period, c.min_quality, c.max_age or math.inf)
                 or self._gate.problem)
 
     # -- inputs ----------------------------------------------------------------------------------------
@@ -361,7 +362,7 @@ class Controller:
         predicted = self._predicted_flow(stamp)
         if self.phase is Phase.FAILSAFE:
             consistent = (self._recovery > 0 and predicted is not None
-                          and self._gate.innovation(sample.w, predicted) <= self._cfg.gate.bound)
+                          and self._gate.innovation(sample.w, predicted) <= self._cfg.gate.gate)
             self._recovery = self._recovery + 1 if consistent else 1
             self._flow = sample
             h = self._estimator.height
@@ -371,7 +372,7 @@ class Controller:
             if self._gate.consecutive == 1:
                 self._emit(t, WARN, "flow.rejected",
                            f"flow sample rejected by the innovation gate: |w - w_predicted| = "
-                           f"{self._gate.last_innovation:.2f} > {self._cfg.gate.bound:.2f} 1/s",
+                           f"{self._gate.last_innovation:.2f} > {self._cfg.gate.gate:.2f} 1/s",
                            {"w": " ".join(f"{c:.3f}" for c in sample.w),
                             "predicted": " ".join(f"{c:.3f}" for c in predicted)})
             return
@@ -479,11 +480,11 @@ class Controller:
             if cfg.oscillation_enabled and sample.stamp != self._osc_stamp:
                 self._osc.push(sample.stamp, u[2], sample.w[2])
                 self._osc_stamp = sample.stamp
-        elif phase is Phase.FAILSAFE and cfg.failsafe_behaviour == FailsafeBehaviour.LAND:
+        elif phase is Phase.FAILSAFE and cfg.behaviour == FailsafeBehaviour.LAND:
             u = self._land.command(t, self._velocity.velocity_at(t), self._estimator.height,
                                    self.disturbance_estimate, cfg.mass, cfg.gravity, cfg.limits)
         elif phase is Phase.FAILSAFE:
-            u = failsafe_command(cfg.failsafe_behaviour, self._last_u, cfg.mass, cfg.gravity, cfg.limits,
+            u = failsafe_command(cfg.behaviour, self._last_u, cfg.mass, cfg.gravity, cfg.limits,
                                  cfg.descent_fraction, cfg.climb_fraction)
         elif phase is Phase.TOUCHDOWN:
             u = (0.0, 0.0, cfg.touchdown_thrust)
@@ -552,11 +553,11 @@ class Controller:
             return True
         if cfg.delay_margin and self._estimator.height < self._margin.final_height(self._landing.k):
             return True
-        return cfg.final_on_oscillation and cfg.oscillation_enabled and self._osc.detected
+        return cfg.oscillation_trigger_final and cfg.oscillation_enabled and self._osc.detected
 
     def _check(self) -> GainCondition:
         return check_gain(self._landing.k, self._landing.omega_star, self._cfg.mass,
-                          self._cfg.disturbance_bound_z, self._deck_accel_bound)  # eq 26
+                          self._cfg.disturbance_bound, self._deck_accel_bound)  # eq 26
 
     def _report_gain(self, t: float) -> None:
         ok = self._cond.ok
@@ -647,7 +648,7 @@ class Controller:
         alarms = []
         if phase is Phase.FAILSAFE and problem:
             alarms.append(problem)
-        if phase is Phase.FAILSAFE and self._cfg.failsafe_behaviour == FailsafeBehaviour.LAND:
+        if phase is Phase.FAILSAFE and self._cfg.behaviour == FailsafeBehaviour.LAND:
             alarms.append(f"failsafe {self._land.stage(t)} at {self._land.speed_setpoint:.2f} m/s "
                           f"(h_est {self._estimator.height:.2f} m)")
         if not self._cond.ok:

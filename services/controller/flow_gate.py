@@ -14,7 +14,7 @@ of the command the true sample would give, and a rejected one gives the command 
 sample. With the defaults (bound 0.5 1/s, m = 0.85 kg, k = 6 1/s) that is 2.6 N on u_z, where a
 spike of w_z = 6.18 1/s at w_z ≈ 0.3 would move it by 30 N (the thrust limit).
 
-A real change must not be locked out: `max_rejections` consecutive rejections are a flow
+A real change must not be locked out: `gate_rejections` consecutive rejections are a flow
 problem (the failsafe takes over, and resumes once the flow is consistent again).
 """
 
@@ -24,17 +24,19 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from services.controller.sections import schema_field
+
 
 @dataclass(frozen=True)
 class FlowGateConfig:
-    bound: float = 0.5  # (1/s) per axis; inf = off
-    max_rejections: int = 3  # consecutive rejections that count as a flow problem
+    gate: float = schema_field("controller.failsafe", 0.5)  # (1/s) bound per axis; inf = off
+    gate_rejections: int = schema_field("controller.failsafe", 3)  # consecutive ones: a flow problem
 
     def __post_init__(self) -> None:
-        if not self.bound > 0.0:
-            raise ValueError(f"bound must be positive, got {self.bound!r}")
-        if not (isinstance(self.max_rejections, int) and self.max_rejections >= 1):
-            raise ValueError(f"max_rejections must be an integer >= 1, got {self.max_rejections!r}")
+        if not self.gate > 0.0:
+            raise ValueError(f"gate must be positive, got {self.gate!r}")
+        if not (isinstance(self.gate_rejections, int) and self.gate_rejections >= 1):
+            raise ValueError(f"gate_rejections must be an integer >= 1, got {self.gate_rejections!r}")
 
 
 class FlowGate:
@@ -55,7 +57,7 @@ class FlowGate:
         """True: accept the sample. Updates the counters."""
         d = self.innovation(w, predicted)
         self.last_innovation = d
-        if d <= self.config.bound or not math.isfinite(self.config.bound):
+        if d <= self.config.gate or not math.isfinite(self.config.gate):
             self.accepted += 1
             self.consecutive = 0
             self._worst = 0.0
@@ -73,7 +75,7 @@ class FlowGate:
     @property
     def problem(self) -> str:
         """"" or why the flow counts as unusable: too many rejections in a row."""
-        if self.consecutive < self.config.max_rejections:
+        if self.consecutive < self.config.gate_rejections:
             return ""
         return (f"flow rejected by the innovation gate: {self.consecutive} samples in a row "
-                f"(|w - w_predicted| up to {self._worst:.2f} > {self.config.bound:.2f} 1/s)")
+                f"(|w - w_predicted| up to {self._worst:.2f} > {self.config.gate:.2f} 1/s)")

@@ -27,20 +27,23 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from services.controller.hover import ThrustLimits, Vec3, vec3
+from services.controller.sections import schema_field
+
+F = "controller.failsafe"
 
 REENTRY = 5.0  # (s) see the module doc
 
 
 @dataclass(frozen=True)
 class LandFailsafeConfig:
-    hold_time: float = 1.0  # (s) height held first: a short flow gap ends where it began
-    descent_speed: float = 0.2  # (m/s)
-    slow_speed: float = 0.08  # (m/s) below slow_height
-    slow_height: float = 0.6  # (m) estimated h
-    ramp: float = 0.5  # (m/s^2) how fast the descent speed is taken up
-    speed_gain: float = 2.5  # (1/s) K_v
-    speed_integral_gain: float = 1.5  # (1/s^2) K_i
-    integral_bound: float = 3.0  # (N) bound on |m K_i ∫e| per axis
+    hold_time: float = schema_field(F, 1.0)  # (s) height held first: a short flow gap ends where it began
+    descent_speed: float = schema_field(F, 0.2)  # (m/s)
+    slow_speed: float = schema_field(F, 0.08)  # (m/s) below slow_height
+    slow_height: float = schema_field(F, 0.6)  # (m) estimated h
+    ramp: float = schema_field(F, 0.5)  # (m/s^2) how fast the descent speed is taken up
+    speed_gain: float = schema_field(F, 2.5)  # (1/s) K_v
+    speed_integral_gain: float = schema_field(F, 1.5)  # (1/s^2) K_i
+    integral_bound: float = schema_field("controller.hover", 3.0)  # (N) bound on |m K_i ∫e| per axis
 
     def __post_init__(self) -> None:
         for name in ("descent_speed", "slow_speed", "ramp", "speed_gain"):

@@ -10,9 +10,7 @@ from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
 from services.controller.controller import Controller, ControllerConfig
-from services.controller.flow_gate import FlowGateConfig
-from services.controller.land_failsafe import LandFailsafeConfig
-from services.controller.velocity_estimate import VelocityConfig
+from services.controller.sections import from_config
 
 
 def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:
@@ -36,45 +34,14 @@ def delay_margin_on(cfg: dict[str, Any]) -> bool:
     return mode == "on"
 
 
-def land_failsafe_config(f: dict[str, Any], integral_bound: float) -> LandFailsafeConfig:
-    return LandFailsafeConfig(hold_time=f["hold_time"], descent_speed=f["descent_speed"],
-                              slow_speed=f["slow_speed"], slow_height=f["slow_height"], ramp=f["ramp"],
-                              speed_gain=f["speed_gain"], speed_integral_gain=f["speed_integral_gain"],
-                              integral_bound=integral_bound)
-
-
 def controller_config(cfg: dict[str, Any]) -> ControllerConfig:
-    c, v = cfg["controller"], cfg["vehicle"]
+    """The controller's config: every schema field from `cfg` (sections.from_config), and the
+    run-time fields derived here."""
     xi0 = initial_relative_position(cfg)
-    h0 = c["position"]["h0"] or -xi0[2]
+    h0 = cfg["controller"]["position"]["h0"] or -xi0[2]
     land_at = cfg["scenario"]["land_at"]
-    return ControllerConfig(
-        mass=v["mass"], gravity=v["gravity"], kp=c["hover"]["kp"], ki=c["hover"]["ki"],
-        integral_bound=c["hover"]["integral_bound"], k=c["landing"]["k"],
-        omega_star=c["landing"]["omega_star"], disturbance_bound_z=c["landing"]["disturbance_bound"],
-        deck_accel_bound=0.0, max_thrust=c["limits"]["max_thrust"],
-        min_thrust_z=c["limits"]["min_thrust_z"], max_tilt=math.radians(c["limits"]["max_tilt_deg"]),
-        stale_periods=c["failsafe"]["stale_periods"], min_quality=c["failsafe"]["min_quality"],
-        max_flow_age=c["failsafe"].get("max_age", 0.0) or math.inf,
-        failsafe_behaviour=c["failsafe"]["behaviour"], descent_fraction=c["failsafe"]["descent_fraction"],
-        climb_fraction=c["failsafe"]["climb_fraction"], auto_resume=c["failsafe"]["auto_resume"],
-        land_failsafe=land_failsafe_config(c["failsafe"], c["hover"]["integral_bound"]),
-        resume_samples=c["failsafe"]["resume_samples"],
-        gate=FlowGateConfig(bound=c["failsafe"]["gate"], max_rejections=c["failsafe"]["gate_rejections"]),
-        velocity=VelocityConfig(velocity_gain=c["estimator"]["velocity_gain"],
-                                bias_gain=c["estimator"]["bias_gain"]),
-        imu_timeout=c["failsafe"]["imu_timeout"],
-        abort_omega=c["abort"]["omega"], abort_duration=c["abort"]["duration"],
-        final_height=c["landing"]["final_height"],
-        final_descent_fraction=c["landing"]["final_descent_fraction"],
-        final_speed_gain=c["landing"]["final_speed_gain"],
-        final_on_oscillation=c["oscillation"]["trigger_final"],
-        delay_margin=delay_margin_on(cfg), delay_margin_safety=c["landing"]["delay_margin_safety"],
-        delay_margin_window=c["landing"]["delay_margin_window"], attitude_lag=c["landing"]["attitude_lag"],
-        rate_hz=c["rate_hz"], yaw=c["yaw"], h0=max(h0, 1e-6), xi0=xi0, autostart=c["autostart"],
-        land_at=land_at if land_at >= 0 else None,
-        oscillation_enabled=c["oscillation"]["enabled"], oscillation_window=c["oscillation"]["window"],
-        oscillation_threshold=c["oscillation"]["threshold"])
+    return from_config(ControllerConfig, cfg, delay_margin=delay_margin_on(cfg), h0=max(h0, 1e-6), xi0=xi0,
+                       land_at=land_at if land_at >= 0 else None)
 
 
 def _v3(t: tuple[float, float, float]) -> m.Vector3:

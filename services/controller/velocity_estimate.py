@@ -44,6 +44,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from services.controller.hover import Vec3, vec3
+from services.controller.sections import schema_field
 
 DECK_TIME = 0.5  # (s) a gap forgets the deck's velocity (r - v) with this time constant
 BIAS_SPEED = 0.3  # (m/s) b is learnt on an axis only while |y| is below this
@@ -51,8 +52,8 @@ BIAS_SPEED = 0.3  # (m/s) b is learnt on an axis only while |y| is below this
 
 @dataclass(frozen=True)
 class VelocityConfig:
-    velocity_gain: float = 0.35  # (1/s) L1
-    bias_gain: float = 0.025  # (1/s^2) L2
+    velocity_gain: float = schema_field("controller.estimator", 0.35)  # (1/s) L1
+    bias_gain: float = schema_field("controller.estimator", 0.025)  # (1/s^2) L2
     relative_gain: float = 0.5  # (1) K_r
     max_bias: float = 1.0  # (m/s^2) |b| per axis
     history: float = 1.0  # (s) states kept for late flow samples

@@ -10,6 +10,7 @@ from services.controller import Controller, ControllerConfig, Phase, parse_key_v
 from services.controller.controller import FIG1_DECK_ACCEL, WARN
 from services.controller.flow_gate import FlowGateConfig
 from services.controller.phases import STATUS_DEGRADED, STATUS_FAILED, PhaseMachine, failsafe_command
+from tests.controller_bench import bench_config
 
 G = 9.81
 M = 0.85
@@ -21,7 +22,7 @@ def healthy(c: Controller, t: float, w: tuple[float, float, float] = (0.0, 0.0, 
 
 
 def started(**kw: object) -> Controller:
-    c = Controller(ControllerConfig(**kw))  # type: ignore[arg-type]
+    c = Controller(bench_config(**kw))  # type: ignore[arg-type]
     healthy(c, 0.0)
     assert c.command("start", t=0.0)[0]
     c.step(0.0)
@@ -76,7 +77,7 @@ def run(c: Controller, plant: Plant, t0: float, t1: float, hooks: dict[int, obje
 
 
 def test_refusals_in_idle_name_the_phase() -> None:
-    c = Controller()
+    c = Controller(bench_config())
     assert c.phase is Phase.IDLE
     assert c.command("land") == (False, "land refused: phase is idle")
     assert c.command("hover") == (False, "hover refused: phase is idle")
@@ -91,7 +92,7 @@ def test_refusals_in_idle_name_the_phase() -> None:
 
 
 def test_nominal_sequence_and_event_records() -> None:
-    c = Controller()
+    c = Controller(bench_config())
     healthy(c, 0.0)
     assert c.command("start", t=0.0) == (True, "start: idle -> hover (operator start)")
     assert c.step(0.0).events[0].code == "phase.hover"
@@ -142,7 +143,7 @@ def test_phase_machine_table_directly() -> None:
 
 
 def test_failsafe_after_stale_periods_without_flow_then_resume() -> None:
-    c = started(failsafe_behaviour="descend", auto_resume=False)
+    c = started(behaviour="descend", auto_resume=False)
     healthy(c, P, (0.05, 0.0, 0.0))
     c.step(P)
     last = c.step(P).u
@@ -185,7 +186,7 @@ def test_degraded_flow_above_min_quality_is_used() -> None:
 
 def test_failsafe_from_landing_hold_and_climb_behaviours() -> None:
     for behaviour, uz in (("hold", None), ("climb", M * G * 1.05)):
-        c = started(failsafe_behaviour=behaviour)
+        c = started(behaviour=behaviour)
         healthy(c, P, (0.0, 0.0, 0.3))
         c.command("land", t=P)
         last = c.step(P).u
@@ -229,7 +230,7 @@ def test_auto_resume_off_stays_in_failsafe() -> None:
 
 
 def test_land_then_abort_climbs_then_hovers() -> None:
-    c = Controller(ControllerConfig(abort_omega=0.5, abort_duration=2.0))
+    c = Controller(bench_config(abort_omega=0.5, abort_duration=2.0))
     plant = Plant(h0=1.5)
     hooks = {0: lambda t: c.command("start", t=t), 30: lambda t: c.command("land", t=t),
              60: lambda t: c.command("abort", t=t)}
@@ -255,7 +256,7 @@ def test_abort_resume_returns_to_hover_early() -> None:
 
 
 def test_scenario_autostart_and_land_at() -> None:
-    c = Controller(ControllerConfig(autostart=True, land_at=1.0))
+    c = Controller(bench_config(autostart=True, land_at=1.0))
     assert c.step(0.0).phase is Phase.IDLE  # no flow yet: autostart waits
     plant = Plant(h0=2.0)
     res = run(c, plant, P, 3.0)
@@ -269,7 +270,7 @@ def test_scenario_autostart_and_land_at() -> None:
 
 
 def test_status_record_during_landing() -> None:
-    c = Controller(ControllerConfig(h0=2.0, xi0=(0.0, 0.0, -2.0)))
+    c = Controller(bench_config(h0=2.0, xi0=(0.0, 0.0, -2.0)))
     plant = Plant(h0=2.0, disturbance=(0.1, 0.0, 0.0))
     hooks = {0: lambda t: c.command("start", t=t), 45: lambda t: c.command("land", t=t)}
     res = run(c, plant, 0.0, 6.0, hooks)
@@ -290,7 +291,7 @@ def test_status_record_during_landing() -> None:
 
 def test_final_approach_is_entered_only_while_descending() -> None:
     # Gate off: the synthetic flow below jumps (3.0 -> -0.3) as no vehicle can.
-    c = started(h0=2.0, xi0=(0.0, 0.0, -2.0), final_height=0.5, gate=FlowGateConfig(bound=math.inf))
+    c = started(h0=2.0, xi0=(0.0, 0.0, -2.0), final_height=0.5, gate=FlowGateConfig(gate=math.inf))
     t = P
     healthy(c, t)
     c.step(t)
@@ -313,7 +314,7 @@ def test_final_approach_is_entered_only_while_descending() -> None:
 
 
 def test_vertical_integral_frozen_in_landing_and_kept_for_hover() -> None:
-    c = Controller()
+    c = Controller(bench_config())
     plant = Plant(h0=2.0, disturbance=(0.0, 0.0, 0.4))
     hooks = {0: lambda t: c.command("start", t=t)}
     run(c, plant, 0.0, 40.0, hooks)
@@ -328,7 +329,7 @@ def test_vertical_integral_frozen_in_landing_and_kept_for_hover() -> None:
 
 def test_oscillation_detector_flags_self_induced_oscillation() -> None:
     """De Croon 2016: at 15 Hz with k = 10 the constant-divergence loop becomes unstable near the deck."""
-    c = Controller(ControllerConfig(oscillation_enabled=True))
+    c = Controller(bench_config(oscillation_enabled=True))
     plant = Plant(h0=2.0)
     hooks = {0: lambda t: c.command("start", t=t), 30: lambda t: c.command("land", t=t)}
     res = run(c, plant, 0.0, 12.0, hooks)
@@ -362,7 +363,7 @@ def test_set_validation_names_the_key() -> None:
 
 
 def test_unknown_command_and_unexpected_arguments() -> None:
-    c = Controller()
+    c = Controller(bench_config())
     assert c.command("fly") == (False, "unknown command 'fly' (expected one of: start, land, hover, abort, "
                                        "resume, set)")
     healthy(c, 0.0)
@@ -371,7 +372,7 @@ def test_unknown_command_and_unexpected_arguments() -> None:
 
 
 def test_set_ki_is_bumpless() -> None:
-    c = Controller()
+    c = Controller(bench_config())
     plant = Plant(h0=2.0, disturbance=(0.2, 0.0, 0.3))
     run(c, plant, 0.0, 10.0, {0: lambda t: c.command("start", t=t)})
     t = 10.0
@@ -407,7 +408,7 @@ def test_gain_condition_warning_and_recovery() -> None:
 
 
 def test_initial_config_violating_eq26_warns_at_first_step() -> None:
-    c = Controller(ControllerConfig(omega_star=0.1))
+    c = Controller(bench_config(omega_star=0.1))
     o = c.step(0.0)
     assert [e.code for e in o.events] == ["gain.condition"] and "k_min=14.1" in o.status.alarm
 
@@ -418,12 +419,15 @@ def test_initial_config_violating_eq26_warns_at_first_step() -> None:
 def test_config_defaults_and_validation() -> None:
     cfg = ControllerConfig()
     assert (cfg.mass, cfg.rate_hz, cfg.k, cfg.omega_star, cfg.stale_periods, cfg.min_quality) == (
-        0.85, 15.0, 10.0, 0.5, 5, 0.2)
-    assert cfg.deck_accel_bound == pytest.approx(FIG1_DECK_ACCEL) and cfg.failsafe_behaviour == "land"
+        0.85, 15.0, 6.0, 0.3, 5, 0.2)
+    assert cfg.deck_accel_bound == 0.0 and cfg.behaviour == "land" and cfg.autostart
+    bench = bench_config()
+    assert (bench.k, bench.omega_star, bench.disturbance_bound, bench.final_height) == (10.0, 0.5, 0.9, 0.0)
+    assert bench.deck_accel_bound == pytest.approx(FIG1_DECK_ACCEL)
     with pytest.raises(ValueError, match="kp"):
         ControllerConfig(kp=-1.0)
-    with pytest.raises(ValueError, match="failsafe_behaviour"):
-        ControllerConfig(failsafe_behaviour="panic")
+    with pytest.raises(ValueError, match="behaviour"):
+        ControllerConfig(behaviour="panic")
     with pytest.raises(ValueError, match="stale_periods"):
         ControllerConfig(stale_periods=0)
     with pytest.raises(ValueError, match="hover thrust"):

@@ -14,6 +14,7 @@ from rig.config import load
 from services.controller import Controller, ControllerConfig
 from services.controller.delay_margin import DelayMargin, quantile
 from services.controller.node import controller_config
+from tests.controller_bench import bench_config
 
 P = 1.0 / 15.0
 M, G = 0.85, 9.81
@@ -81,7 +82,7 @@ def closed_loop(cfg: ControllerConfig, latency: float, h0: float, duration: floa
 
 
 BASE = {"k": 6.0, "omega_star": 0.3, "h0": 2.0, "xi0": (0.0, 0.0, -2.0), "autostart": True, "land_at": 0.5,
-        "deck_accel_bound": 0.0, "disturbance_bound_z": 0.5, "final_height": 0.25, "oscillation_enabled": True}
+        "deck_accel_bound": 0.0, "disturbance_bound": 0.5, "final_height": 0.25, "oscillation_enabled": True}
 
 
 def test_final_approach_begins_above_the_measured_delay_margin_height() -> None:
@@ -89,9 +90,9 @@ def test_final_approach_begins_above_the_measured_delay_margin_height() -> None:
     h* = 2 k τ / π = 0.76 m. The paper's law with a 0.25 m final height oscillates below h* (the
     detector fires) before it gets there; with the delay margin the final approach starts above
     1.5 h* and the descent is monotonic down to the deck, at the speed loop's g f / k_f."""
-    plain = closed_loop(ControllerConfig(**BASE), latency=0.1, h0=2.0)  # type: ignore[arg-type]
+    plain = closed_loop(bench_config(**BASE), latency=0.1, h0=2.0)  # type: ignore[arg-type]
     assert any(o.status.oscillation_detected for *_, o in plain)
-    margin = closed_loop(ControllerConfig(**BASE, delay_margin=True), latency=0.1, h0=2.0)  # type: ignore[arg-type]
+    margin = closed_loop(bench_config(**BASE, delay_margin=True), latency=0.1, h0=2.0)  # type: ignore[arg-type]
     tau = 2.0 / 15.0 + P / 2 + P / 2
     h_star = 2 * 6.0 * tau / math.pi
     entry = next(i for i, (*_, o) in enumerate(margin) if "landing.final_approach" in {e.code for e in o.events})
@@ -139,8 +140,8 @@ def test_lateral_gain_is_scaled_below_the_lateral_margin_height() -> None:
     π/(2 τ_lat) below 2 k_P τ_lat/(π m) = 0.51 m, and a gust at 0.6 m grows into a lateral
     oscillation on the way down. With the k_P term scaled below 1.5 times that height it decays."""
     base = {**BASE, "h0": 0.6, "xi0": (0.0, 0.0, -0.6), "land_at": 0.0, "oscillation_enabled": False}
-    plain = lateral_landing(ControllerConfig(**base), latency=0.1)  # type: ignore[arg-type]
-    scaled = lateral_landing(ControllerConfig(**base, delay_margin=True), latency=0.1)  # type: ignore[arg-type]
+    plain = lateral_landing(bench_config(**base), latency=0.1)  # type: ignore[arg-type]
+    scaled = lateral_landing(bench_config(**base, delay_margin=True), latency=0.1)  # type: ignore[arg-type]
     gust_peak = max(abs(v) for h, v in scaled)
     assert 0.03 < gust_peak < 0.08
     assert max(abs(v) for h, v in plain if h < 0.3) > 5 * gust_peak  # grew

@@ -12,12 +12,13 @@ import math
 import pytest
 
 from protocol.frames import quaternion_to_rotation
-from services.controller import Controller, ControllerConfig, Phase
+from services.controller import Controller, Phase
 from services.controller.flow_gate import FlowGate, FlowGateConfig
 from services.controller.hover import ThrustLimits
 from services.controller.land_failsafe import LandFailsafe, LandFailsafeConfig
 from services.controller.position_estimate import PositionEstimator
 from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
+from tests.controller_bench import bench_config
 
 G = 9.81
 M = 0.85
@@ -33,7 +34,7 @@ class Sim:
         self.p = [0.0, 0.0, -h0]
         self.v = [0.0, 0.0, 0.0]
         self.d = disturbance
-        self.c = Controller(ControllerConfig(h0=h0, xi0=(0.0, 0.0, -h0), autostart=True,  # type: ignore[arg-type]
+        self.c = Controller(bench_config(h0=h0, xi0=(0.0, 0.0, -h0), autostart=True,  # type: ignore[arg-type]
                                              k=6.0, omega_star=0.3, final_height=0.25, **cfg))
         self.n = 0
         self.u = (0.0, 0.0, M * G)
@@ -264,7 +265,7 @@ def test_one_spike_does_not_reach_the_thrust_command() -> None:
     w = [wz for _, wz in clean.flows]
     hold = max(abs(w[k] - w[k - 1]) for k in range(5 * 30, 9 * 30))
     k, m = 6.0, M
-    bound = FlowGateConfig().bound
+    bound = FlowGateConfig().gate
     x = m * k * max(bound + pred_err, hold)
     assert x < 0.5 * M * G  # a meaningful bound: well below the hover thrust
 
@@ -276,11 +277,11 @@ def test_one_spike_does_not_reach_the_thrust_command() -> None:
 
     effect = max_effect()
     assert effect <= x, (effect, x)
-    assert max_effect(gate=FlowGateConfig(bound=math.inf)) > 3 * x  # the test can fail
+    assert max_effect(gate=FlowGateConfig(gate=math.inf)) > 3 * x  # the test can fail
 
 
 def test_consecutive_rejections_are_a_flow_problem_and_a_real_change_is_not_locked_out() -> None:
-    gate = FlowGate(FlowGateConfig(bound=0.5, max_rejections=3))
+    gate = FlowGate(FlowGateConfig(gate=0.5, gate_rejections=3))
     assert gate.check((0.0, 0.0, 0.3), (0.0, 0.0, 0.2)) and gate.problem == ""
     assert not gate.check((0.0, 0.0, 6.18), (0.0, 0.0, 0.3)) and gate.problem == ""
     assert not gate.check((0.0, 0.0, 6.18), (0.0, 0.0, 0.3))

@@ -23,6 +23,7 @@ from rig.experiments.theory import (
 )
 from services.controller import Controller, ControllerConfig
 from services.controller.node import controller_config
+from tests.controller_bench import bench_config
 
 FS = 120.0  # (Hz) odom rate of the rig
 
@@ -218,15 +219,15 @@ def closed_loop(cfg: ControllerConfig, latency: float, h0: float = 1.0, duration
 
 def test_online_detector_reports_in_status_and_triggers_the_final_approach() -> None:
     base = {"k": 6.0, "omega_star": 0.1, "oscillation_enabled": True, "h0": 1.0, "xi0": (0.0, 0.0, -1.0),
-            "autostart": True, "land_at": 0.5, "deck_accel_bound": 0.0, "disturbance_bound_z": 0.5}
-    plain = closed_loop(ControllerConfig(**base), latency=0.1)  # type: ignore[arg-type]
+            "autostart": True, "land_at": 0.5, "deck_accel_bound": 0.0, "disturbance_bound": 0.5}
+    plain = closed_loop(bench_config(**base), latency=0.1)  # type: ignore[arg-type]
     detected = [(t, h, o) for t, h, o in plain if o.status.oscillation_detected]
     assert detected, "the 100 ms loop oscillates below h* = 0.51 m"
     t_det, h_det, o_det = detected[0]
     assert h_det < predicted_onset_height(6.0, 0.1, 15.0) and o_det.status.oscillation_metric >= 1.0
     assert "self-induced oscillation" in o_det.status.alarm
     assert not any("final approach" in o.status.alarm for _, _, o in plain)
-    trig = closed_loop(ControllerConfig(**base, final_on_oscillation=True), latency=0.1)  # type: ignore[arg-type]
+    trig = closed_loop(bench_config(**base, oscillation_trigger_final=True), latency=0.1)  # type: ignore[arg-type]
     final = [(t, o) for t, _, o in trig if "final approach" in o.status.alarm]
     # Same loop up to the first detection; the final approach starts at the next step.
     assert final and final[0][0] == pytest.approx(t_det + 1.0 / 15.0)
@@ -244,10 +245,10 @@ def test_final_approach_speed_loop_settles_where_the_open_loop_keeps_acceleratin
     loop on w_z h_est brakes the fast phases and settles at g f / k_f; gain 0 (open loop) keeps
     the entry speed and adds g f of acceleration all the way down."""
     base = {"k": 6.0, "omega_star": 0.3, "h0": 1.0, "xi0": (0.0, 0.0, -1.0), "autostart": True, "land_at": 0.5,
-            "deck_accel_bound": 0.0, "disturbance_bound_z": 0.5, "final_height": 0.5}
+            "deck_accel_bound": 0.0, "disturbance_bound": 0.5, "final_height": 0.5}
 
     def touchdown_speed(gain: float) -> tuple[float, float]:
-        run = closed_loop(ControllerConfig(**base, final_speed_gain=gain), latency=0.1)  # type: ignore[arg-type]
+        run = closed_loop(bench_config(**base, final_speed_gain=gain), latency=0.1)  # type: ignore[arg-type]
         entry = next(i for i, (_, _, o) in enumerate(run) if "final approach" in o.status.alarm)
         hs = [h for _, h, _ in run[entry:]]
         assert all(b < a for a, b in itertools.pairwise(hs))  # never climbs back
@@ -263,8 +264,8 @@ def test_final_approach_speed_loop_settles_where_the_open_loop_keeps_acceleratin
 def test_trigger_final_config_key_reaches_the_controller() -> None:
     on = load(None, ["controller.oscillation.enabled=true", "controller.oscillation.trigger_final=true"])
     off = load(None, ["controller.oscillation.enabled=true"])
-    assert controller_config(on).final_on_oscillation and controller_config(on).oscillation_enabled
-    assert not controller_config(off).final_on_oscillation
+    assert controller_config(on).oscillation_trigger_final and controller_config(on).oscillation_enabled
+    assert not controller_config(off).oscillation_trigger_final
 
 
 # -- fig3 helpers --------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 
 from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
 from rig.experiments.common import pyplot, run_simple
+from rig.presets import FIG1_CONTROLLER, as_sets
 
 BASE = [
     "vehicle.model=translational", "vehicle.mass=0.85", "vehicle.disturbance=[0.0, 0.0, -0.9]",
@@ -22,8 +23,7 @@ BASE = [
     "vehicle.odom_rate_hz=480", "vehicle.imu_rate_hz=480",
     f"deck.vertical=[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]", "deck.rate_hz=480",
     "flow.mode=oracle", "flow.rate_hz=480", "flow.noise=0.0",
-    "controller.rate_hz=480", "controller.landing.k=10", "controller.landing.omega_star=0.5",
-    "controller.landing.disturbance_bound=0.9", "controller.landing.final_height=0.0",
+    "controller.rate_hz=480", *as_sets(FIG1_CONTROLLER),
     "scenario.land_at=0", "scenario.stop_after_touchdown=0.5", "run.duration=40",
     "scenario.fit_heights=[0.03, 0.3]",
 ]

@@ -1,0 +1,78 @@
+"""The services' typed config is the schema's: one source of defaults (rig/config_schema.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import pytest
+
+import rig.config
+from rig.config_schema import SCHEMA, Key
+from services.controller import ControllerConfig
+from services.controller.node import controller_config
+from services.controller.sections import from_config, schema_field, schema_fields
+
+# Controller keys the node resolves into run-time fields rather than copying them.
+RUNTIME_KEYS = {"controller.landing.delay_margin", "controller.position.h0"}
+
+
+def schema_key_spec(dotted: str) -> Key:
+    node: Any = SCHEMA
+    for part in dotted.split("."):
+        node = node[part]
+    assert isinstance(node, Key), dotted
+    return node
+
+
+def leaf_keys(schema: dict[str, Any], prefix: str) -> set[str]:
+    out: set[str] = set()
+    for name, spec in schema.items():
+        out |= leaf_keys(spec, f"{prefix}{name}.") if isinstance(spec, dict) else {prefix + name}
+    return out
+
+
+def diverging_defaults(cls: type[Any]) -> list[str]:
+    return [f"{path}: {default!r} != schema {key} = {schema_key_spec(key).default!r}"
+            for path, (key, default) in schema_fields(cls).items() if schema_key_spec(key).default != default]
+
+
+def test_the_controller_built_from_defaults_is_the_one_rig_up_runs() -> None:
+    ran = controller_config(rig.config.defaults())  # what the controller node builds under `rig up`
+    built = ControllerConfig()
+    for f in dataclasses.fields(ControllerConfig):
+        assert getattr(ran, f.name) == getattr(built, f.name), f.name
+    assert ran == built
+
+
+def test_every_schema_field_default_is_the_schemas() -> None:
+    assert diverging_defaults(ControllerConfig) == []
+
+
+def test_a_diverging_default_is_caught() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class Diverged:
+        kp: float = schema_field("controller.hover", 99.0)
+
+    assert diverging_defaults(Diverged) == ["kp: 99.0 != schema controller.hover.kp = 3.0"]
+
+
+def test_every_controller_key_reaches_the_controller() -> None:
+    used = {key for key, _ in schema_fields(ControllerConfig).values()}
+    assert leaf_keys(SCHEMA["controller"], "controller.") - used == RUNTIME_KEYS
+    assert {"vehicle.mass", "vehicle.gravity"} <= used
+
+
+def test_a_set_key_reaches_its_field() -> None:
+    cfg = rig.config.load(sets=["controller.abort.omega=0.7", "controller.failsafe.gate=0.9",
+                                "controller.estimator.bias_gain=0.05", "controller.oscillation.trigger_final=true",
+                                "controller.limits.max_tilt_deg=20", "vehicle.mass=1.2"])
+    c = controller_config(cfg)
+    assert (c.abort_omega, c.gate.gate, c.velocity.bias_gain, c.oscillation_trigger_final, c.mass) == (
+        0.7, 0.9, 0.05, True, 1.2)
+    assert c.limits.max_tilt == pytest.approx(0.349066, abs=1e-6)
+
+
+def test_run_time_fields_are_checked() -> None:
+    with pytest.raises(TypeError, match="kq"):
+        from_config(ControllerConfig, rig.config.defaults(), kq=1.0)

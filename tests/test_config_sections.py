@@ -11,7 +11,13 @@ import rig.config
 from rig.config_schema import SCHEMA, Key
 from services.controller import ControllerConfig
 from services.controller.node import controller_config
-from services.controller.sections import from_config, schema_field, schema_fields
+from services.schema_fields import from_config, schema_field, schema_fields
+from services.vehicle_plant.disturbance import DisturbanceParams
+from services.vehicle_plant.dynamics import PlantParams
+from services.vehicle_plant.imu import ImuParams
+from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
+
+SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams]
 
 # Controller keys the node resolves into run-time fields rather than copying them.
 RUNTIME_KEYS = {"controller.landing.delay_margin", "controller.position.h0"}
@@ -32,9 +38,14 @@ def leaf_keys(schema: dict[str, Any], prefix: str) -> set[str]:
     return out
 
 
+def as_schema_value(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value  # a vec3 default is a list in the schema
+
+
 def diverging_defaults(cls: type[Any]) -> list[str]:
     return [f"{path}: {default!r} != schema {key} = {schema_key_spec(key).default!r}"
-            for path, (key, default) in schema_fields(cls).items() if schema_key_spec(key).default != default]
+            for path, (key, default) in schema_fields(cls).items()
+            if schema_key_spec(key).default != as_schema_value(default)]
 
 
 def test_the_controller_built_from_defaults_is_the_one_rig_up_runs() -> None:
@@ -45,8 +56,17 @@ def test_the_controller_built_from_defaults_is_the_one_rig_up_runs() -> None:
     assert ran == built
 
 
-def test_every_schema_field_default_is_the_schemas() -> None:
-    assert diverging_defaults(ControllerConfig) == []
+def test_the_plant_built_from_defaults_is_the_one_rig_up_runs() -> None:
+    cfg = rig.config.defaults()
+    assert plant_params(cfg) == PlantParams()
+    assert disturbance_params(cfg) == DisturbanceParams(seed=cfg["run"]["seed"])
+    assert imu_params(cfg) == ImuParams(seed=cfg["run"]["seed"] + 7)
+
+
+@pytest.mark.parametrize("cls", SECTIONS, ids=lambda c: c.__name__)
+def test_every_schema_field_default_is_the_schemas(cls: type[Any]) -> None:
+    assert schema_fields(cls)
+    assert diverging_defaults(cls) == []
 
 
 def test_a_diverging_default_is_caught() -> None:
@@ -71,6 +91,12 @@ def test_a_set_key_reaches_its_field() -> None:
     assert (c.abort_omega, c.gate.gate, c.velocity.bias_gain, c.oscillation_trigger_final, c.mass) == (
         0.7, 0.9, 0.05, True, 1.2)
     assert c.limits.max_tilt == pytest.approx(0.349066, abs=1e-6)
+    cfg = rig.config.load(sets=["vehicle.attitude_zeta=0.7", "vehicle.gust_tau=0.02", "vehicle.imu.accel_noise=0.1",
+                                "vehicle.disturbance=[0.0, 0.1, -0.9]"])
+    assert plant_params(cfg).attitude_zeta == 0.7
+    dist = disturbance_params(cfg)
+    assert (dist.gust_tau, dist.gust_sample_period, dist.disturbance) == (0.02, 0.004, (0.0, 0.1, -0.9))
+    assert imu_params(cfg).accel_noise == (0.1, 0.1, 0.1)
 
 
 def test_run_time_fields_are_checked() -> None:

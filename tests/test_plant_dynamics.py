@@ -107,12 +107,12 @@ def test_params_refuse_slow_step_and_unstable_gain() -> None:
     with pytest.raises(ValueError):
         PlantParams(step_hz=400.0)
     with pytest.raises(ValueError):
-        PlantParams(step_hz=500.0, attitude_natural_freq=2000.0)
+        PlantParams(step_hz=500.0, attitude_wn=2000.0)
     PlantParams(step_hz=500.0)
 
 
 def test_thrust_limits_and_tilt() -> None:
-    p = PlantParams(thrust_max=12.0, max_tilt=math.radians(30.0))
+    p = PlantParams(thrust_max=12.0, max_tilt_deg=30.0)
     ux, uy, uz = limit_thrust_vector((10.0, 0.0, 8.0), p)  # 51 deg tilt: horizontal cut, vertical kept
     assert math.atan2(math.hypot(ux, uy), uz) == pytest.approx(math.radians(30.0))
     assert uz == pytest.approx(8.0)
@@ -136,7 +136,7 @@ def test_rigid_converges_to_translational_as_gain_grows() -> None:
     a_h = math.hypot(u[0], u[1]) / M
     errors = []
     for wn in (10.0, 40.0, 160.0):
-        plant = Plant(PlantParams(attitude_natural_freq=wn, attitude_damping=1.0), None, (0, 0, -10.0))
+        plant = Plant(PlantParams(attitude_wn=wn, attitude_zeta=1.0), None, (0, 0, -10.0))
         plant.set_command(u, 0.2, 0.0)
         plant.advance_to(1.9)
         v0 = plant.state.velocity
@@ -168,7 +168,7 @@ def test_quaternion_norm_stays_one() -> None:
 
 def test_torque_free_rotation_conserves_energy_and_momentum() -> None:
     inertia = (0.009, 0.012, 0.017)
-    params = PlantParams(inertia=inertia, attitude_natural_freq=0.0)  # no loop: Gamma = 0 in eq 4
+    params = PlantParams(inertia=inertia, attitude_wn=0.0)  # no loop: Gamma = 0 in eq 4
     q0 = (0.1, -0.2, 0.3, 0.9)
     plant = Plant(params, None, (0, 0, -10.0), initial_quaternion=q0, initial_omega=(0.4, -1.5, 2.0))
 
@@ -190,7 +190,7 @@ def test_torque_free_rotation_conserves_energy_and_momentum() -> None:
 
 def test_rk4_convergence_order() -> None:
     def run(hz: float) -> tuple[float, ...]:
-        params = PlantParams(step_hz=hz, attitude_natural_freq=30.0, attitude_damping=0.5)
+        params = PlantParams(step_hz=hz, attitude_wn=30.0, attitude_zeta=0.5)
         plant = Plant(params, Disturbance.constant((0.2, 0.0, -0.5)), (0, 0, -10.0),
                       initial_quaternion=(0.2, -0.1, 0.0, 1.0), initial_omega=(1.0, -2.0, 0.5))  # fmt: skip
         plant.set_command((1.5, -1.0, MG), 0.3, 0.0)
@@ -288,7 +288,7 @@ def test_liftoff_when_net_force_is_upward() -> None:
 
 
 def test_disturbance_constant_and_drift() -> None:
-    d = Disturbance(DisturbanceParams(constant=(0.0, 0.1, -0.9), drift=(0.0, 0.0, 0.01)))
+    d = Disturbance(DisturbanceParams(disturbance=(0.0, 0.1, -0.9), disturbance_drift=(0.0, 0.0, 0.01)))
     assert not d.is_constant
     assert d.at(10.0) == pytest.approx((0.0, 0.1, -0.8))
     assert d.max_abs_z(100.0) == pytest.approx(0.9)
@@ -298,7 +298,7 @@ def test_disturbance_constant_and_drift() -> None:
 
 def test_gust_statistics_determinism_and_bound() -> None:
     params = DisturbanceParams(
-        gust_std=(0.0, 0.0, 0.3), gust_correlation_time=0.5, gust_sample_period=0.01, seed=7
+        gust_std=(0.0, 0.0, 0.3), gust_tau=0.5, gust_sample_period=0.01, seed=7
     )
     d = Disturbance(params)
     times = [0.01 * k for k in range(200_000)]
@@ -326,7 +326,7 @@ def test_gust_statistics_determinism_and_bound() -> None:
 
 def test_plant_with_gusts_is_deterministic() -> None:
     def run() -> tuple[float, ...]:
-        dist = Disturbance(DisturbanceParams(constant=(0, 0, -0.9), gust_std=(0.3, 0.3, 0.3), seed=11))
+        dist = Disturbance(DisturbanceParams(disturbance=(0, 0, -0.9), gust_std=(0.3, 0.3, 0.3), seed=11))
         plant = Plant(PlantParams(), dist, (0, 0, -5.0))
         plant.set_command((0.0, 0.0, MG), 0.0, 0.0)
         return plant.advance_to(2.0).position
@@ -343,8 +343,8 @@ def test_imu_bias_and_noise_statistics() -> None:
     params = ImuParams(
         gyro_bias=(0.01, -0.02, 0.0),
         accel_bias=(0.0, 0.3, 0.0),
-        gyro_noise_std=(0.005, 0.005, 0.01),
-        accel_noise_std=(0.05, 0.1, 0.2),
+        gyro_noise=(0.005, 0.005, 0.01),
+        accel_noise=(0.05, 0.1, 0.2),
         seed=5,
     )
     imu = Imu(params)
@@ -357,13 +357,13 @@ def test_imu_bias_and_noise_statistics() -> None:
                 [s.gyro[axis] for s in samples],
                 omega[axis],
                 params.gyro_bias[axis],
-                params.gyro_noise_std[axis],
+                params.gyro_noise[axis],
             ),
             (
                 [s.accel[axis] for s in samples],
                 force[axis],
                 params.accel_bias[axis],
-                params.accel_noise_std[axis],
+                params.accel_noise[axis],
             ),
         ):
             assert statistics.fmean(values) == pytest.approx(truth + bias, abs=5.0 * std / math.sqrt(n))
@@ -372,7 +372,7 @@ def test_imu_bias_and_noise_statistics() -> None:
 
 def test_imu_determinism_per_seed() -> None:
     def seq(seed: int) -> list:
-        imu = Imu(ImuParams(gyro_noise_std=(0.01,) * 3, accel_noise_std=(0.1,) * 3, seed=seed))
+        imu = Imu(ImuParams(gyro_noise=(0.01,) * 3, accel_noise=(0.1,) * 3, seed=seed))
         return [imu.sample((0, 0, 0), (0, 0, -G)) for _ in range(5)]
 
     assert seq(1) == seq(1)

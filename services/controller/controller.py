@@ -46,8 +46,8 @@ from services.controller.phases import (
     flow_problem,
 )
 from services.controller.position_estimate import PositionEstimator
-from services.controller.sections import NESTED, schema_field
 from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
+from services.schema_fields import NESTED, schema_field
 
 # Event levels of rig_msgs/Event.
 DEBUG, INFO, WARN, ERROR = 10, 20, 30, 40

@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from services.controller.sections import schema_field
+from services.schema_fields import schema_field
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from services.controller.hover import ThrustLimits, Vec3, vec3
-from services.controller.sections import schema_field
+from services.schema_fields import schema_field
 
 F = "controller.failsafe"
 

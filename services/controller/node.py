@@ -10,7 +10,7 @@ from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
 from services.controller.controller import Controller, ControllerConfig
-from services.controller.sections import from_config
+from services.schema_fields import from_config
 
 
 def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:

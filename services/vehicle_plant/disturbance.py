@@ -15,6 +15,8 @@ from array import array
 from dataclasses import dataclass
 from typing import Protocol
 
+from services.schema_fields import schema_field
+
 Vec3 = tuple[float, float, float]
 
 
@@ -29,22 +31,26 @@ class DisturbanceModel(Protocol):
 
 @dataclass(frozen=True)
 class DisturbanceParams:
-    constant: Vec3 = (0.0, 0.0, 0.0)  # N, world NED (the paper's simulation: (0, 0, -0.9))
-    drift: Vec3 = (0.0, 0.0, 0.0)  # N/s
-    gust_std: Vec3 | float = (0.0, 0.0, 0.0)  # N, stationary std per axis; a float = same on each
-    gust_correlation_time: float = 1.0  # s
+    # Schema fields (vehicle.*, rig/config_schema.py; defaults equal the schema's).
+    disturbance: Vec3 = schema_field("vehicle", (0.0, 0.0, 0.0))  # N, world NED (the paper's: (0, 0, -0.9))
+    disturbance_drift: Vec3 = schema_field("vehicle", (0.0, 0.0, 0.0))  # N/s
+    gust_std: Vec3 | float = schema_field("vehicle", 0.0)  # N, stationary std per axis; a float = same on each
+    gust_tau: float = schema_field("vehicle", 1.0)  # s, gust correlation time
+    # Run-time fields (the node derives them).
     gust_sample_period: float = 0.01  # s
     seed: int = 0
 
     def __post_init__(self) -> None:
         if isinstance(self.gust_std, int | float):
             object.__setattr__(self, "gust_std", (float(self.gust_std),) * 3)
+        object.__setattr__(self, "disturbance", tuple(self.disturbance))
+        object.__setattr__(self, "disturbance_drift", tuple(self.disturbance_drift))
         if any(s < 0.0 for s in self.gust_std):  # type: ignore[union-attr]  # (a float was made a 3-vector above)
             raise ValueError("gust_std must be >= 0")
-        if self.gust_correlation_time <= 0.0 or self.gust_sample_period <= 0.0:
-            raise ValueError("gust_correlation_time and gust_sample_period must be > 0")
-        if self.gust_sample_period > 0.2 * self.gust_correlation_time:
-            raise ValueError("gust_sample_period must be <= gust_correlation_time / 5 (band-limited gust)")
+        if self.gust_tau <= 0.0 or self.gust_sample_period <= 0.0:
+            raise ValueError("gust_tau and gust_sample_period must be > 0")
+        if self.gust_sample_period > 0.2 * self.gust_tau:
+            raise ValueError("gust_sample_period must be <= gust_tau / 5 (band-limited gust)")
 
 
 class Disturbance:
@@ -53,19 +59,19 @@ class Disturbance:
     def __init__(self, params: DisturbanceParams | None = None) -> None:
         self.params = params or DisturbanceParams()
         p = self.params
-        self._c = p.constant
-        self._d = p.drift
-        self._has_drift = any(x != 0.0 for x in p.drift)
+        self._c = p.disturbance
+        self._d = p.disturbance_drift
+        self._has_drift = any(x != 0.0 for x in p.disturbance_drift)
         self._has_gust = any(s != 0.0 for s in p.gust_std)  # type: ignore[union-attr]  # (a 3-vector after __post_init__)
         self._ts = p.gust_sample_period
-        self._a = math.exp(-p.gust_sample_period / p.gust_correlation_time)
+        self._a = math.exp(-p.gust_sample_period / p.gust_tau)
         self._b = math.sqrt(1.0 - self._a * self._a)
         self._rng = random.Random(p.seed)
         self._g: tuple[array, array, array] = (array("d"), array("d"), array("d"))
 
     @classmethod
     def constant(cls, force: Vec3) -> Disturbance:
-        return cls(DisturbanceParams(constant=force))
+        return cls(DisturbanceParams(disturbance=force))
 
     @property
     def is_constant(self) -> bool:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 from protocol.frames import quaternion_to_rotation, thrust_to_attitude
+from services.schema_fields import schema_field
 from services.vehicle_plant.contact import LIFTOFF, TOUCHDOWN, ContactEvent, DeckTrack, first_crossing
 from services.vehicle_plant.disturbance import DisturbanceModel
 
@@ -36,18 +37,19 @@ _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 @dataclass(frozen=True)
 class PlantParams:
-    mass: float = 0.85  # kg, identified on the CEA X4-flyer (Section V)
-    gravity: float = 9.81  # m/s^2
-    inertia: Vec3 = (0.0082, 0.0082, 0.0149)  # kg m^2, principal axes = body axes
-    step_hz: float = 1000.0  # internal RK4 rate, >= 500
-    model: Literal["rigid", "translational"] = "rigid"
-    thrust_min: float = 0.0  # N
-    thrust_max: float = 20.0  # N, about 2.4 m g
-    max_tilt: float = math.radians(35.0)  # rad, between the body z axis and the vertical
-    attitude_natural_freq: float = 25.0  # rad/s; 0 disables the attitude loop (torque-free body)
-    attitude_damping: float = 0.9
+    # Schema fields (vehicle.*, rig/config_schema.py; defaults equal the schema's).
+    mass: float = schema_field("vehicle", 0.85)  # kg, identified on the CEA X4-flyer (Section V)
+    gravity: float = schema_field("vehicle", 9.81)  # m/s^2
+    inertia: Vec3 = schema_field("vehicle", (0.0082, 0.0082, 0.0149))  # kg m^2, principal axes = body axes
+    step_hz: float = schema_field("vehicle", 960.0)  # internal RK4 rate, >= 500
+    model: Literal["rigid", "translational"] = schema_field("vehicle", "rigid")
+    thrust_min: float = schema_field("vehicle", 0.0)  # N
+    thrust_max: float = schema_field("vehicle", 20.0)  # N, about 2.4 m g
+    max_tilt_deg: float = schema_field("vehicle", 35.0)  # deg, between the body z axis and the vertical
+    attitude_wn: float = schema_field("vehicle", 25.0)  # rad/s; 0 disables the attitude loop (torque-free body)
+    attitude_zeta: float = schema_field("vehicle", 0.9)  # damping of the attitude loop
+    gear_height: float = schema_field("vehicle", 0.05)  # m, landing gear bottom below the centre of mass
     torque_max: Vec3 | None = None  # N m per body axis, None = unlimited
-    gear_height: float = 0.05  # m, landing gear bottom below the centre of mass
     # Before the first set_command: True applies u = m g e3 (hover thrust, Delta not compensated),
     # False applies no thrust at all (free fall).
     hold_until_first_command: bool = True
@@ -61,17 +63,23 @@ class PlantParams:
             raise ValueError("mass and inertia must be > 0, gravity >= 0")
         if not 0.0 <= self.thrust_min < self.thrust_max:
             raise ValueError("need 0 <= thrust_min < thrust_max")
-        if not 0.0 < self.max_tilt < 0.5 * math.pi:
-            raise ValueError("max_tilt must be in (0, pi/2)")
-        if self.attitude_natural_freq < 0.0 or self.attitude_damping < 0.0 or self.gear_height < 0.0:
+        if not 0.0 < self.max_tilt_deg < 90.0:
+            raise ValueError("max_tilt_deg must be in (0, 90)")
+        object.__setattr__(self, "inertia", tuple(self.inertia))
+        if self.attitude_wn < 0.0 or self.attitude_zeta < 0.0 or self.gear_height < 0.0:
             raise ValueError("attitude gains and gear_height must be >= 0")
         if self.torque_max is not None and min(self.torque_max) <= 0.0:
             raise ValueError("torque_max must be > 0")
         # Fastest pole of the attitude loop; RK4 is stable for |lambda| h below about 2.8.
-        wn, zeta = self.attitude_natural_freq, self.attitude_damping
+        wn, zeta = self.attitude_wn, self.attitude_zeta
         lam = wn * (zeta + math.sqrt(zeta * zeta - 1.0)) if zeta > 1.0 else wn
         if self.model == "rigid" and lam / self.step_hz > 2.0:
             raise ValueError(f"attitude loop pole {lam:g} rad/s too fast for step_hz {self.step_hz:g}")
+
+    @property
+    def max_tilt(self) -> float:
+        """(rad) max_tilt_deg."""
+        return math.radians(self.max_tilt_deg)
 
 
 class AppliedCommand(NamedTuple):
@@ -128,7 +136,7 @@ def _rigid_step(params: PlantParams) -> _StepFn:
     ix, iy, iz = params.inertia
     # (Omega x I Omega) / I per axis, diagonal inertia.
     cx, cy, cz = (iz - iy) / ix, (ix - iz) / iy, (iy - ix) / iz
-    wn, zeta = params.attitude_natural_freq, params.attitude_damping
+    wn, zeta = params.attitude_wn, params.attitude_zeta
     kp, kd = wn * wn, 2.0 * zeta * wn
     limited = params.torque_max is not None
     tx, ty, tz = params.torque_max if params.torque_max is not None else (0.0, 0.0, 0.0)

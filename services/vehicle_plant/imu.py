@@ -10,23 +10,28 @@ import random
 from dataclasses import dataclass
 from typing import NamedTuple, cast
 
+from services.schema_fields import schema_field
+
 Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
 class ImuParams:
-    gyro_bias: Vec3 = (0.0, 0.0, 0.0)  # rad/s
-    accel_bias: Vec3 = (0.0, 0.0, 0.0)  # m/s^2
-    gyro_noise_std: Vec3 | float = (0.0, 0.0, 0.0)  # rad/s, per sample; a float = same on each axis
-    accel_noise_std: Vec3 | float = (0.0, 0.0, 0.0)  # m/s^2, per sample; a float = same on each axis
-    seed: int = 0
+    # Schema fields (vehicle.imu.*, rig/config_schema.py; defaults equal the schema's).
+    gyro_bias: Vec3 = schema_field("vehicle.imu", (0.0, 0.0, 0.0))  # rad/s
+    accel_bias: Vec3 = schema_field("vehicle.imu", (0.0, 0.0, 0.0))  # m/s^2
+    gyro_noise: Vec3 | float = schema_field("vehicle.imu", 0.0)  # rad/s std per sample; a float = every axis
+    accel_noise: Vec3 | float = schema_field("vehicle.imu", 0.0)  # m/s^2 std per sample; a float = every axis
+    seed: int = 0  # run-time (the node derives it from run.seed)
 
     def __post_init__(self) -> None:
-        for name in ("gyro_noise_std", "accel_noise_std"):
+        for name in ("gyro_noise", "accel_noise"):
             value = getattr(self, name)
             if isinstance(value, int | float):
                 object.__setattr__(self, name, (float(value),) * 3)
-        stds = cast(tuple[float, ...], self.gyro_noise_std) + cast(tuple[float, ...], self.accel_noise_std)
+        object.__setattr__(self, "gyro_bias", tuple(self.gyro_bias))
+        object.__setattr__(self, "accel_bias", tuple(self.accel_bias))
+        stds = cast(tuple[float, ...], self.gyro_noise) + cast(tuple[float, ...], self.accel_noise)
         if any(s < 0.0 for s in stds):  # (floats were made 3-vectors above)
             raise ValueError("noise std must be >= 0")
 
@@ -49,10 +54,10 @@ class Imu:
         gauss = self._rng.gauss
         gyro = tuple(
             w + b + s * gauss(0.0, 1.0)
-            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise_std, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
+            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
         )
         accel = tuple(
             f + b + s * gauss(0.0, 1.0)
-            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise_std, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
+            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
         )
         return ImuSample(gyro, accel)  # type: ignore[arg-type]  # (two 3-tuples, from 3-vectors)

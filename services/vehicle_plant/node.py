@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
+from services.schema_fields import from_config
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams
@@ -15,48 +15,30 @@ from services.vehicle_plant.imu import Imu, ImuParams
 FAILSAFE_THRUST_FRACTION = 0.95
 
 
+def plant_params(cfg: dict[str, Any]) -> PlantParams:
+    return from_config(PlantParams, cfg)
+
+
+def disturbance_params(cfg: dict[str, Any]) -> DisturbanceParams:
+    tau = cfg["vehicle"]["gust_tau"]
+    return from_config(DisturbanceParams, cfg, gust_sample_period=min(0.01, tau / 5), seed=cfg["run"]["seed"])
+
+
+def imu_params(cfg: dict[str, Any]) -> ImuParams:
+    return from_config(ImuParams, cfg, seed=cfg["run"]["seed"] + 7)
+
+
 def plant_from_config(cfg: dict[str, Any], t0: float = 0.0) -> Plant:
     v = cfg["vehicle"]
-    params = PlantParams(
-        mass=v["mass"],
-        gravity=v["gravity"],
-        inertia=tuple(v["inertia"]),
-        step_hz=v["step_hz"],
-        model=v["model"],
-        thrust_min=v["thrust_min"],
-        thrust_max=v["thrust_max"],
-        max_tilt=math.radians(v["max_tilt_deg"]),
-        attitude_natural_freq=v["attitude_wn"],
-        attitude_damping=v["attitude_zeta"],
-        gear_height=v["gear_height"],
-    )
-    dist = Disturbance(
-        DisturbanceParams(
-            constant=tuple(v["disturbance"]),
-            drift=tuple(v["disturbance_drift"]),
-            gust_std=(v["gust_std"],) * 3,
-            gust_correlation_time=v["gust_tau"],
-            gust_sample_period=min(0.01, v["gust_tau"] / 5),
-            seed=cfg["run"]["seed"],
-        )
-    )
-    return Plant(params, dist, tuple(v["initial_position"]), tuple(v["initial_velocity"]), v["initial_yaw"], t0=t0)
+    return Plant(plant_params(cfg), Disturbance(disturbance_params(cfg)), tuple(v["initial_position"]),
+                 tuple(v["initial_velocity"]), v["initial_yaw"], t0=t0)
 
 
 def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     v = cfg["vehicle"]
     plant = plant_from_config(cfg, node.elapsed())
-    imu_cfg = v["imu"]
-    imu = Imu(
-        ImuParams(
-            gyro_bias=tuple(imu_cfg["gyro_bias"]),
-            accel_bias=tuple(imu_cfg["accel_bias"]),
-            gyro_noise_std=(imu_cfg["gyro_noise"],) * 3,
-            accel_noise_std=(imu_cfg["accel_noise"],) * 3,
-            seed=cfg["run"]["seed"] + 7,
-        )
-    )
+    imu = Imu(imu_params(cfg))
     odom_pub = node.publisher("rig/vehicle/odom")
     imu_pub = node.publisher("rig/vehicle/imu")
     contact_pub = node.publisher("rig/vehicle/contact")

@@ -36,6 +36,7 @@ from typing import Any
 
 from protocol import messages as m
 from protocol.stamps import to_ns
+from services.schema_fields import from_config, schema_field
 
 REASONS = ("decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding",
            "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error", "flood", "foreign")
@@ -46,38 +47,36 @@ BYTES_PER_PIXEL = {"mono8": 1, "8UC1": 1, "mono16": 2, "16UC1": 2, "rgb8": 3, "b
                    "bgra8": 4}
 
 
+V = "validation"
+
+
 @dataclass(frozen=True, slots=True)
 class Limits:
-    """Plausibility bounds (validation.* in the config)."""
+    """Plausibility bounds: the validation.* schema fields (defaults equal the schema's) and two run-time
+    fields that limits_from_config derives."""
 
-    future_tolerance_ns: int = 500_000_000
-    quaternion_tolerance: float = 0.01
-    max_position: float = 1e4  # m
-    max_speed: float = 100.0  # m/s
-    max_rate: float = 100.0  # rad/s
-    max_accel: float = 1000.0  # m/s^2 (IMU specific force)
-    max_flow: float = 100.0  # 1/s
-    max_thrust: float = 30.0  # N (margin x the vehicle's and the controller's limits)
-    max_deck_accel: float = 100.0  # m/s^2
-    min_contact_height: float = -0.1  # m
-    max_image_side: int = 8192  # px
-    max_tracks: int = 100_000
-    duplicates: bool = True
+    quaternion_tolerance: float = schema_field(V, 0.01)
+    max_position: float = schema_field(V, 1e4)  # m
+    max_speed: float = schema_field(V, 100.0)  # m/s
+    max_rate: float = schema_field(V, 100.0)  # rad/s
+    max_accel: float = schema_field(V, 1000.0)  # m/s^2 (IMU specific force)
+    max_flow: float = schema_field(V, 100.0)  # 1/s
+    max_deck_accel: float = schema_field(V, 100.0)  # m/s^2
+    min_contact_height: float = schema_field(V, -0.1)  # m
+    max_image_side: int = schema_field(V, 8192)  # px
+    max_tracks: int = schema_field(V, 100_000)
+    duplicates: bool = schema_field(V, True)
+    future_tolerance_ns: int = 500_000_000  # validation.future_tolerance (s) in ns
+    max_thrust: float = 30.0  # N: validation.thrust_margin x max(vehicle.thrust_max, controller.limits.max_thrust)
 
 
 def limits_from_config(cfg: dict[str, Any]) -> Limits:
-    v = cfg.get("validation") or {}
-    if not v:
+    if not cfg.get("validation"):
         return Limits()
     thrust_limit = max(float(cfg["vehicle"]["thrust_max"]), float(cfg["controller"]["limits"]["max_thrust"]))
-    return Limits(
-        future_tolerance_ns=round(float(v["future_tolerance"]) * 1e9),
-        quaternion_tolerance=float(v["quaternion_tolerance"]), max_position=float(v["max_position"]),
-        max_speed=float(v["max_speed"]), max_rate=float(v["max_rate"]), max_accel=float(v["max_accel"]),
-        max_flow=float(v["max_flow"]), max_thrust=float(v["thrust_margin"]) * thrust_limit,
-        max_deck_accel=float(v["max_deck_accel"]), min_contact_height=float(v["min_contact_height"]),
-        max_image_side=int(v["max_image_side"]), max_tracks=int(v["max_tracks"]),
-        duplicates=bool(v["duplicates"]))
+    v = cfg["validation"]
+    return from_config(Limits, cfg, future_tolerance_ns=round(float(v["future_tolerance"]) * 1e9),
+                       max_thrust=float(v["thrust_margin"]) * thrust_limit)
 
 
 # ------------------------------------------------------------------ non-finite floats

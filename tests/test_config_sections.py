@@ -12,13 +12,14 @@ from rig.config_schema import SCHEMA, Key
 from rig.validation import Limits, limits_from_config
 from services.controller import ControllerConfig
 from services.controller.node import controller_config
+from services.flow_estimator import EstimatorConfig
 from services.schema_fields import from_config, schema_field, schema_fields
 from services.vehicle_plant.disturbance import DisturbanceParams
 from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams
 from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
 
-SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits]
+SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig]
 
 # Controller keys the node resolves into run-time fields rather than copying them.
 RUNTIME_KEYS = {"controller.landing.delay_margin", "controller.position.h0"}
@@ -63,6 +64,7 @@ def test_the_plant_built_from_defaults_is_the_one_rig_up_runs() -> None:
     assert disturbance_params(cfg) == DisturbanceParams(seed=cfg["run"]["seed"])
     assert imu_params(cfg) == ImuParams(seed=cfg["run"]["seed"] + 7)
     assert limits_from_config(cfg) == Limits()
+    assert from_config(EstimatorConfig, cfg) == EstimatorConfig()
 
 
 @pytest.mark.parametrize("cls", SECTIONS, ids=lambda c: c.__name__)

@@ -28,6 +28,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from services.schema_fields import schema_field
+
 from .camera import CameraModel
 from .fit import robust_fit
 from .flow_model import derotate, inverse_depth_scale, predict, tau_from_w, w_from_tau
@@ -52,8 +54,8 @@ class FlowStatus(enum.IntEnum):
 class EstimatorConfig:
     """Tuning of :class:`VisionFlowEstimator` (defaults: 210 points, 30 deg, LK 17x17, 4 levels)."""
 
-    n_points: int = 210
-    aperture_deg: float = 30.0  # full cone angle around the optical axis
+    n_points: int = schema_field("flow", 210)  # flow.* of the schema (defaults equal the schema's)
+    aperture_deg: float = schema_field("flow", 30.0)  # full cone angle around the optical axis
     margin_px: float = 10.0  # grid points stay this far from the border (at least win_size // 2 + 1)
     prewarp: bool = True  # track against the older frame warped by the predicted homography ...
     eig_weight_cap: float | None = 2.0  # weight tracks by texture strength (capped); None: equal weights

@@ -17,7 +17,8 @@ import numpy as np
 
 from protocol import frames
 from protocol import messages as m
-from services.flow_estimator import VisionFlowEstimator
+from services.flow_estimator import EstimatorConfig, VisionFlowEstimator
+from services.schema_fields import from_config
 
 IMU_HORIZON_S = 0.5  # IMU history kept behind the newest frame
 MAX_EXTRAPOLATION_S = 0.1  # attitude carried forward past the newest IMU sample at most this long
@@ -72,7 +73,7 @@ def attitude_at(imu: Sequence[tuple[float, tuple[float, float, float], tuple[flo
 
 def setup_vision(node: Any) -> None:
     cv2.setNumThreads(1)
-    fc = node.cfg["flow"]
+    config = from_config(EstimatorConfig, node.cfg)
     pub = node.publisher("rig/flow")
     tracks_pub = node.publisher("rig/flow/tracks") if _has_tracks_topic() else None
     imu: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = deque(maxlen=2000)
@@ -90,7 +91,7 @@ def setup_vision(node: Any) -> None:
             return None
         try:
             state["next"] = (key, VisionFlowEstimator({"k": list(msg.k), "width": msg.width, "height": msg.height},
-                                                      n_points=fc["n_points"], aperture_deg=fc["aperture_deg"]))
+                                                      config=config))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             return "out-of-range"
         return None

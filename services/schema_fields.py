@@ -47,7 +47,7 @@ def from_config(cls: type[T], cfg: Mapping[str, Any], **runtime: Any) -> T:
     """An instance of the dataclass `cls` from the resolved config `cfg` (every schema field, nested
     dataclasses alike) and the run-time fields in `runtime`."""
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]  # (T is any dataclass; typing has no bound for it)
         key = schema_key(f)
         if key is not None:
             values[f.name] = _lookup(cfg, key)
@@ -55,7 +55,7 @@ def from_config(cls: type[T], cfg: Mapping[str, Any], **runtime: Any) -> T:
             factory = f.default_factory
             assert factory is not dataclasses.MISSING
             values[f.name] = from_config(type(factory()), cfg)
-    unknown = set(runtime) - {f.name for f in dataclasses.fields(cls)} - set(values)  # type: ignore[arg-type]
+    unknown = set(runtime) - {f.name for f in dataclasses.fields(cls)} - set(values)  # type: ignore[arg-type]  # (as above)
     if unknown:
         raise TypeError(f"{cls.__name__}: {', '.join(sorted(unknown))} are not run-time fields")
     return cls(**values, **runtime)

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from protocol import messages as m
+from protocol.schema_fields import from_config, schema_field
 from protocol.stamps import to_ns
-from services.schema_fields import from_config, schema_field
 
 REASONS = ("decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding",
            "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error", "flood", "foreign")

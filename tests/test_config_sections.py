@@ -8,12 +8,12 @@ from typing import Any
 import pytest
 
 import rig.config
+from protocol.schema_fields import from_config, schema_field, schema_fields
 from rig.config_schema import SCHEMA, Key
 from rig.validation import Limits, limits_from_config
 from services.controller import ControllerConfig
 from services.controller.node import controller_config
 from services.flow_estimator import EstimatorConfig
-from services.schema_fields import from_config, schema_field, schema_fields
 from services.vehicle_plant.disturbance import DisturbanceParams
 from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams

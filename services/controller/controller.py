@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.frames import thrust_to_attitude
+from protocol.schema_fields import NESTED, schema_field
 from services.controller.delay_margin import DelayMargin
 from services.controller.flow_gate import FlowGate, FlowGateConfig
 from services.controller.gain_condition import GainCondition, check_gain, gain_warning, sine_deck_accel_bound
@@ -47,7 +48,6 @@ from services.controller.phases import (
 )
 from services.controller.position_estimate import PositionEstimator
 from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
-from services.schema_fields import NESTED, schema_field
 
 # Event levels of rig_msgs/Event.
 DEBUG, INFO, WARN, ERROR = 10, 20, 30, 40

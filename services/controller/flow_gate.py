@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from services.schema_fields import schema_field
+from protocol.schema_fields import schema_field
 
 
 @dataclass(frozen=True)

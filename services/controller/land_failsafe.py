@@ -26,8 +26,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from protocol.schema_fields import schema_field
 from services.controller.hover import ThrustLimits, Vec3, vec3
-from services.schema_fields import schema_field
 
 F = "controller.failsafe"
 

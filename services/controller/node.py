@@ -8,9 +8,9 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
 from services.controller.controller import Controller, ControllerConfig
-from services.schema_fields import from_config
 
 
 def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:

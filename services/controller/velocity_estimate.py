@@ -43,8 +43,8 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from protocol.schema_fields import schema_field
 from services.controller.hover import Vec3, vec3
-from services.schema_fields import schema_field
 
 DECK_TIME = 0.5  # (s) a gap forgets the deck's velocity (r - v) with this time constant
 BIAS_SPEED = 0.3  # (m/s) b is learnt on an axis only while |y| is below this

@@ -28,7 +28,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.schema_fields import schema_field
+from protocol.schema_fields import schema_field
 
 from .camera import CameraModel
 from .fit import robust_fit

@@ -17,8 +17,8 @@ import numpy as np
 
 from protocol import frames
 from protocol import messages as m
+from protocol.schema_fields import from_config
 from services.flow_estimator import EstimatorConfig, VisionFlowEstimator
-from services.schema_fields import from_config
 
 IMU_HORIZON_S = 0.5  # IMU history kept behind the newest frame
 MAX_EXTRAPOLATION_S = 0.1  # attitude carried forward past the newest IMU sample at most this long

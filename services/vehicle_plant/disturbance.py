@@ -15,7 +15,7 @@ from array import array
 from dataclasses import dataclass
 from typing import Protocol
 
-from services.schema_fields import schema_field
+from protocol.schema_fields import schema_field
 
 Vec3 = tuple[float, float, float]
 

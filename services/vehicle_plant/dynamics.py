@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
 from protocol.frames import quaternion_to_rotation, thrust_to_attitude
-from services.schema_fields import schema_field
+from protocol.schema_fields import schema_field
 from services.vehicle_plant.contact import LIFTOFF, TOUCHDOWN, ContactEvent, DeckTrack, first_crossing
 from services.vehicle_plant.disturbance import DisturbanceModel
 

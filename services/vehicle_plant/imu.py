@@ -10,7 +10,7 @@ import random
 from dataclasses import dataclass
 from typing import NamedTuple, cast
 
-from services.schema_fields import schema_field
+from protocol.schema_fields import schema_field
 
 Vec3 = tuple[float, float, float]
 

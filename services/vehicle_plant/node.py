@@ -6,8 +6,8 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
-from services.schema_fields import from_config
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams

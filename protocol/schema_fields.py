@@ -1,5 +1,5 @@
-"""Config fields taken from the rig's schema (rig/config_schema.py), and the one generic builder, shared
-by the services (a module of the services package, not a service: services import it, never each other).
+"""Config fields taken from the rig's schema (rig/config_schema.py), and the one generic builder: part of
+what services share (protocol/), stdlib only; the runtime's validation limits are built with it too.
 
 A field declared with `schema_field(section)` holds the schema key `section.NAME` (NAME without the
 field's `prefix`, for sections flattened into one dataclass) in the schema's unit; its default equals

@@ -120,7 +120,9 @@ def test_heap_keeper_fixes_the_mmap_threshold_on_glibc() -> None:
     # (Without the keeper this buffer adds 0 mapped bytes: measured in a fresh interpreter.)
     big = bytearray(30_000_000)
     del big
-    n = min(_mallinfo().fordblks + 2_000_000, 20_000_000)
+    # Larger than all the free heap together (a free chunk that holds it would serve it unmapped, whatever
+    # the threshold: a cap of 20 MB failed once in a process with more free heap than that).
+    n = _mallinfo().fordblks + 2_000_000
     before = _mallinfo().hblkhd
     buf = bytearray(n)
     held = _mallinfo().hblkhd

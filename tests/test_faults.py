@@ -51,7 +51,13 @@ def _check_command_timeout(mcap: Path, events: list) -> float:
     # (the controller is stopped first at the end of a run: the plant's timeout after the last command)
     timeouts = [e for e in events if e.code == "plant.command_timeout" and to_ns(e.header.stamp) < thrust[-1]]
     print(f"longest gap in thrust commands {gap_s:.3f} s, command timeouts {len(timeouts)}")
-    assert (len(timeouts) > 0) == (gap_s > 0.5 + 0.01), (gap_s, len(timeouts))
+    # The gap is between the commands' stamps (the controller's ticks); the plant times their arrivals,
+    # which a restart shifts by tens of ms (0.533 s of stamps gave no timeout once): clearly longer than
+    # the timeout, an event; clearly shorter, none; in between, either.
+    if gap_s > 0.5 + 0.05:
+        assert timeouts, (gap_s, len(timeouts))
+    if gap_s < 0.5 - 0.05:
+        assert not timeouts, (gap_s, len(timeouts))
     return gap_s
 
 
@@ -130,9 +136,10 @@ def test_kill9_each_service_in_turn_during_a_hover(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("victim", ["flow-estimator", "controller"])
 def test_kill9_during_a_landing(tmp_path: Path, victim: str) -> None:
-    """flow-estimator: failsafe (descend, no auto-resume) down to touchdown, unless it is back before the
-    flow goes stale. controller: the new controller hovers and lands again (scenario.land_at has
-    passed), the plant bridging the gap (its command timeout when the gap exceeds 0.5 s)."""
+    """flow-estimator: failsafe (descend, then the landing again once the flow is back) down to touchdown,
+    unless it is back before the flow goes stale. controller: the new controller hovers and lands again
+    (scenario.land_at has passed), the plant bridging the gap (its command timeout when the gap exceeds
+    0.5 s)."""
     out = tmp_path / victim
     rig = RigProcess(out, "--clock", "realtime", "--set", "scenario.land_at=4", "--duration", "60")
     try:
@@ -164,7 +171,10 @@ def test_kill9_during_a_landing(tmp_path: Path, victim: str) -> None:
         print(f"flow gap {gap_s:.3f} s, recorded phases {recorded}")
         _check_failsafe_matches_the_gap(gap_s, recorded)
         if "failsafe" in recorded:
-            assert recorded[-3:] == ["landing", "failsafe", "touchdown"], recorded
+            # The land failsafe descends, and resumes the landing when good flow returns (auto_resume):
+            # touchdown from either.
+            assert recorded[-3:] == ["landing", "failsafe", "touchdown"] or recorded[-4:] == [
+                "landing", "failsafe", "landing", "touchdown"], recorded
             alarm = next(a for _t, p, a in recorded_phases(out / "rig.mcap") if p == "failsafe")
             assert "flow stale" in alarm
         else:

@@ -8,7 +8,7 @@ from typing import Any
 import rig.config
 from rig.presets import FIG1_CONTROLLER, as_sets
 from services.controller import ControllerConfig
-from services.controller.controller import FIG1_DECK_ACCEL
+from services.controller.gain_condition import FIG1_DECK_ACCEL
 from services.controller.node import controller_config
 
 # Started by hand (no autostart, no scheduled landing), the Fig 1 deck's bound known from the first

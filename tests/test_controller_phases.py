@@ -7,8 +7,9 @@ import math
 import pytest
 
 from services.controller import Controller, ControllerConfig, Phase, parse_key_values
-from services.controller.controller import FIG1_DECK_ACCEL, WARN
 from services.controller.flow_gate import FlowGateConfig
+from services.controller.gain_condition import FIG1_DECK_ACCEL
+from services.controller.outputs import WARN
 from services.controller.phases import STATUS_DEGRADED, STATUS_FAILED, PhaseMachine, failsafe_command
 from tests.controller_bench import bench_config
 

@@ -18,21 +18,20 @@ All times are float seconds on one clock (sim time in lockstep). Vectors are wor
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
 
 from protocol.frames import thrust_to_attitude
-from protocol.schema_fields import NESTED, schema_field
+from services.controller.commands import OPERATOR_COMMANDS, parse_gains
+from services.controller.config import ControllerConfig
 from services.controller.delay_margin import DelayMargin
-from services.controller.flow_gate import FlowGate, FlowGateConfig
-from services.controller.gain_condition import GainCondition, check_gain, gain_warning, sine_deck_accel_bound
-from services.controller.hover import ZERO3, HoverPI, ThrustLimits, Vec3, vec3
-from services.controller.land_failsafe import REENTRY, LandFailsafe, LandFailsafeConfig
+from services.controller.flow_gate import FlowGate
+from services.controller.gain_condition import GainCondition, check_gain, gain_warning
+from services.controller.hover import ZERO3, HoverPI, Vec3, vec3
+from services.controller.land_failsafe import REENTRY, LandFailsafe
 from services.controller.landing import LandingLaw
 from services.controller.oscillation import OscillationDetector
+from services.controller.outputs import INFO, WARN, ControllerEvent, ControllerStatus, StepOutput
 from services.controller.phases import (
     FLOW_PHASES,
     NEEDS_FLOW,
@@ -47,205 +46,9 @@ from services.controller.phases import (
     flow_problem,
 )
 from services.controller.position_estimate import PositionEstimator
-from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
+from services.controller.velocity_estimate import VelocityEstimator, world_acceleration
 
-# Event levels of rig_msgs/Event.
-DEBUG, INFO, WARN, ERROR = 10, 20, 30, 40
-
-FIG1_DECK_ACCEL = sine_deck_accel_bound(0.1, 0.3)  # (m/s^2) |zG''|max of the Fig 1 deck, 0.355
-OPERATOR_COMMANDS = ("start", "land", "hover", "abort", "resume", "set")
-SETTABLE = ("k", "ki", "kp", "omega_star")
 GATE_MIN_HEIGHT = 0.05  # (m) the spike gate's predicted flow uses at least this height
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Static configuration. Units: kg, m/s^2, N, s, rad, 1/s."""
-
-    # Schema fields (rig/config_schema.py holds their docs and ranges; defaults equal the schema's).
-    mass: float = schema_field("vehicle", 0.85)  # (kg) m, the paper's X4-flyer
-    gravity: float = schema_field("vehicle", 9.81)  # (m/s^2) g
-    rate_hz: float = schema_field("controller", 15.0)  # (Hz) controller rate, the experiment's outer loop
-    autostart: bool = schema_field("controller", True)  # fire "start" at the first step with healthy flow
-    yaw: float = schema_field("controller", 0.0)  # (radians) yaw held
-    # Hover, eq 8. Damping rate of the velocity loop kP/(m d): 3.5 1/s at d = 1 m, 1.2 1/s at 3 m;
-    # kP dt/(m d) = 0.24 at d = 1 m and 15 Hz (sampled-loop bound 2). Damping ratio
-    # kP / (2 sqrt(kI m d)): 1.33 at d = 1 m, 0.77 at d = 3 m.
-    kp: float = schema_field("controller.hover", 3.0)  # (N s) k_P
-    ki: float = schema_field("controller.hover", 1.5)  # (N) k_I; d_inf = d0 exp(-Δz/kI) (eq 11)
-    integral_bound: float = schema_field("controller.hover", 3.0)  # (N) anti-windup bound on |kI ∫w| per axis
-    # Landing, eq 25-26 (the paper's Fig 1 values are the preset rig.presets.FIG1).
-    k: float = schema_field("controller.landing", 6.0)  # (1/s) k of eq 25
-    omega_star: float = schema_field("controller.landing", 0.3)  # (1/s) ω* of eq 25
-    disturbance_bound: float = schema_field("controller.landing", 0.5)  # (N) |Δz|max of eq 26
-    # Final approach: below final_height (estimated, gamma h0 of eq 35) the vertical law hands over
-    # to a slow descent, as flow-landing autopilots do once the divergence loop nears its delay
-    # limit (docs/theory.md). 0 = off. Its thrust u_z = m g (1 - final_descent_fraction)
-    # + m final_speed_gain w_z h_est is a speed loop on the estimated descent rate w_z h_est, whose
-    # gain, unlike eq 25's k / h, does not grow as h shrinks; it settles at
-    # g final_descent_fraction / final_speed_gain (0.15 m/s by default). Gain 0: open loop.
-    final_height: float = schema_field("controller.landing", 0.25)  # (m)
-    final_descent_fraction: float = schema_field("controller.landing", 0.06)
-    final_speed_gain: float = schema_field("controller.landing", 4.0)  # (1/s)
-    # Delay margin (delay_margin.py, docs/theory.md T5, T12): the final approach begins above
-    # safety * 2 k τ / π for the measured loop delay τ, and the lateral k_P term is scaled below the
-    # lateral margin height. Off: the paper's laws as they are (lockstep experiments).
-    delay_margin_safety: float = schema_field("controller.landing", 1.5)  # (1) factor on the margin heights
-    delay_margin_window: float = schema_field("controller.landing", 3.0)  # (s) window of the flow-age quantile
-    attitude_lag: float = schema_field("controller.landing", 0.07)  # (s) attitude loop lag added to τ laterally
-    # Thrust vector limits.
-    max_thrust: float = schema_field("controller.limits", 18.0)  # (N) max |u|
-    min_thrust_z: float = schema_field("controller.limits", 1.0)  # (N) min u_z
-    max_tilt_deg: float = schema_field("controller.limits", 30.0)  # (deg)
-    # Failsafe.
-    stale_periods: int = schema_field("controller.failsafe", 5)  # flow silent this many periods -> failsafe
-    min_quality: float = schema_field("controller.failsafe", 0.2)  # flow quality below this -> failsafe
-    max_age: float = schema_field("controller.failsafe", 0.5)  # (s) t - stamp above this -> failsafe; 0 = off
-    behaviour: str = schema_field("controller.failsafe", "land")  # land (land_failsafe.py), descend, hold, climb
-    descent_fraction: float = schema_field("controller.failsafe", 0.05)  # descend: u_z = m g (1 - f)
-    climb_fraction: float = schema_field("controller.failsafe", 0.05)  # climb: u_z = m g (1 + f)
-    auto_resume: bool = schema_field("controller.failsafe", True)  # failsafe -> the phase it left
-    resume_samples: int = schema_field("controller.failsafe", 3)  # consecutive consistent healthy samples
-    imu_timeout: float = schema_field("controller.failsafe", 0.5)  # (s) then the estimate runs on thrust
-    land_failsafe: LandFailsafeConfig = field(default_factory=LandFailsafeConfig, metadata=NESTED)
-    gate: FlowGateConfig = field(default_factory=FlowGateConfig, metadata=NESTED)  # innovation gate on each sample
-    velocity: VelocityConfig = field(default_factory=VelocityConfig, metadata=NESTED)  # IMU + flow velocity estimate
-    # Abort: eq 25 with set-point -abort_omega for abort_duration, then hover.
-    abort_omega: float = schema_field("controller.abort", 0.5, prefix="abort_")  # (1/s)
-    abort_duration: float = schema_field("controller.abort", 2.0, prefix="abort_")  # (s) h grows ~exp(ω d)
-    # Self-induced oscillation detector (de Croon 2016).
-    oscillation_enabled: bool = schema_field("controller.oscillation", False, prefix="oscillation_")
-    oscillation_window: float = schema_field("controller.oscillation", 1.0, prefix="oscillation_")  # (s)
-    oscillation_threshold: float = schema_field("controller.oscillation", 0.5, prefix="oscillation_")  # (N/s)
-    oscillation_trigger_final: bool = schema_field("controller.oscillation", False, prefix="oscillation_")
-    # Run-time fields: the node derives them from the config (node.py); the defaults are what it
-    # derives from the schema defaults (a test checks).
-    deck_accel_bound: float = 0.0  # (m/s^2) |zG''|max of eq 26, updated from DeckInfo
-    delay_margin: bool = False  # controller.landing.delay_margin resolved (auto: on in real time)
-    touchdown_thrust: float = 0.0  # (N) u_z after contact (limits not applied)
-    # Position estimate eq 34: initial relative position ξ~0 (z = -h0) and height h0.
-    h0: float = 2.0  # (m)
-    xi0: Vec3 = (0.0, 0.0, -2.0)  # (m, world NED)
-    land_at: float | None = 5.0  # (s) fire "land" at the first hover step with t >= land_at
-
-    def __post_init__(self) -> None:
-        positive = ("mass", "gravity", "kp", "ki", "integral_bound", "k", "omega_star", "rate_hz", "h0",
-                    "abort_omega", "abort_duration", "oscillation_window", "oscillation_threshold",
-                    "delay_margin_window")
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be positive and finite, got {value!r}")
-        if not (math.isfinite(self.delay_margin_safety) and self.delay_margin_safety >= 1.0):
-            raise ValueError(f"delay_margin_safety must be finite and >= 1, got {self.delay_margin_safety!r}")
-        for name in ("disturbance_bound", "deck_accel_bound", "touchdown_thrust", "attitude_lag"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-        if not (isinstance(self.resume_samples, int) and self.resume_samples >= 1):
-            raise ValueError(f"resume_samples must be an integer >= 1, got {self.resume_samples!r}")
-        if not self.imu_timeout > 0.0:
-            raise ValueError(f"imu_timeout must be positive, got {self.imu_timeout!r}")
-        if not (isinstance(self.stale_periods, int) and self.stale_periods >= 1):
-            raise ValueError(f"stale_periods must be an integer >= 1, got {self.stale_periods!r}")
-        if not 0.0 <= self.min_quality <= 1.0:
-            raise ValueError(f"min_quality must be in [0, 1], got {self.min_quality!r}")
-        if not self.max_age >= 0.0:
-            raise ValueError(f"max_age must be >= 0 (0 = off), got {self.max_age!r}")
-        if self.behaviour not in tuple(FailsafeBehaviour):
-            raise ValueError(f"behaviour must be one of {', '.join(FailsafeBehaviour)}, got {self.behaviour!r}")
-        if not (math.isfinite(self.final_height) and self.final_height >= 0.0):
-            raise ValueError(f"final_height must be finite and >= 0, got {self.final_height!r}")
-        if not (math.isfinite(self.final_speed_gain) and self.final_speed_gain >= 0.0):
-            raise ValueError(f"final_speed_gain must be finite and >= 0, got {self.final_speed_gain!r}")
-        for name in ("descent_fraction", "climb_fraction", "final_descent_fraction"):
-            if not 0.0 <= getattr(self, name) < 1.0:
-                raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)!r}")
-        limits = self.limits  # validates the limits
-        if not limits.min_thrust_z < self.mass * self.gravity < limits.max_thrust:
-            raise ValueError("hover thrust m g must lie strictly between min_thrust_z and max_thrust")
-        object.__setattr__(self, "xi0", vec3(self.xi0))
-
-    @property
-    def limits(self) -> ThrustLimits:
-        return ThrustLimits(max_thrust=self.max_thrust, min_thrust_z=self.min_thrust_z,
-                            max_tilt=math.radians(self.max_tilt_deg))
-
-    @property
-    def period(self) -> float:
-        """(s) controller period 1 / rate_hz."""
-        return 1.0 / self.rate_hz
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any]) -> ControllerConfig:
-        """Build from a flat mapping of field names; unknown keys raise ValueError naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown controller config key(s): {', '.join(unknown)}")
-        return cls(**dict(values))
-
-
-@dataclass(frozen=True)
-class ControllerStatus:
-    """Mirror of rig_msgs/ControllerStatus (one per step)."""
-
-    stamp: float  # (s) step time
-    input_stamp: float | None  # (s) stamp of the flow sample used; None before any sample
-    phase: str
-    alarm: str  # "" or "; "-joined: failsafe reason, eq 26 warning, oscillation
-    w_setpoint: Vec3  # (1/s)
-    w_measured: Vec3  # (1/s) flow of the sample used (0 before any sample)
-    integral: Vec3  # (1) ∫ w dτ of eq 8
-    u: Vec3  # (N)
-    position_estimate: Vec3  # (m) ξ~ of eq 34 (z = -γ h0)
-    gamma: float  # (1) h / h0, eq 35
-    kp: float
-    ki: float
-    k: float
-    omega_star: float
-    k_min: float
-    gain_margin: float  # k / k_min, inf when k_min = 0
-    flow_age: float  # (s) stamp - input_stamp; nan before any sample
-    oscillation_metric: float
-    oscillation_detected: bool
-
-
-@dataclass(frozen=True)
-class ControllerEvent:
-    """An event for rig_msgs/Event: phase changes (code "phase.<to>"), parameter changes, warnings."""
-
-    time: float  # (s)
-    level: int  # DEBUG, INFO, WARN, ERROR
-    code: str
-    text: str
-    data: dict[str, str] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class StepOutput:
-    """Everything one step produces."""
-
-    t: float  # (s) step time
-    u: Vec3  # (N) thrust vector, world NED, after limits
-    thrust: float  # (N) |u|
-    attitude: tuple[float, float, float, float]  # desired R_d as (x, y, z, w), body FRD -> world NED
-    yaw: float  # (radians)
-    input_stamp: float | None  # (s) stamp of the flow sample used
-    phase: Phase
-    status: ControllerStatus
-    events: tuple[ControllerEvent, ...]  # events since the previous step or pop_events()
-
-
-def parse_key_values(args: Sequence[str]) -> dict[str, str]:
-    """GroundCommand.args ["KEY=VALUE", ...] as a dict; raises ValueError on an item without '='."""
-    out: dict[str, str] = {}
-    for item in args:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"argument {item!r} is not KEY=VALUE")
-        out[key.strip()] = value.strip()
-    return out
 
 
 class Controller:
@@ -617,22 +420,10 @@ class Controller:
             self._failsafe_end = t
 
     def _set(self, args: dict[str, str], t: float) -> tuple[bool, str]:
-        allowed = ", ".join(SETTABLE)
-        if not args:
-            return False, f"set refused: no KEY=VALUE given (allowed: {allowed})"
-        unknown = sorted(k for k in args if k not in SETTABLE)
-        if unknown:
-            return False, f"set refused: unknown key(s) {', '.join(unknown)} (allowed: {allowed})"
-        values: dict[str, float] = {}
-        for key in sorted(args):
-            text = args[key]
-            try:
-                value = float(text)
-            except (TypeError, ValueError):
-                return False, f"set refused: {key}={text!r} is not a number"
-            if not (math.isfinite(value) and value > 0.0):
-                return False, f"set refused: {key} must be positive and finite, got {text!r}"
-            values[key] = value
+        try:
+            values = parse_gains(args)
+        except ValueError as refusal:
+            return False, str(refusal)
         self._hover.set_gains(kp=values.get("kp"), ki=values.get("ki"))
         self._landing.set_gains(k=values.get("k"), omega_star=values.get("omega_star"))
         self._cond = self._check()

@@ -30,6 +30,9 @@ def sine_deck_accel_bound(amplitude: float, frequency_hz: float) -> float:
     return abs(amplitude) * (2.0 * math.pi * frequency_hz) ** 2
 
 
+FIG1_DECK_ACCEL = sine_deck_accel_bound(0.1, 0.3)  # (m/s^2) |zG''|max of the Fig 1 deck, 0.355
+
+
 def k_min(omega_star: float, mass: float, disturbance_bound_z: float, deck_accel_bound: float) -> float:
     """Lower bound of the landing gain k (1/s) of eq 26."""
     if not (omega_star > 0.0 and mass > 0.0):

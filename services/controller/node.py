@@ -10,7 +10,8 @@ from protocol import frames
 from protocol import messages as m
 from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
-from services.controller.controller import Controller, ControllerConfig
+from services.controller.config import ControllerConfig
+from services.controller.controller import Controller
 
 
 def initial_relative_position(cfg: dict[str, Any]) -> tuple[float, float, float]:

@@ -22,7 +22,7 @@ once per burst and never reaches the service:
 
 Rejections are published per service on rig/diagnostics (rig_msgs/InputStats) and answered by the
 `rig/param/<service>` queryable; `rig top` shows them. Steps 3-5 are pure functions of the message
-and the config (`content_reason`). The fuzzer (rig.fuzz) does not use them: it knows what it broke
+and the config (`content_reason`). The fuzzer (rig.fuzz_payloads) does not use them: it knows what it broke
 in each payload, and so which of these checks must refuse it.
 """
 

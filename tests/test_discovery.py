@@ -11,7 +11,8 @@ import zenoh
 
 from rig.config import defaults
 from rig.discovery import query_params, query_service, subscriber_map, subscriptions
-from rig.fuzz import COMMAND_KEY, subscribers
+from rig.fuzz_campaign import subscribers
+from rig.fuzz_payloads import COMMAND_KEY
 from rig.transport import zenoh_config
 from tests.conftest import endpoint
 

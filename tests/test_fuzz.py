@@ -8,7 +8,8 @@ from pathlib import Path
 
 from rig.analysis import messages
 from rig.config import defaults
-from rig.fuzz import COMMAND_KEY, fuzz_rig
+from rig.fuzz_payloads import COMMAND_KEY
+from rig.fuzz_rig import fuzz_rig
 from rig.validation import limits_from_config
 from tests.conftest import RigProcess
 

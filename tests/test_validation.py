@@ -22,7 +22,7 @@ from protocol.stamps import to_time
 from protocol.topics import BY_KEY
 from rig import wire
 from rig.config import defaults
-from rig.fuzz import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
+from rig.fuzz_payloads import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
 from rig.lockstep import InlineStepper, Master
 from rig.node import Node
 from rig.services import setup_function as service_setup
@@ -359,7 +359,7 @@ def test_fuzz_payloads_are_refused_for_what_was_broken_in_them(tmp_path: Path) -
 
 
 def test_the_fuzzers_layout_of_every_message_agrees_with_the_codec() -> None:
-    """rig.fuzz finds counts and floats in a payload from the .msg definitions alone: its size of every
+    """rig.fuzz_payloads finds counts and floats in a payload from the .msg definitions alone: its size of every
     message type (with strings and sequences filled) equals the codec's, and its float offsets hold
     the message's floats."""
     import struct

@@ -168,6 +168,23 @@ float64[36] covariance  # row-major 6x6
 
 
 @dataclass(slots=True)
+class Wrench:
+    """geometry_msgs/msg/Wrench
+
+# A force and a torque (the rig's wind gust: a force in the frame of the stamped message, world NED).
+Vector3 force   # (N)
+Vector3 torque  # (N m)
+    """
+
+    __msgtype__: ClassVar[str] = 'geometry_msgs/msg/Wrench'
+    __msgdef__: ClassVar[MessageDef] = _DEFS['geometry_msgs/msg/Wrench']
+    __msgdeps__: ClassVar[dict[str, type[Any]]] = {'geometry_msgs/msg/Vector3': Vector3}
+
+    force: Vector3 = field(default_factory=Vector3)
+    torque: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass(slots=True)
 class Header:
     """std_msgs/msg/Header
 
@@ -181,6 +198,22 @@ string frame_id                # frame the data is expressed in: world_ned, body
 
     stamp: Time = field(default_factory=Time)
     frame_id: str = ""
+
+
+@dataclass(slots=True)
+class WrenchStamped:
+    """geometry_msgs/msg/WrenchStamped
+
+std_msgs/Header header
+Wrench wrench
+    """
+
+    __msgtype__: ClassVar[str] = 'geometry_msgs/msg/WrenchStamped'
+    __msgdef__: ClassVar[MessageDef] = _DEFS['geometry_msgs/msg/WrenchStamped']
+    __msgdeps__: ClassVar[dict[str, type[Any]]] = {'std_msgs/msg/Header': Header, 'geometry_msgs/msg/Wrench': Wrench}
+
+    header: Header = field(default_factory=Header)
+    wrench: Wrench = field(default_factory=Wrench)
 
 
 @dataclass(slots=True)
@@ -858,6 +891,8 @@ CLASSES: dict[str, type] = {
     'geometry_msgs/msg/Twist': Twist,
     'geometry_msgs/msg/TwistWithCovariance': TwistWithCovariance,
     'geometry_msgs/msg/Vector3': Vector3,
+    'geometry_msgs/msg/Wrench': Wrench,
+    'geometry_msgs/msg/WrenchStamped': WrenchStamped,
     'nav_msgs/msg/Odometry': Odometry,
     'rig_msgs/msg/CommandResult': CommandResult,
     'rig_msgs/msg/Contact': Contact,
@@ -924,4 +959,6 @@ __all__ = [
     'Twist',
     'TwistWithCovariance',
     'Vector3',
+    'Wrench',
+    'WrenchStamped',
 ]

@@ -43,6 +43,8 @@ from protocol.messages import (
     RegionOfInterest,
     Time,
     Vector3,
+    Wrench,
+    WrenchStamped,
     message_class,
 )
 
@@ -347,6 +349,8 @@ HAND_BUILT = [
     LockstepStep(step=2**64 - 1, time_ns=-(2**63), services=["a", "bb"],
                  deliveries=[Delivery("svc", "/t", "src", 1, 2), Delivery("", "", "", 0, -1)], stop=True),
     LockstepAck(step=3, service="s", next_timer_ns=-1, published=[Published("/x", 1, 2)]),
+    WrenchStamped(header=Header(Time(12, 500_000_000), "world_ned"),
+                  wrench=Wrench(Vector3(0.25, -0.5, 0.9), Vector3(0.0, -0.0, 1e-300))),
 ]
 
 

@@ -30,7 +30,7 @@ from protocol.stamps import to_ns, to_sec, to_time
 EXPECTED = {
     "builtin_interfaces": ["Duration", "Time"],
     "geometry_msgs": ["Point", "Pose", "PoseWithCovariance", "Quaternion", "Twist", "TwistWithCovariance",
-                      "Vector3"],
+                      "Vector3", "Wrench", "WrenchStamped"],
     "nav_msgs": ["Odometry"],
     "rosgraph_msgs": ["Clock"],
     "sensor_msgs": ["CameraInfo", "Image", "Imu", "RegionOfInterest"],

@@ -296,6 +296,8 @@ class Plant:
             self._const_dist = _ZERO
         elif disturbance.is_constant:
             self._const_dist = disturbance.at(t0)
+        self._model_const = self._const_dist  # the model's constant Delta, without the external force
+        self._external: Vec3 | None = None  # None = zero: no addition, so outputs stay bit-identical
         self._h = 1.0 / p.step_hz
         self._step = _rigid_step(p) if p.model == "rigid" else _translational_step(p)
         self._t = float(t0)
@@ -331,6 +333,25 @@ class Plant:
             self.advance_to(t)
         self._has_command = True
         return self._apply(applied_command(u, yaw, self.params))
+
+    def set_external_force(self, fx: float, fy: float, fz: float, t: float | None = None) -> None:
+        """Add (fx, fy, fz) (N, world NED; a wind gust) to Delta from the next integration step on.
+
+        Like set_command, the plant first integrates up to t (a t at or before now: from now). The
+        force is held until the next call; (0, 0, 0) removes it.
+        """
+        if t is not None and t > self._t:
+            self.advance_to(t)
+        f = (float(fx), float(fy), float(fz))
+        self._external = None if f == _ZERO else f
+        base = self._model_const
+        if base is not None:
+            self._const_dist = base if self._external is None else (base[0] + f[0], base[1] + f[1], base[2] + f[2])
+
+    @property
+    def external_force(self) -> Vec3:
+        """The force set_external_force added to Delta (N, world NED)."""
+        return self._external if self._external is not None else _ZERO
 
     def set_deck(
         self, t: float, z: float, vz: float, x: float = 0.0, y: float = 0.0, vx: float = 0.0, vy: float = 0.0
@@ -423,7 +444,11 @@ class Plant:
     def _disturbance_at(self, t: float) -> Vec3:
         if self._const_dist is not None:
             return self._const_dist
-        return self._disturbance.at(t)  # type: ignore[union-attr]  # (set whenever _const_dist is None)
+        d = self._disturbance.at(t)  # type: ignore[union-attr]  # (set whenever _const_dist is None)
+        e = self._external
+        if e is None:
+            return d
+        return (d[0] + e[0], d[1] + e[1], d[2] + e[2])
 
     def _step_once(self, dt: float) -> None:
         t0 = self._t

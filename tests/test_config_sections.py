@@ -18,8 +18,9 @@ from services.vehicle_plant.disturbance import DisturbanceParams
 from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams
 from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
+from services.wind_gust import GustParams
 
-SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig]
+SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig, GustParams]
 
 # Controller keys the node resolves into run-time fields rather than copying them.
 RUNTIME_KEYS = {"controller.landing.delay_margin", "controller.position.h0"}
@@ -65,6 +66,7 @@ def test_the_plant_built_from_defaults_is_the_one_rig_up_runs() -> None:
     assert imu_params(cfg) == ImuParams(seed=cfg["run"]["seed"] + 7)
     assert limits_from_config(cfg) == Limits()
     assert from_config(EstimatorConfig, cfg) == EstimatorConfig()
+    assert from_config(GustParams, cfg) == GustParams()
 
 
 @pytest.mark.parametrize("cls", SECTIONS, ids=lambda c: c.__name__)

@@ -2,9 +2,11 @@
 what services share (protocol/), stdlib only; the runtime's validation limits are built with it too.
 
 A field declared with `schema_field(section)` holds the schema key `section.NAME` (NAME without the
-field's `prefix`, for sections flattened into one dataclass) in the schema's unit; its default equals
-the schema's (a test checks every one). A field declared with NESTED metadata is a dataclass built the
-same way. Every other field is run-time state the node supplies.
+field's `prefix`, for sections flattened into one dataclass, or the `key` it names, for a field whose
+name says more than its key) in the schema's unit; its default equals the schema's (a test checks
+every one). A field declared with NESTED metadata is a dataclass built the same way. Every other field
+is run-time state the node supplies. A conversion of units or of form lives beside the field: a
+property, or the dataclass's __post_init__.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 
 
-def schema_field(section: str, default: Any, *, prefix: str = "") -> Any:
-    """A field holding the schema key `section.NAME` (NAME = the field name less `prefix`)."""
-    return dataclasses.field(default=default, metadata={"section": section, "prefix": prefix})
+def schema_field(section: str, default: Any, *, prefix: str = "", key: str = "") -> Any:
+    """A field holding the schema key `section.NAME` (NAME = `key`, or else the field name less `prefix`)."""
+    return dataclasses.field(default=default, metadata={"section": section, "prefix": prefix, "key": key})
 
 
 # Metadata of a field that is itself a dataclass of schema fields (with a default_factory).
@@ -30,6 +32,8 @@ def schema_key(f: dataclasses.Field[Any]) -> str | None:
     section = f.metadata.get("section")
     if section is None:
         return None
+    if f.metadata.get("key"):
+        return f"{section}.{f.metadata['key']}"
     prefix = f.metadata["prefix"]
     if not f.name.startswith(prefix):
         raise TypeError(f"field {f.name} does not start with its prefix {prefix!r}")

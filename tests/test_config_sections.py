@@ -11,16 +11,20 @@ import rig.config
 from protocol.schema_fields import from_config, schema_field, schema_fields
 from rig.config_schema import SCHEMA, Key
 from rig.validation import Limits, limits_from_config
+from services.camera_renderer.config import CameraConfig
 from services.controller import ControllerConfig
 from services.controller.node import controller_config
 from services.flow_estimator import EstimatorConfig
+from services.moving_deck.config import DeckConfig
+from services.moving_deck.motion import Term, VelocitySegment
 from services.vehicle_plant.disturbance import DisturbanceParams
 from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams
 from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
 from services.wind_gust import GustParams
 
-SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig, GustParams]
+SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig, GustParams,
+            CameraConfig, DeckConfig]
 
 # Controller keys the node resolves into run-time fields rather than copying them.
 RUNTIME_KEYS = {"controller.landing.delay_margin", "controller.position.h0"}
@@ -41,14 +45,18 @@ def leaf_keys(schema: dict[str, Any], prefix: str) -> set[str]:
     return out
 
 
-def as_schema_value(value: Any) -> Any:
-    return list(value) if isinstance(value, tuple) else value  # a vec3 default is a list in the schema
+def attribute(obj: Any, path: str) -> Any:
+    for name in path.split("."):
+        obj = getattr(obj, name)
+    return obj
 
 
 def diverging_defaults(cls: type[Any]) -> list[str]:
-    return [f"{path}: {default!r} != schema {key} = {schema_key_spec(key).default!r}"
-            for path, (key, default) in schema_fields(cls).items()
-            if schema_key_spec(key).default != as_schema_value(default)]
+    """Fields whose default is not the schema's default, both as the dataclass holds them (a vec3
+    list made a tuple, a deck motion table made a Term: its conversion applied to both)."""
+    schema, default = from_config(cls, rig.config.defaults()), cls()
+    return [f"{path}: {attribute(default, path)!r} != schema {key} = {attribute(schema, path)!r}"
+            for path, (key, _) in schema_fields(cls).items() if attribute(schema, path) != attribute(default, path)]
 
 
 def test_the_controller_built_from_defaults_is_the_one_rig_up_runs() -> None:
@@ -67,6 +75,8 @@ def test_the_plant_built_from_defaults_is_the_one_rig_up_runs() -> None:
     assert limits_from_config(cfg) == Limits()
     assert from_config(EstimatorConfig, cfg) == EstimatorConfig()
     assert from_config(GustParams, cfg) == GustParams()
+    assert from_config(CameraConfig, cfg) == CameraConfig()
+    assert from_config(DeckConfig, cfg) == DeckConfig()
 
 
 @pytest.mark.parametrize("cls", SECTIONS, ids=lambda c: c.__name__)
@@ -108,3 +118,18 @@ def test_a_set_key_reaches_its_field() -> None:
 def test_run_time_fields_are_checked() -> None:
     with pytest.raises(TypeError, match="kq"):
         from_config(ControllerConfig, rig.config.defaults(), kq=1.0)
+
+
+def test_a_renamed_or_converted_field_takes_its_key() -> None:
+    cfg = rig.config.load(sets=["camera.blur_sigma=0.5", "run.seed=4", "deck.z0=0.2",
+                                'deck.lateral=[{axis="y", velocity=0.2, start=1.0, stop=3.0, ramp=0.5}, '
+                                '{axis="x", amplitude=0.3, frequency_hz=0.1}]'])
+    camera = from_config(CameraConfig, cfg)
+    assert (camera.blur_sigma_px, camera.seed) == (0.5, 4)
+    assert camera.renderer().blur_sigma_px == 0.5
+    deck = from_config(DeckConfig, cfg)
+    assert deck.lateral == (("y", VelocitySegment(velocity=0.2, start=1.0, stop=3.0, ramp=0.5)),
+                            ("x", Term(amplitude=0.3, frequency_hz=0.1, phase=0.0, start=0.0)))
+    motion = deck.motion()
+    assert (motion.origin, motion.vertical) == ((0.0, 0.0, 0.2), DeckConfig().vertical)
+    assert [len(motion.lateral_x), len(motion.lateral_y)] == [1, 1]

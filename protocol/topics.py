@@ -8,12 +8,33 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# The keys, to be referenced by these names (services and tools never spell a key out).
+CLOCK = "rig/clock"
+VEHICLE_ODOM = "rig/vehicle/odom"
+VEHICLE_IMU = "rig/vehicle/imu"
+VEHICLE_CONTACT = "rig/vehicle/contact"
+DECK_ODOM = "rig/deck/odom"
+DECK_INFO = "rig/deck/info"
+CAMERA_IMAGE = "rig/camera/image"
+CAMERA_INFO = "rig/camera/info"
+FLOW = "rig/flow"
+FLOW_TRACKS = "rig/flow/tracks"
+CONTROL_THRUST = "rig/control/thrust"
+CONTROLLER_STATUS = "rig/controller/status"
+GROUND_COMMAND = "rig/ground/command"
+COMMAND_RESULT = "rig/ground/command_result"
+EVENTS = "rig/events"
+LINKS = "rig/links"
+DIAGNOSTICS = "rig/diagnostics"
+REJECTED = "rig/rejected"
+LOCKSTEP_STEP = "rig/lockstep/step/*"
+LOCKSTEP_ACK = "rig/lockstep/ack/*"
+
 
 @dataclass(frozen=True, slots=True)
 class Topic:
     key: str
     type: str  # ROS 2 type name, pkg/msg/Type
-    publisher: str  # service (or "*" for any, "supervisor" for the rig itself)
     rate_hz: float  # default rate; 0 = on event
     frame: str
     description: str
@@ -21,51 +42,51 @@ class Topic:
 
 
 TOPICS: tuple[Topic, ...] = (
-    Topic("rig/clock", "rosgraph_msgs/msg/Clock", "supervisor", 100, "-",
+    Topic(CLOCK, "rosgraph_msgs/msg/Clock", 100, "-",
           "Sim time published by the lockstep clock master (lockstep only)."),
-    Topic("rig/vehicle/odom", "nav_msgs/msg/Odometry", "vehicle-plant", 120, "world_ned -> body_frd",
+    Topic(VEHICLE_ODOM, "nav_msgs/msg/Odometry", 120, "world_ned -> body_frd",
           "Ground-truth pose of the centre of mass (= camera centre) and velocity in world NED; "
           "angular velocity in body FRD."),
-    Topic("rig/vehicle/imu", "sensor_msgs/msg/Imu", "vehicle-plant", 240, "body_frd",
+    Topic(VEHICLE_IMU, "sensor_msgs/msg/Imu", 240, "body_frd",
           "Gyro and accelerometer with white noise and constant bias; orientation from the attitude "
           "estimate (truth in simulation)."),
-    Topic("rig/vehicle/contact", "rig_msgs/msg/Contact", "vehicle-plant", 0, "world_ned",
+    Topic(VEHICLE_CONTACT, "rig_msgs/msg/Contact", 0, "world_ned",
           "Landing-gear contact with the deck (touchdown, lift-off) with the relative velocity at contact."),
-    Topic("rig/deck/odom", "nav_msgs/msg/Odometry", "moving-deck", 120, "world_ned -> deck_frd",
+    Topic(DECK_ODOM, "nav_msgs/msg/Odometry", 120, "world_ned -> deck_frd",
           "Deck surface pose and velocity in world NED; pose.position.z is the deck height z_G (eq 22)."),
-    Topic("rig/deck/info", "rig_msgs/msg/DeckInfo", "moving-deck", 1, "world_ned",
+    Topic(DECK_INFO, "rig_msgs/msg/DeckInfo", 1, "world_ned",
           "Bounds of the deck motion (|z_G''|max for the gain condition eq 26)."),
-    Topic("rig/camera/image", "sensor_msgs/msg/Image", "camera-renderer", 30, "camera_optical",
+    Topic(CAMERA_IMAGE, "sensor_msgs/msg/Image", 30, "camera_optical",
           "Downward camera image, mono8, stamped at exposure time."),
-    Topic("rig/camera/info", "sensor_msgs/msg/CameraInfo", "camera-renderer", 30, "camera_optical",
+    Topic(CAMERA_INFO, "sensor_msgs/msg/CameraInfo", 30, "camera_optical",
           "Camera intrinsics, one per image, same stamp."),
-    Topic("rig/flow", "rig_msgs/msg/OpticalFlow", "flow-estimator", 30, "world_ned",
+    Topic(FLOW, "rig_msgs/msg/OpticalFlow", 30, "world_ned",
           "Inertial average optical flow w of eq 6 (w = (v - v_deck)/h), stamped at the newer frame."),
-    Topic("rig/flow/tracks", "rig_msgs/msg/FlowTracks", "flow-estimator", 30, "camera_optical",
+    Topic(FLOW_TRACKS, "rig_msgs/msg/FlowTracks", 30, "camera_optical",
           "Vision: tracked points of the frame pair and their pixel displacement with the fit's inlier "
           "flags, same stamp as rig/flow (display only: the ground station draws them on the image)."),
-    Topic("rig/control/thrust", "rig_msgs/msg/ThrustCommand", "controller", 15, "world_ned",
+    Topic(CONTROL_THRUST, "rig_msgs/msg/ThrustCommand", 15, "world_ned",
           "Thrust vector u of eq 5 with its magnitude and attitude set-point (yaw held)."),
-    Topic("rig/controller/status", "rig_msgs/msg/ControllerStatus", "controller", 15, "world_ned",
+    Topic(CONTROLLER_STATUS, "rig_msgs/msg/ControllerStatus", 15, "world_ned",
           "Phase, set-points, integral state, gain condition eq 26, position estimate eq 34."),
-    Topic("rig/ground/command", "rig_msgs/msg/GroundCommand", "ground-station", 0, "-",
+    Topic(GROUND_COMMAND, "rig_msgs/msg/GroundCommand", 0, "-",
           "Operator commands (hover, land, abort, resume, set, link)."),
-    Topic("rig/ground/command_result", "rig_msgs/msg/CommandResult", "*", 0, "-",
+    Topic(COMMAND_RESULT, "rig_msgs/msg/CommandResult", 0, "-",
           "Answer to each operator command by the service that handled it."),
-    Topic("rig/events", "rig_msgs/msg/Event", "*", 0, "-",
+    Topic(EVENTS, "rig_msgs/msg/Event", 0, "-",
           "Lifecycle events and alarms: phase changes, touchdown, restarts, warnings."),
-    Topic("rig/links", "rig_msgs/msg/LinkState", "*", 1, "-",
+    Topic(LINKS, "rig_msgs/msg/LinkState", 1, "-",
           "Link shaping in force (latency, jitter, drop, rate) and its counters."),
-    Topic("rig/diagnostics", "rig_msgs/msg/InputStats", "*", 1, "-",
+    Topic(DIAGNOSTICS, "rig_msgs/msg/InputStats", 1, "-",
           "Input validation counters of each service: messages received, delivered and rejected per "
           "topic and reason."),
-    Topic("rig/rejected", "rig_msgs/msg/Rejected", "recorder", 0, "-",
+    Topic(REJECTED, "rig_msgs/msg/Rejected", 0, "-",
           "Written by the recorder into rig.mcap, not published: every payload that does not decode with "
           "its topic's schema (or whose topic is not in this table), raw, with its topic, publisher and "
           "reason. The typed channels hold only messages that decode."),
-    Topic("rig/lockstep/step/*", "rig_msgs/msg/LockstepStep", "supervisor", 0, "-",
+    Topic(LOCKSTEP_STEP, "rig_msgs/msg/LockstepStep", 0, "-",
           "Lockstep: the clock master lets services act at a sim time.", internal=True),
-    Topic("rig/lockstep/ack/*", "rig_msgs/msg/LockstepAck", "*", 0, "-",
+    Topic(LOCKSTEP_ACK, "rig_msgs/msg/LockstepAck", 0, "-",
           "Lockstep: a service finished a step.", internal=True),
 )
 

@@ -35,8 +35,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocol.topics import topic_for
-from rig.config_schema import SERVICES
+from rig.services import SUPERVISOR, interfaces, publishers_of
 
 SCORE_MAX = 20
 SCORE_PENALTY = 5
@@ -46,7 +45,7 @@ BURST_S = 0.25  # token bucket depth of a known publisher, in seconds of its rat
 UNTRUSTED_BURST_S = 0.01
 MAX_TRACKED = 256  # (topic, publisher) states kept; the least recently heard untrusted one is forgotten
 NO_HEADER = "?"  # publisher name of a payload without a runtime header
-RIG_PUBLISHERS = frozenset(SERVICES) | {"supervisor"}
+RIG_PUBLISHERS = frozenset(interfaces()) | {SUPERVISOR}
 ADAPTERS = frozenset({"camera-adapter", "mavlink-adapter", "replay"})  # rig/adapters, rig/replay.py
 
 
@@ -123,11 +122,7 @@ class Admission:
     def declared(self, topic: str) -> frozenset[str]:
         names = self._declared.get(topic)
         if names is None:
-            try:
-                pub = topic_for(topic).publisher
-            except KeyError:
-                pub = ""
-            names = RIG_PUBLISHERS if pub == "*" else frozenset({pub} - {""})
+            names = publishers_of(topic)  # declared by the services' interfaces (rig.services)
             self._declared[topic] = names
         return names
 

@@ -117,7 +117,14 @@ def _merge(cfg: dict[str, Any], user: dict[str, Any], schema: dict[str, Any], pr
             cfg[name] = _coerce(spec, value, key)
 
 
+REMOVED = {"lockstep.order": "the lockstep order is derived from each service's declared interface "
+           "(protocol.interface: ServiceInterface.lockstep), not configured"}
+
+
 def _hint(schema: Any, name: str) -> str:
+    for key, why in REMOVED.items():
+        if key.endswith("." + name) and schema is SCHEMA.get(key.split(".")[0]):
+            return f": {why}"
     if not isinstance(schema, dict):
         return ""
     import difflib
@@ -191,12 +198,8 @@ def _bounds(spec: Key, value: float, key: str) -> None:
 
 def validate(cfg: dict[str, Any]) -> None:
     """Cross-key checks that a single key's spec cannot express."""
-    order = cfg["lockstep"]["order"]
     from rig.config_schema import SERVICES
 
-    for name in order:
-        if name not in SERVICES:
-            raise ConfigError(f"lockstep.order: unknown service {name!r}")
     for i, link in enumerate(cfg["links"]):
         if not link["topic"]:
             raise ConfigError(f"links[{i}].topic: required")

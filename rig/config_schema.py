@@ -9,8 +9,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller",
-            "ground-station", "recorder", "replay")
+from rig.services import interface, names
+
+SERVICES = names()  # the registered services (rig/services.py), in registration order
 
 
 @dataclass(frozen=True)
@@ -89,27 +90,18 @@ SERVICE = {
                  "again. Not with restart = never, nor in lockstep."),
 }
 
-# Real time: the scheduling of each service once it is up (rig.realtime, docs/realtime.md). The control
-# chain runs SCHED_FIFO, the vehicle plant (the flight controller's stand-in) highest; the recorder runs
-# SCHED_FIFO below the whole chain (a CPU hog at the normal policy must not starve it into losing
-# messages); the ground station keeps the normal policy.
-SCHED_DEFAULTS: dict[str, tuple[str, int, int, bool]] = {  # policy, priority, nice, mlockall
-    "vehicle-plant": ("fifo", 80, -10, True),
-    "controller": ("fifo", 70, -8, True),
-    "flow-estimator": ("fifo", 60, -6, True),
-    "camera-renderer": ("fifo", 50, -4, True),
-    "moving-deck": ("fifo", 45, -4, True),
-    "recorder": ("fifo", 20, -2, False),
-    "ground-station": ("other", 1, 5, False),
-    "replay": ("other", 1, 0, False),
-}
-
-
 def service_schema(name: str) -> dict[str, Key]:
-    """SERVICE with the real-time settings of `name` (SCHED_DEFAULTS)."""
-    policy, priority, nice, lock = SCHED_DEFAULTS[name]
+    """SERVICE with the defaults that `name` declares (protocol.interface: enabled, real-time scheduling).
+
+    The control chain runs SCHED_FIFO, the vehicle plant (the flight controller's stand-in) highest; the
+    recorder runs SCHED_FIFO below the whole chain (a CPU hog at the normal policy must not starve it
+    into losing messages); the ground station keeps the normal policy (docs/realtime.md)."""
+    decl = interface(name)
+    sched = decl.sched
+    policy, priority, nice, lock = sched.policy, sched.priority, sched.nice, sched.mlockall
     return {
         **SERVICE,
+        "enabled": B(decl.enabled, SERVICE["enabled"].doc),
         "sched": S(policy, "Real time: scheduling policy of every thread of the service once it is up. fifo, rr: "
                    "SCHED_FIFO or SCHED_RR at `priority` where permitted (root, CAP_SYS_NICE or RLIMIT_RTPRIO), "
                    "else the normal policy at `nice` (logged); other: the normal policy at `nice`. Lockstep "
@@ -167,9 +159,6 @@ SCHEMA: dict[str, Any] = {
                       "or the deployment config's.", min=0),
     },
     "lockstep": {
-        "order": Key("strs", ["moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator",
-                              "controller"],
-                     "Causal order of services within one sim instant (producers first)."),
         "window": F(0.5, "Longest stretch of sim time (s) one step may grant a service ahead of the slowest "
                     "one (bounds batch sizes; results do not depend on it, except the counters on rig/links, which "
                     "count what was routed so far, a source's lead included).", min=1e-6),

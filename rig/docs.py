@@ -10,6 +10,7 @@ from typing import Any
 from protocol import definitions
 from protocol.topics import TOPICS
 from rig.config_schema import SCHEMA, Key
+from rig.docs_services import fill_hardware, services_md, topic_publishers, topic_subscribers
 
 
 def protocol_md() -> str:
@@ -28,19 +29,22 @@ def protocol_md() -> str:
         "",
         "## Topics",
         "",
-        "| key expression | type | publisher | default rate (Hz) | frame | description |",
-        "|---|---|---|---|---|---|",
+        "Publishers and subscribers are what the services declare (see Services below).",
+        "",
+        "| key expression | type | publisher | subscribers | default rate (Hz) | frame | description |",
+        "|---|---|---|---|---|---|---|",
     ]
     for t in TOPICS:
         if t.internal:
             continue
         rate = "event" if t.rate_hz == 0 else f"{t.rate_hz:g}"
-        lines.append(f"| `{t.key}` | `{t.type}` | {t.publisher} | {rate} | {t.frame} | {t.description} |")
+        lines.append(f"| `{t.key}` | `{t.type}` | {topic_publishers(t.key)} | {topic_subscribers(t.key)} | {rate} "
+                     f"| {t.frame} | {t.description} |")
     lines += ["", "Runtime-internal topics (lockstep protocol, not part of the service contract):", ""]
     for t in TOPICS:
         if t.internal:
             lines.append(f"- `{t.key}` `{t.type}`: {t.description}")
-    lines += ["", "## Message definitions", ""]
+    lines += ["", *services_md(), "## Message definitions", ""]
     for name in sorted(definitions.all_types()):
         pkg, _, short = name.split("/")
         text = (Path(definitions.__file__).parent / "msg" / pkg / f"{short}.msg").read_text().rstrip()
@@ -113,7 +117,10 @@ def write_docs(root: Path) -> list[Path]:
     docs = root / "docs"
     docs.mkdir(parents=True, exist_ok=True)
     out = []
-    for name, text in (("protocol.md", protocol_md()), ("config.md", config_md())):
+    hardware = fill_hardware((docs / "hardware.md").read_text()) if (docs / "hardware.md").exists() else None
+    for name, text in (("protocol.md", protocol_md()), ("config.md", config_md()), ("hardware.md", hardware)):
+        if text is None:
+            continue
         p = docs / name
         p.write_text(text)
         out.append(p)

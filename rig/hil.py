@@ -15,20 +15,20 @@ from rig.config import ConfigError
 
 def apply_without(cfg: dict[str, Any], names: list[str]) -> None:
     """Disable the named services; refuse to leave out a lockstep participant in lockstep."""
-    from rig.services import needed
+    from rig.services import needed, steps_in_lockstep
 
     refused = []
     for name in names:
         if name not in cfg["services"]:
             raise ConfigError(f"--without: unknown service {name!r}; known: {', '.join(cfg['services'])}")
-        if cfg["run"]["clock"] == "lockstep" and name in cfg["lockstep"]["order"] and needed(cfg, name):
+        if cfg["run"]["clock"] == "lockstep" and steps_in_lockstep(name) and needed(cfg, name):
             refused.append(name)
         cfg["services"][name]["enabled"] = False
     if refused:
         raise ConfigError(
             f"--without {','.join(refused)}: {', '.join(refused)} "
             f"{'is a lockstep participant' if len(refused) == 1 else 'are lockstep participants'} "
-            "(lockstep.order), and lockstep needs every participant to be a rig node stepped by the clock "
+            "(its declared interface), and lockstep needs every participant to be a rig node stepped by the clock "
             "master. Hardware or an adapter in the loop runs on the wall clock: add --clock realtime.")
 
 

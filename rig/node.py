@@ -24,10 +24,12 @@ from typing import Any
 
 from protocol import codec
 from protocol import messages as m
+from protocol.interface import ServiceInterface, timer_rate
 from protocol.stamps import to_ns, to_time
-from protocol.topics import topic_for
-from rig import operator_commands, param_answer, wire
+from protocol.topics import DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, topic_for
+from rig import operator_commands, param_answer, services, wire
 from rig.admission import NO_HEADER, Admission, RxGate
+from rig.declared import check_input, check_output
 from rig.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
 from rig.exec_realtime import RealtimeExecutor
 from rig.links import LinkTable
@@ -37,7 +39,7 @@ from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
 
-CONTROL_KEYS = ("rig/ground/command",)
+CONTROL_KEYS = (GROUND_COMMAND,)
 MAX_SOURCES = 64  # publisher names counted per topic (TopicStats.by_source); the rest as OTHER_SOURCES
 OTHER_SOURCES = "(other)"
 TRACE_LEN = 4096  # realtime.trace: entries kept per topic and per timer
@@ -96,8 +98,14 @@ class Publisher:
 
 
 class Node:
-    def __init__(self, name: str, cfg: dict[str, Any], bus: Any, *, lockstep: bool) -> None:
+    """A service's node. `interface`: what the service declared (protocol.interface); by default the
+    registered declaration of `name` (rig.services), so an undeclared name cannot start. Publishing
+    or subscribing to a topic the declaration does not name raises UndeclaredTopic."""
+
+    def __init__(self, name: str, cfg: dict[str, Any], bus: Any, *, lockstep: bool,
+                 interface: ServiceInterface | None = None) -> None:
         self.name = name
+        self.interface = interface if interface is not None else services.interface(name)
         self.cfg = cfg
         self.bus = bus
         self.lockstep = lockstep
@@ -171,29 +179,38 @@ class Node:
         return to_time(self._now)
 
     def publisher(self, key: str) -> Publisher:
+        """The publication of a declared output (or of one of the runtime's own topics)."""
         pub = self._pubs.get(key)
         if pub is None:
+            if not services.is_runtime_topic(key):
+                check_output(self.interface, self.cfg, key)
             pub = Publisher(self, key)
             self._pubs[key] = pub
         return pub
 
-    def subscribe(self, key: str, callback: Callable[[Any], None], *, reactive: bool = False,
-                  validate: Callable[[Any], str | None] | None = None, checks: bool = True) -> None:
-        """Deliver decoded messages of `key` to `callback` on the executor thread.
+    def subscribe(self, key: str, callback: Callable[[Any], None], *,
+                  validate: Callable[[Any], str | None] | None = None) -> None:
+        """Deliver decoded messages of a declared input to `callback` on the executor thread.
 
-        reactive=True: the callback publishes at once (lockstep wakes the node at the delivery
-        time). Otherwise delivery may be batched into the node's next step, still in time order
-        and with now_ns() equal to the delivery time. Every message first passes the topic's
-        standard checks (rig.validation: non-finite, ranges, sizes, future or out-of-order stamps;
-        checks=False skips them), then `validate(msg)`, the service's own check, which returns a
-        rejection reason or None; rejected messages are counted and never reach the callback."""
+        A reactive input (its declaration) makes the callback publish at once (lockstep wakes the
+        node at the delivery time); a lazy one may be batched into the node's next step, still in
+        time order and with now_ns() equal to the delivery time. Every message first passes the
+        topic's standard checks (rig.validation: non-finite, ranges, sizes, future or out-of-order
+        stamps; validation "none" skips them), then, for validation "standard+own", `validate(msg)`,
+        the service's own check, which returns a rejection reason or None; rejected messages are
+        counted and never reach the callback."""
         if self._started:
             raise RuntimeError("subscribe() must be called in setup()")
+        decl = check_input(self.interface, self.cfg, key, validate is not None)
         cls = m.message_class(topic_for(key).type)
-        check = Validator(key, self.now_ns, self._limits, extra=validate) if checks else validate
-        self._subs.setdefault(key, []).append(Subscription(key, cls, callback, reactive, check))
+        check = Validator(key, self.now_ns, self._limits, extra=validate) if decl.validation != "none" else validate
+        self._subs.setdefault(key, []).append(Subscription(key, cls, callback, decl.reactive, check))
 
-    def timer(self, rate_hz: float, callback: Callable[[], None], *, phase_s: float = 0.0) -> Timer:
+    def timer(self, name: str, callback: Callable[[], None], *, phase_s: float = 0.0) -> Timer:
+        """The declared timer `name`, at its declared rate (a config key or a fixed rate)."""
+        return self._timer(timer_rate(self.interface.timer(name), self.cfg), callback, phase_s=phase_s)
+
+    def _timer(self, rate_hz: float, callback: Callable[[], None], *, phase_s: float = 0.0) -> Timer:
         if not rate_hz > 0:
             raise ValueError(f"timer rate must be > 0, got {rate_hz}")
         period = Fraction(10**9) / Fraction(rate_hz).limit_denominator(1_000_000)
@@ -201,9 +218,10 @@ class Node:
         self._timers.append(t)
         return t
 
-    def schedule(self, times_ns: list[int], callback: Callable[[], None]) -> ScheduleTimer:
-        """A timer that fires once at each given node-clock time (ns, sorted, distinct; sim time in
-        lockstep, Unix time in real time); times before the node starts are skipped."""
+    def schedule(self, name: str, times_ns: list[int], callback: Callable[[], None]) -> ScheduleTimer:
+        """The declared timer `name`, firing once at each given node-clock time (ns, sorted, distinct;
+        sim time in lockstep, Unix time in real time); times before the node starts are skipped."""
+        self.interface.timer(name)
         times = list(times_ns)
         if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("schedule times must be strictly increasing")
@@ -213,7 +231,7 @@ class Node:
 
     def event(self, code: str, text: str = "", level: int = 20, **data: Any) -> None:
         if self._events_pub is None:
-            self._events_pub = self.publisher("rig/events")
+            self._events_pub = self.publisher(EVENTS)
         header = m.Header(stamp=self.stamp(), frame_id="")
         kv = [m.KeyValue(key=k, value=str(v)) for k, v in data.items()]
         self._events_pub.publish(m.Event(header=header, source=self.name, level=level, code=code,
@@ -329,21 +347,21 @@ class Node:
         self.bus.queryable(f"rig/param/{self.name}", self._on_param_query)
         if not self.lockstep and self.links.statuses():
             # Real time: each subscriber shapes its own links, so each one reports what it injects.
-            self.timer(1.0, self._publish_links)
+            self._timer(1.0, self._publish_links)
         if not self.lockstep:
-            self.timer(1.0, self.fold_rx)  # the refusals counted on the receiving threads, logged
+            self._timer(1.0, self.fold_rx)  # the refusals counted on the receiving threads, logged
         # Input counters on rig/diagnostics; in a lockstep run only from the participants (sim time,
         # deterministic), not from wall-clock nodes such as the ground station.
         if self._subs and self._stats_rate > 0 and (self.lockstep or self.cfg["run"]["clock"] != "lockstep"):
-            self.publisher("rig/diagnostics")
-            self.timer(self._stats_rate, self._publish_diagnostics)
+            self.publisher(DIAGNOSTICS)
+            self._timer(self._stats_rate, self._publish_diagnostics)
         self.bus.liveliness_token(f"rig/alive/{self.name}")
         self._running = True
 
     def _publish_links(self) -> None:
         rows = [m.LinkStatus(**r) for r in self.links.statuses() if r["subscriber"] in ("*", self.name)]
         if rows:
-            self.publisher("rig/links").publish(m.LinkState(header=m.Header(stamp=self.stamp()), owner=self.name,
+            self.publisher(LINKS).publish(m.LinkState(header=m.Header(stamp=self.stamp()), owner=self.name,
                                                             links=rows))
 
     def input_stats(self) -> Any:
@@ -358,7 +376,7 @@ class Node:
         return m.InputStats(header=m.Header(stamp=self.stamp()), service=self.name, topics=topics)
 
     def _publish_diagnostics(self) -> None:
-        self.publisher("rig/diagnostics").publish(self.input_stats())
+        self.publisher(DIAGNOSTICS).publish(self.input_stats())
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         """The receiving thread (Zenoh's): handed to the executor, after the count by publisher."""

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from protocol import codec
 from protocol import messages as m
+from protocol.topics import COMMAND_RESULT
 from rig.links import parse_link_command
 
 if TYPE_CHECKING:
@@ -41,7 +42,7 @@ def run_command(node: Node, key: str, payload: bytes, src: str | None = None) ->
         return True
     accepted, message = result
     if node._results_pub is None:
-        node._results_pub = node.publisher("rig/ground/command_result")
+        node._results_pub = node.publisher(COMMAND_RESULT)
     node._results_pub.publish(m.CommandResult(
         header=m.Header(stamp=node.stamp()), id=cmd.id, source=node.name, accepted=accepted,
         message=message))

@@ -38,7 +38,7 @@ from mcap.writer import CompressionType
 from protocol import codec, definitions
 from protocol import messages as m
 from protocol.stamps import to_time
-from protocol.topics import topic_for
+from protocol.topics import REJECTED, topic_for
 from rig import wire
 from rig.mcap_tools import ChunkedWriter
 from rig.transport import key_matches
@@ -52,7 +52,7 @@ PACKAGES = ("flowdeck-rig", "eclipse-zenoh", "mcap", "mcap-ros2-support", "numpy
 M_MMAP_THRESHOLD = -3  # glibc's mallopt parameter
 MMAP_THRESHOLD = 64 * 1024  # below an image payload (320x240 mono8: 77 kB)
 TRIM_SECONDS = 5.0
-REJECTED = "rig/rejected"
+REJECTED = REJECTED
 DETAIL_CHARS = 300  # of the decoder's message kept in a Rejected record
 
 
@@ -320,6 +320,6 @@ def setup(node: Any) -> None:
         rec.tick()
         heap.tick()
 
-    node.timer(10.0, tick)
+    node.timer("tick", tick)
     node.on_shutdown(rec.close)
     node.recorder = rec  # in-process mode reaches it directly

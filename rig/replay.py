@@ -6,8 +6,8 @@ recorded payload unchanged (original header stamps) with its original sequence n
 
 `--replace SERVICE` starts a new rig from the recorded config (MCAP metadata "config") with only
 SERVICE, the recorder and the replay node, and replays every recorded topic SERVICE subscribes to
-(found by running its setup() on a probe node) except what SERVICE itself publishes. In lockstep
-the replay node is the first entry of lockstep.order, so the clock master steps it like any
+(its declared inputs in the recorded config) except what SERVICE itself publishes. In lockstep
+the replay node comes first in the lockstep order (its declared rank 0), so the clock master steps it like any
 producer: SERVICE gets the recorded inputs at the recorded sim times, shaped by the recorded links,
 and its output is reproduced (byte for byte for a deterministic service).
 
@@ -29,13 +29,14 @@ from mcap.reader import make_reader
 
 from protocol import codec
 from protocol import messages as m
-from protocol.topics import BY_KEY, topic_for
+from protocol.interface import applies
+from protocol.topics import BY_KEY, CLOCK, LINKS, topic_for
+from rig.services import interface, is_runtime_topic, lockstep_order, publishers_of
 from rig.transport import key_matches
 
 NAME = "replay"
 # Never replayed by default: the rig's own plumbing (clock, link reports, commands and answers).
-PLUMBING = ("rig/lockstep/**", "rig/clock", "rig/links", "rig/ground/**")
-CONTROL_KEYS = ("rig/ground/command",)
+PLUMBING = ("rig/lockstep/**", CLOCK, LINKS, "rig/ground/**")
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,18 +84,24 @@ def load(mcap: Path, topics: list[str], skip: tuple[str, ...] = (), order: list[
         for i, (_schema, channel, msg) in enumerate(make_reader(f).iter_messages(topics=topics, log_time_order=False)):
             if any(_published_by(channel.topic, msg.data, s) for s in skip):
                 continue
-            publisher = BY_KEY[channel.topic].publisher if channel.topic in BY_KEY else ""
-            rows.append((msg.log_time, rank.get(publisher, len(rank)), i,
+            rows.append((msg.log_time, _rank(channel.topic, rank), i,
                          Recorded(channel.topic, msg.log_time, msg.sequence, msg.data)))
     rows.sort(key=lambda r: r[:3])
     return [r[3] for r in rows]
 
 
+def _rank(topic: str, rank: dict[str, int]) -> int:
+    """The lockstep rank of a topic's publisher (its declared one; shared topics after every service)."""
+    pubs = [] if is_runtime_topic(topic) else [rank[p] for p in publishers_of(topic) if p in rank]
+    return min(pubs) if pubs else len(rank)
+
+
 def _published_by(topic: str, payload: bytes, service: str) -> bool:
-    """Shared topics (publisher "*"): whether this message came from `service` (its source field)."""
+    """Whether this message came from `service`: its declared output, or on a shared topic (rig/events,
+    ...) its source field."""
     entry = BY_KEY.get(topic)
-    if entry is None or entry.publisher != "*":
-        return entry is not None and entry.publisher == service
+    if entry is None or not is_runtime_topic(topic):
+        return entry is not None and service in publishers_of(topic)
     cls = m.message_class(entry.type)
     if not any(f.name == "source" for f in cls.__msgdef__.fields):
         return False
@@ -106,14 +113,8 @@ def _published_by(topic: str, payload: bytes, service: str) -> bool:
 
 # ------------------------------------------------------------------ planning a --replace run
 def consumed_topics(cfg: dict[str, Any], service: str) -> list[str]:
-    """What `service` subscribes to in this config: its setup() run on a probe node (no transport)."""
-    from rig.node import Node
-    from rig.services import setup_function
-
-    probe = Node(service, cfg, None, lockstep=True)
-    setup_function(service)(probe)
-    ack = probe.step_inline(m.LockstepStep(step=0, time_ns=0, services=[service]))
-    return sorted({s.rstrip("!") for s in ack.subscriptions} - set(CONTROL_KEYS))
+    """What `service` subscribes to in this config: its declared inputs that apply to it."""
+    return sorted(i.topic for i in interface(service).inputs if applies(i.when, cfg) and not i.raw)
 
 
 def replace_plan(recorded: dict[str, Any], mcap: Path, services: list[str],
@@ -126,7 +127,7 @@ def replace_plan(recorded: dict[str, Any], mcap: Path, services: list[str],
         wanted = set()
         for s in services:
             wanted |= set(consumed_topics(recorded, s))
-    own = {t.key for t in BY_KEY.values() if t.publisher in services}
+    own = _own_topics(services)
     return sorted(t for t in wanted & present if t not in own and not _plumbing(t))
 
 
@@ -149,15 +150,15 @@ def replace_config(recorded: dict[str, Any], mcap: Path, services: list[str], to
     node, which comes first in lockstep.order (it produces every input)."""
     from rig.config_schema import SERVICES
 
+    replaceable = [n for n in SERVICES if interface(n).replaceable]
     for s in services:
-        if s not in SERVICES or s in ("recorder", NAME):
-            raise ValueError(f"--replace: cannot replace {s!r} (services: {', '.join(SERVICES[:-2])})")
+        if s not in replaceable:
+            raise ValueError(f"--replace: cannot replace {s!r} (services: {', '.join(replaceable)})")
     cfg = json.loads(json.dumps(recorded))
     for name in SERVICES:
         cfg["services"][name]["enabled"] = name in (*services, "recorder", NAME)
     cfg["services"][NAME]["restart"] = "never"
-    order = [s for s in recorded["lockstep"]["order"] if s in services]
-    cfg["lockstep"]["order"] = [NAME, *order]
+    cfg.get("lockstep", {}).pop("order", None)  # recorded before the order came from the declarations
     origin = int(recorded["run"].get("epoch_ns") or 0)
     lockstep = cfg["run"]["clock"] == "lockstep"
     cfg["replay"] = {"file": str(Path(mcap).resolve()), "topics": list(topics), "skip_source": ",".join(services),
@@ -167,7 +168,7 @@ def replace_config(recorded: dict[str, Any], mcap: Path, services: list[str], to
     # Until the recording ends: 1 us past its last message in lockstep, a second more in real time.
     # The replayed inputs and the replaced services' recorded outputs (never the wall-clock
     # stamped messages a non-participant may have left in a lockstep recording).
-    own = [t.key for t in BY_KEY.values() if t.publisher in services]
+    own = sorted(_own_topics(services))
     span = (end_ns(mcap, [*topics, *own]) - origin) / 1e9
     cfg["run"]["duration"] = span + 1e-6 if lockstep else span / speed + 1.0
     return cfg
@@ -211,7 +212,7 @@ def setup(node: Any) -> threading.Event:
         if state["next"] == len(groups):
             done.set()
 
-    node.schedule(times, fire)
+    node.schedule("schedule", times, fire)
     if not groups:
         done.set()
     node.log.info("replaying %d messages of %s from %s", len(recs), ", ".join(pubs), mcap)
@@ -220,10 +221,12 @@ def setup(node: Any) -> threading.Event:
 
 
 def _recorded_order(mcap: Path) -> list[str]:
-    try:
-        return list(recorded_config(mcap)["lockstep"]["order"])
-    except (ValueError, KeyError):
-        return []
+    """The order equal-time messages were delivered in: the lockstep order (that of the declarations)."""
+    return lockstep_order()
+
+
+def _own_topics(services: list[str]) -> set[str]:
+    return {t.key for t in BY_KEY.values() if not is_runtime_topic(t.key) and publishers_of(t.key) & set(services)}
 
 
 def _increasing(seqs: list[int]) -> bool:

@@ -73,6 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--standby", action="store_true", help="real time: import everything and open the Zenoh "
                     "session, then wait for \"go\" on stdin (the supervisor's fast restart) before the setup")
     args = ap.parse_args(argv)
+    from protocol.interface import UndeclaredService
+    from rig.services import interface
+
+    try:
+        decl = interface(args.service)  # an undeclared service cannot start
+    except UndeclaredService as exc:
+        print(f"rig.runner: {exc}", file=sys.stderr)
+        return 2
     t_start = time.monotonic()
     if args.config.endswith(".toml"):  # started on its own (systemd on a companion computer)
         from rig.hil import standalone_config
@@ -96,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     if not args.config.endswith(".toml"):
         _end_with_supervisor(stop, str(cfg["run"].get("supervisor") or ""))
-    lockstep = cfg["run"]["clock"] == "lockstep" and args.service in cfg["lockstep"]["order"]
+    lockstep = cfg["run"]["clock"] == "lockstep" and decl.lockstep is not None
     applied = None
     # Real time: the scheduling settings (rig.realtime) of a service raised above the normal policy
     # before the imports and the Zenoh session, whose threads inherit them: its start-up runs at its

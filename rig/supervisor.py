@@ -27,18 +27,12 @@ from protocol.stamps import to_time
 from rig import process_identity, wire
 from rig.config import dumps
 from rig.lockstep import InlineStepper, LockstepError, Master, ZenohStepper
-from rig.services import needed, setup_function
+from rig.services import lockstep_order, needed, setup_function, standby_order, stop_order
 
 log = logging.getLogger("rig.supervisor")
 
-# Stop order: the controller first (no more commands), the recorder last (it records the rest).
-STOP_ORDER = ("controller", "flow-estimator", "camera-renderer", "vehicle-plant", "moving-deck",
-              "ground-station", "recorder")
-
-
-# Standbys are started one at a time, the control chain's first.
-STANDBY_ORDER = ("vehicle-plant", "controller", "flow-estimator", "camera-renderer", "moving-deck", "recorder",
-                 "ground-station")
+# The stop order (the controller first: no more commands; the recorder last: it records the rest) and
+# the standby order (one at a time, the control chain's first) come from the services' declarations.
 
 
 class RunFailed(RuntimeError):
@@ -67,13 +61,12 @@ class Supervisor:
         self.bus: Any = None
         self.stop_reason = ""
         self.result: Any = None
-        self.services = [s for s in ("recorder", "ground-station", *cfg["lockstep"]["order"])
-                         if needed(cfg, s)]
+        self.participants = lockstep_order(cfg)
+        self.services = [s for s in ("recorder", "ground-station") if needed(cfg, s)] + self.participants
         for name in cfg["services"]:
             if name not in self.services and needed(cfg, name):
                 self.services.append(name)
         self.lockstep = cfg["run"]["clock"] == "lockstep"
-        self.participants = [s for s in cfg["lockstep"]["order"] if s in self.services]
         self._alive: set[str] = set()
         self._answered: set[tuple[str, int]] = set()
         self._alive_cv = threading.Condition()
@@ -160,7 +153,7 @@ class Supervisor:
                            + ("" if n < 3 else ": no more standbys for it"), level=30, service=name)
         if any(n not in self._standby_ready for n in self.standbys):
             return  # one is still starting
-        for name in sorted(self.services, key=lambda n: STANDBY_ORDER.index(n) if n in STANDBY_ORDER else 99):
+        for name in standby_order(self.services):
             if (name in self.procs and name not in self.standbys and name in self._alive
                     and self.cfg["services"][name].get("standby", False)
                     and self.cfg["services"][name]["restart"] != "never"
@@ -494,7 +487,7 @@ class Supervisor:
         for sb in self.standbys.values():  # they run nothing: at once, in parallel with the rest
             if sb.popen.poll() is None:
                 sb.popen.send_signal(signal.SIGTERM)
-        for name in sorted(self.procs, key=lambda n: STOP_ORDER.index(n) if n in STOP_ORDER else 0):
+        for name in stop_order(list(self.procs)):
             p = self.procs[name]
             if p.popen.poll() is None:
                 p.popen.send_signal(signal.SIGTERM)
@@ -550,7 +543,7 @@ class Supervisor:
             node_stop.set()
             for th in threads:
                 th.join(5.0)
-            for name in sorted(nodes, key=lambda n: STOP_ORDER.index(n) if n in STOP_ORDER else 0):
+            for name in stop_order(list(nodes)):
                 nodes[name].close()
 
     def _wait_in_process_realtime(self, nodes: dict[str, Any]) -> None:

@@ -17,6 +17,7 @@ from typing import Any
 
 from protocol.topics import BY_KEY
 from rig.discovery import query_service, subscriptions
+from rig.services import publishers_of
 
 # Services that only observe (they consume everything, nothing waits on them).
 OBSERVERS = ("recorder", "ground-station", "replay")
@@ -75,10 +76,10 @@ class TopicWatch:
         self.close()
         if not missing:
             return ""
-        root = [k for k in missing if BY_KEY[k].publisher not in running]
+        root = [k for k in missing if not publishers_of(k) & set(running)]
         downstream = [k for k in missing if k not in root]
-        parts = [f"{k} (consumed by {', '.join(self.required[k])}; normally published by {BY_KEY[k].publisher})"
-                 for k in root or downstream]
+        parts = [f"{k} (consumed by {', '.join(self.required[k])}; normally published by "
+                 f"{' or '.join(sorted(publishers_of(k)))})" for k in root or downstream]
         text = f"no publisher within run.startup_timeout = {timeout_s:g} s for: {'; '.join(parts)}."
         if root and downstream:
             text += (f" Also silent, as their publishers wait on those inputs: {', '.join(downstream)}.")

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -155,3 +156,17 @@ def pid_alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+def declared(name: str = "t", *, inputs: tuple[str, ...] = (), outputs: tuple[str, ...] = (),
+             timers: dict[str, float] | None = None, reactive: tuple[str, ...] = (),
+             own_check: tuple[str, ...] = ()) -> Any:
+    """A test node's declared interface (protocol.interface): a Node needs one to publish or subscribe."""
+    from protocol.interface import Input, Output, ServiceInterface, Timer
+
+    return ServiceInterface(
+        name=name, node="tests.conftest", summary="a test node",
+        inputs=tuple(Input(k, reactive=k in reactive, validation="standard+own" if k in own_check else "standard")
+                     for k in inputs),
+        outputs=tuple(Output(k) for k in outputs),
+        timers=tuple(Timer(n, r) for n, r in (timers or {}).items()), lockstep=99)

@@ -7,7 +7,7 @@ from typing import Any
 
 import rig.config
 from rig.presets import FIG1_CONTROLLER, as_sets
-from services.controller import ControllerConfig
+from services.controller.config import ControllerConfig
 from services.controller.gain_condition import FIG1_DECK_ACCEL
 from services.controller.node import controller_config
 

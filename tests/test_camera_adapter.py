@@ -41,7 +41,8 @@ def height_at(i: float) -> float:
 
 
 def write_video(path: Path, frames: int = 105, seed: int = 1, size: tuple[int, int] = (320, 240)) -> Path:
-    from services.camera_renderer import Renderer, default_texture
+    from services.camera_renderer.render import Renderer
+    from services.camera_renderer.texture import default_texture
 
     r = Renderer(width=size[0], height=size[1], fov_deg=30.0, texture=default_texture(seed), blur_sigma_px=1.0,
                  noise_std=1.0, seed=seed)
@@ -86,7 +87,7 @@ def test_calibration_files_json_ros_yaml_and_opencv_yaml(tmp_path: Path) -> None
 
 
 def test_config_intrinsics_match_the_renderer() -> None:
-    from services.camera_renderer import Renderer
+    from services.camera_renderer.render import Renderer
 
     cfg = load()
     calib = calibration_from_config(cfg)

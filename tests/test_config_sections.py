@@ -12,7 +12,7 @@ from protocol.schema_fields import from_config, schema_field, schema_fields
 from rig.config_schema import SCHEMA, Key
 from rig.validation import Limits, limits_from_config
 from services.camera_renderer.config import CameraConfig
-from services.controller import ControllerConfig
+from services.controller.config import ControllerConfig
 from services.controller.node import controller_config
 from services.flow_estimator import EstimatorConfig
 from services.moving_deck.config import DeckConfig

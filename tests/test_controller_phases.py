@@ -6,11 +6,13 @@ import math
 
 import pytest
 
-from services.controller import Controller, ControllerConfig, Phase, parse_key_values
+from services.controller.commands import parse_key_values
+from services.controller.config import ControllerConfig
+from services.controller.controller import Controller
 from services.controller.flow_gate import FlowGateConfig
 from services.controller.gain_condition import FIG1_DECK_ACCEL
 from services.controller.outputs import WARN
-from services.controller.phases import STATUS_DEGRADED, STATUS_FAILED, PhaseMachine, failsafe_command
+from services.controller.phases import STATUS_DEGRADED, STATUS_FAILED, Phase, PhaseMachine, failsafe_command
 from tests.controller_bench import bench_config
 
 G = 9.81

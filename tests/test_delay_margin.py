@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rig.config import load
-from services.controller import Controller, ControllerConfig
+from services.controller.controller import Controller, ControllerConfig
 from services.controller.delay_margin import DelayMargin, quantile
 from services.controller.node import controller_config
 from tests.controller_bench import bench_config

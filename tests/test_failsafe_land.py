@@ -12,10 +12,11 @@ import math
 import pytest
 
 from protocol.frames import quaternion_to_rotation
-from services.controller import Controller, Phase
+from services.controller.controller import Controller
 from services.controller.flow_gate import FlowGate, FlowGateConfig
 from services.controller.hover import ThrustLimits
 from services.controller.land_failsafe import LandFailsafe, LandFailsafeConfig
+from services.controller.phases import Phase
 from services.controller.position_estimate import PositionEstimator
 from services.controller.velocity_estimate import VelocityConfig, VelocityEstimator, world_acceleration
 from tests.controller_bench import bench_config

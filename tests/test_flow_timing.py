@@ -11,10 +11,10 @@ import pytest
 from protocol import messages as m
 from protocol.frames import rotation_to_quaternion
 from protocol.stamps import to_time
-from services.camera_renderer import Renderer
 from services.camera_renderer.node import extrapolate_pose, odom_acceleration
+from services.camera_renderer.render import Renderer
 from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
-from services.flow_estimator import FlowStatus, VisionFlowEstimator
+from services.flow_estimator.estimator import FlowStatus, VisionFlowEstimator
 from services.flow_estimator.imu import quat_to_matrix, so3_exp
 from services.flow_estimator.vision_node import attitude_at
 

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from protocol.frames import rotation_to_quaternion
-from services.camera_renderer import Renderer, random_board
+from services.camera_renderer.render import Renderer
+from services.camera_renderer.texture import random_board
 from services.camera_renderer.trajectory import Trajectory, euler_to_matrix, truth_w
-from services.flow_estimator import CameraModel, FlowStatus, VisionFlowEstimator
+from services.flow_estimator.camera import CameraModel
+from services.flow_estimator.estimator import FlowStatus, VisionFlowEstimator
 from services.flow_estimator.fit import robust_fit
 from services.flow_estimator.flow_model import (
     derotate,

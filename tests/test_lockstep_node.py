@@ -8,11 +8,12 @@ from rig import wire
 from rig.config import defaults
 from rig.node import Node
 from rig.transport import MemoryBus, MemoryHub
+from tests.conftest import declared
 
 
 def test_a_steps_publications_go_out_at_its_end_in_order() -> None:
     hub = MemoryHub()
-    node = Node("t", defaults(), MemoryBus(hub), lockstep=True)
+    node = Node("t", defaults(), MemoryBus(hub), lockstep=True, interface=declared(timers={"tick": 100.0}))
     pub = node.publisher("rig/events")
     tap: list[tuple[int, int]] = []  # (seq, publication time) as a subscriber sees them
     MemoryBus(hub).subscribe("rig/events", lambda k, p, a: tap.append(wire.unpack(a)[1:3]))
@@ -22,7 +23,7 @@ def test_a_steps_publications_go_out_at_its_end_in_order() -> None:
         pub.publish(m.Event(code="tick", text=str(node.now_ns())))
         seen_during.append(len(tap))
 
-    node.timer(100.0, tick)
+    node.timer("tick", tick)
     node.start()
     node.step_inline(m.LockstepStep(step=0, time_ns=0, services=["t"]))
     ack = node.step_inline(m.LockstepStep(step=1, time_ns=50_000_000, services=["t"]))
@@ -38,7 +39,7 @@ def test_a_steps_publications_go_out_at_its_end_in_order() -> None:
 
 def test_a_step_that_fails_still_sends_what_it_published() -> None:
     hub = MemoryHub()
-    node = Node("t", defaults(), MemoryBus(hub), lockstep=True)
+    node = Node("t", defaults(), MemoryBus(hub), lockstep=True, interface=declared(timers={"tick": 10.0}))
     pub = node.publisher("rig/events")
     got: list[str] = []
     MemoryBus(hub).subscribe("rig/events", lambda k, p, a: got.append(codec.decode(m.Event, p).code))
@@ -47,7 +48,7 @@ def test_a_step_that_fails_still_sends_what_it_published() -> None:
         pub.publish(m.Event(code="before"))
         raise RuntimeError("service bug")
 
-    node.timer(10.0, tick)
+    node.timer("tick", tick)
     node.start()
     node.step_inline(m.LockstepStep(step=0, time_ns=0, services=["t"]))
     try:
@@ -70,7 +71,7 @@ def test_a_stop_ends_a_step_waiting_for_a_message_that_never_comes() -> None:
     from rig.node import ACK_KEY, STEP_KEY
 
     hub = MemoryHub()
-    node = Node("t", defaults(), MemoryBus(hub), lockstep=True)
+    node = Node("t", defaults(), MemoryBus(hub), lockstep=True, interface=declared(inputs=("rig/events",)))
     node.subscribe("rig/events", lambda msg: None)
     node.start()
     master = MemoryBus(hub)

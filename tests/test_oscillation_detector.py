@@ -21,7 +21,7 @@ from rig.experiments.theory import (
     predicted_oscillation_hz,
     total_delay,
 )
-from services.controller import Controller, ControllerConfig
+from services.controller.controller import Controller, ControllerConfig
 from services.controller.node import controller_config
 from tests.controller_bench import bench_config
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from rig.config import ConfigError, load
-from rig.config_schema import SCHED_DEFAULTS
 from rig.realtime import parse_cpus
+from rig.services import interface
 from tests.conftest import RigProcess
 
 POLICY = {os.SCHED_OTHER: "other", os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}
@@ -106,10 +106,10 @@ def test_real_time_rig_runs_each_service_at_its_configured_policy_and_falls_back
         log = rig.close()
     assert rig.proc.returncode == 0, log[-3000:]
     expected = {
-        "vehicle-plant": ("fifo", SCHED_DEFAULTS["vehicle-plant"][1], None),
-        "flow-estimator": ("fifo", SCHED_DEFAULTS["flow-estimator"][1], None),
+        "vehicle-plant": ("fifo", interface("vehicle-plant").sched.priority, None),
+        "flow-estimator": ("fifo", interface("flow-estimator").sched.priority, None),
         "moving-deck": ("rr", 33, None),
-        "recorder": ("fifo", SCHED_DEFAULTS["recorder"][1], None),
+        "recorder": ("fifo", interface("recorder").sched.priority, None),
         # no CAP_SYS_NICE: SCHED_FIFO refused, the normal policy at its nice level (raising it is allowed)
         "controller": ("other", 0, 3),
     }

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.camera_renderer import Renderer, Texture, load_texture, random_board
-from services.camera_renderer.texture import build_pyramid
+from services.camera_renderer.render import Renderer
+from services.camera_renderer.texture import Texture, build_pyramid, load_texture, random_board
 from services.camera_renderer.trajectory import Trajectory, euler_to_matrix
 from services.flow_estimator.camera import CameraModel
 

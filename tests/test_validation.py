@@ -25,9 +25,11 @@ from rig.config import defaults
 from rig.fuzz_payloads import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
 from rig.lockstep import InlineStepper, Master
 from rig.node import Node
+from rig.services import lockstep_order
 from rig.services import setup_function as service_setup
 from rig.transport import MemoryBus, MemoryHub
 from rig.validation import REASONS, DuplicateFilter, Limits, content_reason, limits_from_config, nonfinite_field
+from tests.conftest import declared
 
 
 def realtime_cfg(tmp: Path | None = None, **flow: Any) -> dict[str, Any]:
@@ -196,7 +198,8 @@ def test_config_limits_follow_the_thrust_limits() -> None:
 
 def test_a_validator_or_callback_that_raises_is_counted_not_fatal() -> None:
     hub = MemoryHub()
-    node = Node("t", realtime_cfg(), MemoryBus(hub), lockstep=False)
+    node = Node("t", realtime_cfg(), MemoryBus(hub), lockstep=False,
+                interface=declared(inputs=("rig/deck/info", "rig/vehicle/contact"), own_check=("rig/deck/info",)))
     calls: list[Any] = []
 
     def boom(msg: Any) -> str | None:
@@ -264,7 +267,7 @@ def test_delivery_latency_is_measured_from_the_publication_time_in_the_header() 
 
 def test_lockstep_deliveries_are_not_filtered_for_duplicates() -> None:
     cfg = defaults()
-    node = Node("t", cfg, MemoryBus(MemoryHub()), lockstep=True)
+    node = Node("t", cfg, MemoryBus(MemoryHub()), lockstep=True, interface=declared(inputs=("rig/events",)))
     got: list[Any] = []
     node.subscribe("rig/events", got.append)
     node.start()
@@ -278,12 +281,13 @@ def test_lockstep_deliveries_are_not_filtered_for_duplicates() -> None:
 def test_input_stats_message_and_diagnostics_in_a_lockstep_run() -> None:
     cfg = defaults()
     cfg["flow"]["mode"] = "oracle"
-    cfg["lockstep"]["order"] = ["moving-deck", "vehicle-plant", "flow-estimator", "controller"]
+    order = lockstep_order(cfg)
+    assert order == ["moving-deck", "vehicle-plant", "flow-estimator", "controller"]  # no camera with oracle flow
     hub = MemoryHub()
     diag: list[Any] = []
     MemoryBus(hub).subscribe("rig/diagnostics", lambda k, p, a: diag.append(codec.decode(m.InputStats, p)))
     nodes = {}
-    for name in cfg["lockstep"]["order"]:
+    for name in order:
         node = Node(name, cfg, MemoryBus(hub), lockstep=True)
         service_setup(name)(node)
         node.start()

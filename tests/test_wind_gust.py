@@ -9,7 +9,8 @@ import statistics
 
 import pytest
 
-from services.controller import Controller, ControllerConfig
+from services.controller.config import ControllerConfig
+from services.controller.controller import Controller
 from services.vehicle_plant import Disturbance, DisturbanceParams, Plant, PlantParams
 from services.wind_gust import Gust, GustParams
 from services.wind_gust.gust import one_minus_cosine

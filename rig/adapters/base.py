@@ -8,6 +8,7 @@ until SIGTERM / SIGINT or `ctx.finish(code)` (e.g. the end of a video file).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import signal
 import threading
@@ -15,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocol.interface import ServiceInterface
 from rig.logs import setup_logging
 from rig.node import Node
 from rig.transport import ZenohBus, zenoh_config
@@ -48,7 +50,9 @@ class AdapterContext:
         return th
 
 
-def run_node(name: str, cfg: dict[str, Any], setup: Callable[[Node, AdapterContext], None]) -> int:
+def run_node(name: str, cfg: dict[str, Any], setup: Callable[[Node, AdapterContext], None],
+             interface: ServiceInterface) -> int:
+    """`interface`: what the adapter declares (protocol.interface), under whatever name it runs."""
     setup_logging(name)
     ctx = AdapterContext()
 
@@ -59,7 +63,7 @@ def run_node(name: str, cfg: dict[str, Any], setup: Callable[[Node, AdapterConte
     signal.signal(signal.SIGINT, on_signal)
     bus = ZenohBus(zenoh_config(cfg, service=name))
     try:
-        node = Node(name, cfg, bus, lockstep=False)
+        node = Node(name, cfg, bus, lockstep=False, interface=dataclasses.replace(interface, name=name))
         setup(node, ctx)
         node.start()
         for th in ctx.threads:

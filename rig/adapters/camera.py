@@ -13,7 +13,9 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.interface import Output, ServiceInterface
 from protocol.stamps import to_time
+from protocol.topics import CAMERA_IMAGE, CAMERA_INFO
 from rig.adapters.base import AdapterContext, run_node
 from rig.adapters.camera_source import (
     Calibration,
@@ -39,13 +41,20 @@ def image(img: Any, stamp_ns: int) -> Any:
                    width=img.shape[1], encoding="mono8", is_bigendian=0, step=img.shape[1], data=img.tobytes())
 
 
+# What the adapter speaks: camera-renderer's outputs (it stands in for it), nothing else.
+INTERFACE = ServiceInterface(
+    name="camera-adapter", node="rig.adapters.camera",
+    summary="A camera device, video file or image folder in place of camera-renderer.",
+    outputs=(Output(CAMERA_INFO), Output(CAMERA_IMAGE)))
+
+
 def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
     calib = load_calibration(args.calibration) if args.calibration else calibration_from_config(cfg)
     width, height = int(cfg["camera"]["width"]), int(cfg["camera"]["height"])
 
     def setup(node: Any, ctx: AdapterContext) -> None:
-        info_pub = node.publisher("rig/camera/info")
-        image_pub = node.publisher("rig/camera/image")
+        info_pub = node.publisher(CAMERA_INFO)
+        image_pub = node.publisher(CAMERA_IMAGE)
         limit = RateLimit(float(args.rate or 0.0))
         stats = {"frames": 0, "skipped": 0, "source": args.source}
         scaled: dict[tuple[int, int], Calibration] = {}
@@ -69,7 +78,7 @@ def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
 
         def capture() -> None:
             # Do not publish before the rig's subscribers are known: the first frames would be lost.
-            for key in ("rig/camera/info", "rig/camera/image"):
+            for key in (CAMERA_INFO, CAMERA_IMAGE):
                 if hasattr(node.bus, "wait_matching") and not node.bus.wait_matching(key, 10.0):
                     on_event("camera.no_subscriber", f"no subscriber for {key} after 10 s: publishing anyway")
             for frame in source.frames(ctx.stop):
@@ -85,4 +94,4 @@ def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
         node.on_params(lambda: {**stats, "kind": source.kind, "reconnects": source.reconnects,
                                 "width": width, "height": height})
 
-    return run_node(args.name, cfg, setup)
+    return run_node(args.name, cfg, setup, INTERFACE)

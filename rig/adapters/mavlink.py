@@ -25,7 +25,9 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.interface import Input, Output, ServiceInterface, Timer
 from protocol.stamps import to_ns, to_time
+from protocol.topics import CONTROL_THRUST, FLOW, VEHICLE_CONTACT, VEHICLE_IMU
 from rig.adapters import mavlink_codec as mc
 from rig.adapters.base import AdapterContext, run_node
 from rig.adapters.mavlink_offboard import Offboard, OffboardConfig
@@ -89,9 +91,9 @@ class Bridge:
         self.last_request: dict[int, float] = {}
         self.published = {"imu": 0, "flow": 0, "contact": 0}
         self.t0 = time.monotonic()
-        self.imu_pub = node.publisher("rig/vehicle/imu")
-        self.flow_pub = node.publisher("rig/flow")
-        self.contact_pub = node.publisher("rig/vehicle/contact")
+        self.imu_pub = node.publisher(VEHICLE_IMU)
+        self.flow_pub = node.publisher(FLOW)
+        self.contact_pub = node.publisher(VEHICLE_CONTACT)
 
     # ------------------------------------------------------------ helpers
     def now(self) -> float:
@@ -304,6 +306,16 @@ class Bridge:
                 "max_thrust": self.max_thrust, "yaw_hold": self.yaw_hold}
 
 
+# What the adapter speaks: a flight controller in place of vehicle-plant (its IMU, its land detector)
+# and, with an optical-flow sensor, of flow-estimator.
+INTERFACE = ServiceInterface(
+    name="mavlink-adapter", node="rig.adapters.mavlink",
+    summary="A MAVLink flight controller (PX4, ArduPilot) in place of vehicle-plant and flow-estimator.",
+    inputs=(Input(CONTROL_THRUST, note="sent as SET_ATTITUDE_TARGET"),),
+    outputs=(Output(VEHICLE_IMU), Output(FLOW), Output(VEHICLE_CONTACT)),
+    timers=(Timer("heartbeat", 1.0), Timer("offboard", 20.0, "set-point stream and offboard state machine")))
+
+
 def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
     url = args.connect or cfg["mavlink"]["connect"]
     if not url:
@@ -322,12 +334,12 @@ def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
                 arrival = time.time_ns()
                 node.call_soon(lambda msg=msg, arrival=arrival: bridge.handle(msg, arrival))
 
-        node.subscribe("rig/control/thrust", bridge.on_thrust)
-        node.timer(1.0, bridge.heartbeat)
-        node.timer(20.0, bridge.tick)
+        node.subscribe(CONTROL_THRUST, bridge.on_thrust)
+        node.timer("heartbeat", bridge.heartbeat)
+        node.timer("offboard", bridge.tick)
         node.on_command(bridge.on_command)
         node.on_params(bridge.params)
         node.on_shutdown(conn.close)
         ctx.thread(read, "mavlink-reader")
 
-    return run_node(args.name, cfg, setup)
+    return run_node(args.name, cfg, setup, INTERFACE)

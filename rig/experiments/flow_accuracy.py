@@ -33,9 +33,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from services.camera_renderer import Renderer, Texture, default_texture, load_texture
+from services.camera_renderer.render import Renderer
+from services.camera_renderer.texture import Texture, default_texture, load_texture
 from services.camera_renderer.trajectory import Trajectory
-from services.flow_estimator import FlowStatus, VisionFlowEstimator
+from services.flow_estimator.estimator import FlowStatus, VisionFlowEstimator
 
 TEXTURE_DIR = Path(__file__).resolve().parent / "textures"
 FRAME_RATE = 30.0

@@ -13,7 +13,9 @@ from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns
-from services.camera_renderer import Renderer, default_texture, load_texture
+from protocol.topics import CAMERA_IMAGE, CAMERA_INFO, DECK_ODOM, VEHICLE_ODOM
+from services.camera_renderer.render import Renderer
+from services.camera_renderer.texture import default_texture, load_texture
 
 
 def extrapolate_pose(odom: Any, dt: float, accel: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -59,8 +61,8 @@ def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     renderer = renderer_from_config(cfg)
     info = renderer.camera_info()
-    image_pub = node.publisher("rig/camera/image")
-    info_pub = node.publisher("rig/camera/info")
+    image_pub = node.publisher(CAMERA_IMAGE)
+    info_pub = node.publisher(CAMERA_INFO)
     latest: dict[str, Any] = {"vehicle": None, "deck": None, "accel": (0.0, 0.0, 0.0)}
     rate = cfg["camera"]["rate_hz"]
     stats = {"frames": 0, "skipped": 0, "late": 0}
@@ -106,7 +108,7 @@ def setup(node: ServiceNode) -> None:
         stats["frames"] += 1
         last["t"] = t
 
-    node.subscribe("rig/vehicle/odom", on_vehicle)
-    node.subscribe("rig/deck/odom", on_deck)
-    node.timer(rate, render)
+    node.subscribe(VEHICLE_ODOM, on_vehicle)
+    node.subscribe(DECK_ODOM, on_deck)
+    node.timer("render", render)
     node.on_params(lambda: {**stats, "width": info["width"], "height": info["height"]})

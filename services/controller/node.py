@@ -10,6 +10,7 @@ from protocol import frames
 from protocol import messages as m
 from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
+from protocol.topics import CONTROL_THRUST, CONTROLLER_STATUS, DECK_INFO, FLOW, VEHICLE_CONTACT, VEHICLE_IMU
 from services.controller.config import ControllerConfig
 from services.controller.controller import Controller
 
@@ -52,8 +53,8 @@ def _v3(t: tuple[float, float, float]) -> m.Vector3:
 def setup(node: ServiceNode) -> None:
     cfg = node.cfg
     ctl = Controller(controller_config(cfg))
-    thrust_pub = node.publisher("rig/control/thrust")
-    status_pub = node.publisher("rig/controller/status")
+    thrust_pub = node.publisher(CONTROL_THRUST)
+    status_pub = node.publisher(CONTROLLER_STATUS)
     stop_after = cfg["scenario"]["stop_after_touchdown"]
     state: dict[str, Any] = {"touchdown_ns": None}
 
@@ -112,12 +113,12 @@ def setup(node: ServiceNode) -> None:
 
     # Every input passes the runtime's standard checks first (rig.validation: NaN/inf, quality
     # outside 0..1, absurd values, future or out-of-order stamps): bad data never reaches the laws.
-    node.subscribe("rig/flow", on_flow)
-    node.subscribe("rig/vehicle/imu", on_imu)  # lazy: the velocity estimate between flow samples
-    node.subscribe("rig/deck/info", on_deck_info)
-    node.subscribe("rig/vehicle/contact", on_contact)
+    node.subscribe(FLOW, on_flow)
+    node.subscribe(VEHICLE_IMU, on_imu)  # lazy: the velocity estimate between flow samples
+    node.subscribe(DECK_INFO, on_deck_info)
+    node.subscribe(VEHICLE_CONTACT, on_contact)
     node.on_command(on_command)
-    node.timer(cfg["controller"]["rate_hz"], step)
+    node.timer("step", step)
     node.on_params(lambda: {"phase": str(ctl.phase), **ctl.gains,
                             "k_min": ctl.gain_condition.k_min, "margin": ctl.gain_condition.margin,
                             "flow_gate": {"accepted": ctl.gate.accepted, "rejected": ctl.gate.rejected}})

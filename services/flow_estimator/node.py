@@ -12,6 +12,7 @@ from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns, to_time
+from protocol.topics import DECK_ODOM, FLOW, VEHICLE_ODOM
 from services.flow_estimator.oracle import OracleFlow
 
 
@@ -27,7 +28,7 @@ def setup(node: ServiceNode) -> None:
 def setup_oracle(node: Any) -> None:
     fc = node.cfg["flow"]
     oracle = OracleFlow(fc["noise"], node.cfg["run"]["seed"])
-    pub = node.publisher("rig/flow")
+    pub = node.publisher(FLOW)
     latest: dict[str, Any] = {"vehicle": None, "deck": None, "prev_ns": None}
 
     def on_vehicle(msg: m.Odometry) -> None:
@@ -59,7 +60,7 @@ def setup_oracle(node: Any) -> None:
         latest["prev_ns"] = t_ns
         pub.publish(msg)
 
-    node.subscribe("rig/vehicle/odom", on_vehicle)  # standard checks by the runtime (rig.validation)
-    node.subscribe("rig/deck/odom", on_deck)
-    node.timer(fc["rate_hz"], tick)
+    node.subscribe(VEHICLE_ODOM, on_vehicle)  # standard checks by the runtime (rig.validation)
+    node.subscribe(DECK_ODOM, on_deck)
+    node.timer("oracle", tick)
     node.on_params(lambda: {"mode": "oracle", "noise": fc["noise"], "rate_hz": fc["rate_hz"]})

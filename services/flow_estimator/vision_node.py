@@ -18,7 +18,8 @@ import numpy as np
 from protocol import frames
 from protocol import messages as m
 from protocol.schema_fields import from_config
-from services.flow_estimator import EstimatorConfig, VisionFlowEstimator
+from protocol.topics import CAMERA_IMAGE, CAMERA_INFO, FLOW, FLOW_TRACKS, VEHICLE_IMU
+from services.flow_estimator.estimator import EstimatorConfig, VisionFlowEstimator
 
 IMU_HORIZON_S = 0.5  # IMU history kept behind the newest frame
 MAX_EXTRAPOLATION_S = 0.1  # attitude carried forward past the newest IMU sample at most this long
@@ -74,8 +75,8 @@ def attitude_at(imu: Sequence[tuple[float, tuple[float, float, float], tuple[flo
 def setup_vision(node: Any) -> None:
     cv2.setNumThreads(1)
     config = from_config(EstimatorConfig, node.cfg)
-    pub = node.publisher("rig/flow")
-    tracks_pub = node.publisher("rig/flow/tracks") if _has_tracks_topic() else None
+    pub = node.publisher(FLOW)
+    tracks_pub = node.publisher(FLOW_TRACKS)
     imu: deque[tuple[float, tuple[float, float, float], tuple[float, float, float, float]]] = deque(maxlen=2000)
     state: dict[str, Any] = {"est": None, "info": None, "prev": None, "frames": 0, "failed": 0, "dropped": 0}
 
@@ -154,14 +155,8 @@ def setup_vision(node: Any) -> None:
                 x=pts[ok, 0].tolist(), y=pts[ok, 1].tolist(), dx=flow[ok, 0].tolist(), dy=flow[ok, 1].tolist(),
                 inlier=bytes(inl[ok].astype(np.uint8))))
 
-    node.subscribe("rig/vehicle/imu", on_imu)
-    node.subscribe("rig/camera/info", on_info, validate=check_info)
-    node.subscribe("rig/camera/image", on_image, reactive=True, validate=check_image)
+    node.subscribe(VEHICLE_IMU, on_imu)
+    node.subscribe(CAMERA_INFO, on_info, validate=check_info)
+    node.subscribe(CAMERA_IMAGE, on_image, validate=check_image)
     node.on_params(lambda: {"mode": "vision", "frames": state["frames"], "failed": state["failed"],
                             "dropped": state["dropped"]})
-
-
-def _has_tracks_topic() -> bool:
-    from protocol.topics import BY_KEY
-
-    return "rig/flow/tracks" in BY_KEY and hasattr(m, "FlowTracks")

@@ -19,6 +19,16 @@ import numpy as np
 
 from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns
+from protocol.topics import (
+    CAMERA_IMAGE,
+    CAMERA_INFO,
+    COMMAND_RESULT,
+    CONTROLLER_STATUS,
+    DECK_ODOM,
+    EVENTS,
+    FLOW_TRACKS,
+    VEHICLE_ODOM,
+)
 from services.ground_station.blueprint import SIM_TIME, WALL_TIME
 from services.ground_station.recording import open_recording, writes_footer
 from services.ground_station.scene import Logged, Scene
@@ -102,14 +112,14 @@ def setup(node: ServiceNode) -> None:
         return keep
 
     for key, mapping in (
-        ("rig/deck/odom", every(g["pose_rate_hz"], scene.deck_odom)),
-        ("rig/vehicle/odom", every(g["pose_rate_hz"], scene.vehicle_odom)),
-        ("rig/camera/info", scene.camera_info),
-        ("rig/camera/image", every(g["image_rate_hz"], on_image)),
-        ("rig/flow/tracks", on_tracks),
-        ("rig/controller/status", scene.status),
-        ("rig/events", scene.event),
-        ("rig/ground/command_result", scene.command_result),
+        (DECK_ODOM, every(g["pose_rate_hz"], scene.deck_odom)),
+        (VEHICLE_ODOM, every(g["pose_rate_hz"], scene.vehicle_odom)),
+        (CAMERA_INFO, scene.camera_info),
+        (CAMERA_IMAGE, every(g["image_rate_hz"], on_image)),
+        (FLOW_TRACKS, on_tracks),
+        (CONTROLLER_STATUS, scene.status),
+        (EVENTS, scene.event),
+        (COMMAND_RESULT, scene.command_result),
     ):
         node.subscribe(key, handler(key, mapping))
 

@@ -7,6 +7,7 @@ from typing import Any
 from protocol import frames
 from protocol import messages as m
 from protocol.service_api import ServiceNode
+from protocol.topics import DECK_INFO, DECK_ODOM
 from services.moving_deck.motion import DeckMotion
 
 
@@ -25,8 +26,8 @@ def setup(node: ServiceNode) -> None:
     deck = node.cfg["deck"]
     motion = motion_from_config(deck)
     bounds = motion.bounds()
-    odom_pub = node.publisher("rig/deck/odom")
-    info_pub = node.publisher("rig/deck/info")
+    odom_pub = node.publisher(DECK_ODOM)
+    info_pub = node.publisher(DECK_INFO)
 
     def publish_odom() -> None:
         st = motion.state(node.elapsed())
@@ -42,6 +43,6 @@ def setup(node: ServiceNode) -> None:
                                     max_vertical_velocity=bounds.max_velocity,
                                     max_vertical_displacement=bounds.max_displacement))
 
-    node.timer(deck["rate_hz"], publish_odom)
-    node.timer(1.0, publish_info)
+    node.timer("odom", publish_odom)
+    node.timer("info", publish_info)
     node.on_params(lambda: {"bounds": bounds._asdict()})

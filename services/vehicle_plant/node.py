@@ -8,6 +8,7 @@ from protocol import frames
 from protocol import messages as m
 from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
+from protocol.topics import CONTROL_THRUST, DECK_ODOM, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams
@@ -39,9 +40,9 @@ def setup(node: ServiceNode) -> None:
     v = cfg["vehicle"]
     plant = plant_from_config(cfg, node.elapsed())
     imu = Imu(imu_params(cfg))
-    odom_pub = node.publisher("rig/vehicle/odom")
-    imu_pub = node.publisher("rig/vehicle/imu")
-    contact_pub = node.publisher("rig/vehicle/contact")
+    odom_pub = node.publisher(VEHICLE_ODOM)
+    imu_pub = node.publisher(VEHICLE_IMU)
+    contact_pub = node.publisher(VEHICLE_CONTACT)
     timeout = v["command_timeout"]
     state: dict[str, Any] = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
 
@@ -132,10 +133,10 @@ def setup(node: ServiceNode) -> None:
 
     # The runtime's standard checks (rig.validation) refuse NaN/inf, |u| above validation.thrust_margin
     # times the thrust limits, non-unit attitudes and future or out-of-order stamps before on_thrust.
-    node.subscribe("rig/control/thrust", on_thrust)
-    node.subscribe("rig/deck/odom", on_deck)
-    node.timer(v["odom_rate_hz"], publish_odom)
-    node.timer(v["imu_rate_hz"], publish_imu)
+    node.subscribe(CONTROL_THRUST, on_thrust)
+    node.subscribe(DECK_ODOM, on_deck)
+    node.timer("odom", publish_odom)
+    node.timer("imu", publish_imu)
     node.on_params(
         lambda: {
             "model": v["model"],

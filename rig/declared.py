@@ -1,0 +1,38 @@
+"""The node's checks of what a service does against what it declared (protocol.interface)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from protocol.interface import ANY_TOPIC, Input, ServiceInterface, UndeclaredTopic, applies
+
+
+def check_output(decl: ServiceInterface, cfg: Mapping[str, Any], key: str) -> None:
+    """Raise UndeclaredTopic unless `decl` declares `key` as an output in this configuration."""
+    for o in decl.outputs:
+        if o.topic in (key, ANY_TOPIC):
+            if o.when is not None and not applies(o.when, cfg):
+                raise UndeclaredTopic(f"{decl.name} publishes {key}, which it declares only when "
+                                      f"{o.when[0]} = {o.when[1]!r}")
+            return
+    raise UndeclaredTopic(f"{decl.name} publishes {key}, which its interface ({decl.node}) does not declare; "
+                          f"declared outputs: {', '.join(o.topic for o in decl.outputs) or 'none'}")
+
+
+def check_input(decl: ServiceInterface, cfg: Mapping[str, Any], key: str, own_check: bool) -> Input:
+    """The declared input `key` (raise UndeclaredTopic if it is not declared in this configuration, or
+    if `own_check` (a validate= in setup) does not match its declared validation)."""
+    i = decl.input(key)
+    if i is None or i.raw:
+        raise UndeclaredTopic(f"{decl.name} subscribes to {key}, which its interface ({decl.node}) does not "
+                              f"declare; declared inputs: {', '.join(x.topic for x in decl.inputs) or 'none'}")
+    if i.when is not None and not applies(i.when, cfg):
+        raise UndeclaredTopic(f"{decl.name} subscribes to {key}, which it declares only when "
+                              f"{i.when[0]} = {i.when[1]!r}")
+    declared_own = i.validation == "standard+own"
+    if declared_own != own_check:
+        raise UndeclaredTopic(f"{decl.name}: {key} declares validation {i.validation!r}, so setup() "
+                              + ("must pass its own check (validate=)" if declared_own else
+                                 "may not pass validate= (declare \"standard+own\")"))
+    return i

@@ -29,6 +29,16 @@ DIAGNOSTICS = "rig/diagnostics"
 REJECTED = "rig/rejected"
 LOCKSTEP_STEP = "rig/lockstep/step/*"
 LOCKSTEP_ACK = "rig/lockstep/ack/*"
+ALL = "rig/**"
+LOCKSTEP_ALL = "rig/lockstep/**"
+GROUND_ALL = "rig/ground/**"
+
+# Runtime keys that are not topics: queryables and liveliness tokens (NAME appended where it ends in /).
+PARAM = "rig/param/"  # each node's parameters and counters (rig.param_answer)
+ALIVE = "rig/alive/"  # each node's liveliness token
+STANDBY = "rig/standby/"  # a standby process's liveliness token (real time)
+READY = "rig/ready"  # the supervisor's token once every service is up
+RECORDER_FLUSH = "rig/recorder/flush"  # the recorder's flush queryable
 
 
 @dataclass(frozen=True, slots=True)

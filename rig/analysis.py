@@ -14,6 +14,17 @@ from mcap.reader import make_reader
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_ns
+from protocol.topics import (
+    CONTROL_THRUST,
+    CONTROLLER_STATUS,
+    DECK_INFO,
+    DECK_ODOM,
+    EVENTS,
+    FLOW,
+    LINKS,
+    VEHICLE_CONTACT,
+    VEHICLE_ODOM,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,9 +120,9 @@ def load_run(path: Path) -> dict[str, list[Any]]:
     from protocol.topics import BY_KEY
 
     out: dict[str, list[Any]] = {}
-    for key in ("rig/vehicle/odom", "rig/deck/odom", "rig/flow", "rig/control/thrust",
-                "rig/controller/status", "rig/vehicle/contact", "rig/events", "rig/deck/info",
-                "rig/links"):
+    for key in (VEHICLE_ODOM, DECK_ODOM, FLOW, CONTROL_THRUST,
+                CONTROLLER_STATUS, VEHICLE_CONTACT, EVENTS, DECK_INFO,
+                LINKS):
         assert key in BY_KEY
         out[key] = messages(path, key)
     return out

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocol.topics import LOCKSTEP_ALL
 from rig.services import interface, names
 
 SERVICES = names()  # the registered services (rig/services.py), in registration order
@@ -390,7 +391,7 @@ SCHEMA: dict[str, Any] = {
         "reorder_seconds": F(0.05, "Real time: messages are written in log-time order once the newest log "
                              "time is this far past them (lockstep: 2 x lockstep.window of sim time, so that "
                              "equal-time messages are always written in the same order).", min=0.0, max=10.0),
-        "exclude": Key("strs", ["rig/lockstep/**"], "Key expressions not recorded."),
+        "exclude": Key("strs", [LOCKSTEP_ALL], "Key expressions not recorded."),
         "compression": S("zstd", "Chunk compression.", ("zstd", "lz4", "none")),
     },
     "ground": {

@@ -7,7 +7,9 @@ from __future__ import annotations
 import json
 from typing import Any, TypedDict
 
-PARAM_KEY = "rig/param/"
+from protocol.topics import PARAM
+
+PARAM_KEY = PARAM
 
 
 class Percentiles(TypedDict, total=False):

@@ -17,14 +17,15 @@ from typing import TYPE_CHECKING
 
 from protocol import codec
 from protocol import messages as m
+from protocol.topics import LOCKSTEP_ACK, LOCKSTEP_STEP
 from rig import wire
 from rig.actions import Call, Delivery, Incoming, LockstepAction, TimerTick
 
 if TYPE_CHECKING:
     from rig.node import Node
 
-STEP_KEY = "rig/lockstep/step/"
-ACK_KEY = "rig/lockstep/ack/"
+STEP_KEY = LOCKSTEP_STEP[:-1]
+ACK_KEY = LOCKSTEP_ACK[:-1]
 TRACE_FIELDS = ["step", "received_ns", "began_ns", "ended_ns", "acknowledged_ns"]
 STOP_POLL_S = 0.2  # how often a wait for an announced message checks the stop event
 MAX_EXTERNAL = 1024  # unmanaged messages held for the next step; beyond, refused as flood

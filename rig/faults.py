@@ -18,6 +18,7 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_ns
+from protocol.topics import ALIVE, CAMERA_IMAGE, CONTROLLER_STATUS, DECK_ODOM, EVENTS, FLOW, VEHICLE_ODOM
 from rig import wire
 from rig.discovery import query_service
 
@@ -26,7 +27,7 @@ class TokenWatch:
     """Liveliness tokens rig/alive/<service> (or `key`: rig/standby/* for the standbys) as they come and
     go (monotonic times)."""
 
-    def __init__(self, session: Any, key: str = "rig/alive/*") -> None:
+    def __init__(self, session: Any, key: str = ALIVE + "*") -> None:
         import zenoh
 
         self._delete = zenoh.SampleKind.DELETE
@@ -81,7 +82,7 @@ class PhaseWatch:
         self.log: list[tuple[float, str]] = []
         self.failsafe_alarms: list[tuple[float, str]] = []  # (time, alarm) of each failsafe status
         self._cv = threading.Condition()
-        self._sub = session.declare_subscriber("rig/controller/status", self._on)
+        self._sub = session.declare_subscriber(CONTROLLER_STATUS, self._on)
 
     def _on(self, sample: Any) -> None:
         att = sample.attachment
@@ -197,7 +198,7 @@ def recorded_events(mcap: Path | list[Path]) -> list[Any]:
     from rig.analysis import messages
 
     paths = mcap if isinstance(mcap, list) else [mcap]
-    out = [e for p in paths for e in messages(p, "rig/events")]
+    out = [e for p in paths for e in messages(p, EVENTS)]
     return sorted(out, key=lambda e: to_ns(e.header.stamp))
 
 
@@ -210,7 +211,7 @@ def recorded_phases(mcap: Path | list[Path]) -> list[tuple[float, str, str]]:
     from rig.analysis import messages
 
     paths = mcap if isinstance(mcap, list) else [mcap]
-    status = sorted((s for p in paths for s in messages(p, "rig/controller/status")),
+    status = sorted((s for p in paths for s in messages(p, CONTROLLER_STATUS)),
                     key=lambda s: to_ns(s.header.stamp))
     out: list[tuple[float, str, str]] = []
     for s in status:
@@ -222,9 +223,9 @@ def recorded_phases(mcap: Path | list[Path]) -> list[tuple[float, str, str]]:
 # ------------------------------------------------------------------ restart times
 # The stream that says a service is back in the recording (the ground station publishes none at a
 # steady rate; the recorder's is its new file).
-RESTART_TOPIC = {"moving-deck": "rig/deck/odom", "vehicle-plant": "rig/vehicle/odom",
-                 "camera-renderer": "rig/camera/image", "flow-estimator": "rig/flow",
-                 "controller": "rig/controller/status", "recorder": None, "ground-station": None}
+RESTART_TOPIC = {"moving-deck": DECK_ODOM, "vehicle-plant": VEHICLE_ODOM,
+                 "camera-renderer": CAMERA_IMAGE, "flow-estimator": FLOW,
+                 "controller": CONTROLLER_STATUS, "recorder": None, "ground-station": None}
 
 
 def recorded_back_s(files: list[Path], service: str, kill_ns: int) -> float | None:

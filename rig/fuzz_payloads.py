@@ -15,13 +15,13 @@ from protocol import codec
 from protocol import messages as m
 from protocol.definitions import PRIMITIVES, SEQUENCE
 from protocol.stamps import to_ns, to_time
-from protocol.topics import topic_for
+from protocol.topics import COMMAND_RESULT, CONTROLLER_STATUS, DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, topic_for
 from rig.validation import Limits
 
 SRC = "fuzz"
 HOUR_NS = 3600 * 10**9
 KINDS = ("bitflip", "truncate", "length", "nan", "extreme", "random", "duplicate", "stale", "future")
-COMMAND_KEY = "rig/ground/command"
+COMMAND_KEY = GROUND_COMMAND
 _INT_MAX = {"int8": 2**7 - 1, "uint8": 2**8 - 1, "int16": 2**15 - 1, "uint16": 2**16 - 1, "int32": 2**31 - 1,
             "uint32": 2**32 - 1, "int64": 2**63 - 1, "uint64": 2**64 - 1, "byte": 255, "char": 255}
 
@@ -98,10 +98,10 @@ def numeric_slots(msg: Any, floats_only: bool = False) -> list[Slot]:
 PLAUSIBLE_AGE_NS = 20_000_000
 # Topics whose floats may be NaN or inf ("unknown": flow_age before the first flow sample); every other
 # topic refuses a non-finite float anywhere in the message (docs/reliability.md, validation).
-NONFINITE_ALLOWED = frozenset({"rig/controller/status"})
+NONFINITE_ALLOWED = frozenset({CONTROLLER_STATUS})
 # Topics several processes stamp on their own clocks: no order between their messages (every other
 # stream refuses a stamp older than the last one accepted).
-UNORDERED = frozenset({"rig/events", "rig/ground/command_result", "rig/diagnostics", "rig/links"})
+UNORDERED = frozenset({EVENTS, COMMAND_RESULT, DIAGNOSTICS, LINKS})
 
 
 def time_fields(msg: Any) -> list[Any]:

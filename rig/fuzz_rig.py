@@ -11,6 +11,7 @@ from typing import Any
 
 from protocol import codec
 from protocol import messages as m
+from protocol.topics import ALIVE, CONTROLLER_STATUS, EVENTS
 from rig import wire
 from rig.discovery import query_params
 from rig.fuzz_campaign import run_campaign
@@ -26,8 +27,8 @@ class FlightWatch:
         self.alarms: list[tuple[float, str]] = []  # (time, alarm) of failsafe statuses
         self.service_events: list[str] = []
         self._lock = threading.Lock()
-        self._subs = [session.declare_subscriber("rig/controller/status", self._on_status),
-                      session.declare_subscriber("rig/events", self._on_event)]
+        self._subs = [session.declare_subscriber(CONTROLLER_STATUS, self._on_status),
+                      session.declare_subscriber(EVENTS, self._on_event)]
 
     @staticmethod
     def _src(sample: Any) -> str:
@@ -108,7 +109,7 @@ def fuzz_rig(session: Any, out_dir: Any, lim: Limits, per_topic: int, *, seed: i
     results = run_campaign(session, lim, per_topic, seed=seed, rate_hz=rate_hz, burst=burst, log=log)
     t1 = time.monotonic()
     pids_after = json.loads(procs.read_text())["services"]
-    alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in session.liveliness().get("rig/alive/*", timeout=2.0)
+    alive = sorted(str(r.ok.key_expr).rsplit("/", 1)[-1] for r in session.liveliness().get(ALIVE + "*", timeout=2.0)
                    if r.ok is not None)
     params = query_params(session)
     watch.close()

@@ -32,6 +32,7 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
+from protocol.topics import CLOCK, COMMAND_RESULT, EVENTS, GROUND_COMMAND, LINKS
 from rig.links import LinkTable, parse_link_command
 from rig.node import ACK_KEY, STEP_KEY
 
@@ -189,7 +190,7 @@ class Master:
         self._next_clock = 0
         self._next_links = 0
         self._result_seq = 0
-        bus.subscribe("rig/ground/command", self._on_command)
+        bus.subscribe(GROUND_COMMAND, self._on_command)
 
     # ------------------------------------------------------------- commands (link changes)
     def _on_command(self, key: str, payload: bytes, att: bytes | None) -> None:
@@ -224,11 +225,11 @@ class Master:
         self._result_seq += 1
         res = m.CommandResult(header=m.Header(stamp=to_time(t)), id=cmd.id, source="supervisor",
                               accepted=ok, message=text)
-        self._put("rig/ground/command_result", codec.encode(res), self._result_seq, t)
+        self._put(COMMAND_RESULT, codec.encode(res), self._result_seq, t)
         ev = m.Event(header=m.Header(stamp=to_time(t)), source="supervisor", level=20 if ok else 30,
                      code="link.changed" if ok else "command.refused", text=text)
         self._result_seq += 1
-        self._put("rig/events", codec.encode(ev), self._result_seq, t)
+        self._put(EVENTS, codec.encode(ev), self._result_seq, t)
 
     def _put(self, key: str, payload: bytes, seq: int, t: int) -> None:
         from rig import wire
@@ -239,7 +240,7 @@ class Master:
         rows = [m.LinkStatus(**r) for r in self.links.statuses()]
         msg = m.LinkState(header=m.Header(stamp=to_time(t)), owner="lockstep-master", links=rows)
         self._links_seq += 1
-        self._put("rig/links", codec.encode(msg), self._links_seq, t)
+        self._put(LINKS, codec.encode(msg), self._links_seq, t)
 
     def _publish_clock(self, t: int) -> None:
         if not self._clock_period:
@@ -247,7 +248,7 @@ class Master:
         while self._next_clock <= t:
             self._clock_seq += 1
             clk = m.Clock(clock=to_time(self._next_clock))
-            self._put("rig/clock", codec.encode(clk), self._clock_seq, self._next_clock)
+            self._put(CLOCK, codec.encode(clk), self._clock_seq, self._next_clock)
             self._next_clock += self._clock_period
 
     # ------------------------------------------------------------- main loop

@@ -1,13 +1,11 @@
 """The node runtime: what a service sees of the rig.
 
-A service is plain logic plus a thin `setup(node)` that declares publishers, subscriptions and
-timers. The node runs every callback on one executor thread, in time order, and `node.now_ns()`
-is the time of the action being run: sim time in lockstep, Unix time in real time.
-
-This module holds the service API (Node, Publisher), the checks every input passes before a
-callback (decode, rig.validation, rig.admission's verdicts), operator commands and the rig/param
-answer. The executors that run the callbacks are rig.exec_lockstep (the clock master's steps) and
-rig.exec_realtime (the wall clock, the link shapers); a node builds the one its clock needs.
+A service is plain logic plus a thin `setup(node)` that makes the publishers, subscriptions and
+timers its interface declares (protocol.interface). The node runs every callback on one executor
+thread, in time order; `node.now_ns()` is the time of the action being run: sim time in lockstep,
+Unix time in real time. Here: the service API (Node, Publisher) and the checks every input passes
+before a callback (decode, rig.validation, rig.admission); the executors are rig.exec_lockstep and
+rig.exec_realtime (a node builds the one its clock needs).
 """
 
 from __future__ import annotations
@@ -26,7 +24,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.interface import ServiceInterface, timer_rate
 from protocol.stamps import to_ns, to_time
-from protocol.topics import DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, topic_for
+from protocol.topics import ALIVE, DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, PARAM, topic_for
 from rig import operator_commands, param_answer, services, wire
 from rig.admission import NO_HEADER, Admission, RxGate
 from rig.declared import check_input, check_output
@@ -34,7 +32,7 @@ from rig.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupt
 from rig.exec_realtime import RealtimeExecutor
 from rig.links import LinkTable
 from rig.timers import SCHEDULE_DONE, AnyTimer, ScheduleTimer, Timer
-from rig.topic_stats import TopicStats
+from rig.topic_stats import TopicStats, input_stats
 from rig.validation import DuplicateFilter, Validator, limits_from_config
 
 log = logging.getLogger("rig.node")
@@ -192,13 +190,10 @@ class Node:
                   validate: Callable[[Any], str | None] | None = None) -> None:
         """Deliver decoded messages of a declared input to `callback` on the executor thread.
 
-        A reactive input (its declaration) makes the callback publish at once (lockstep wakes the
-        node at the delivery time); a lazy one may be batched into the node's next step, still in
-        time order and with now_ns() equal to the delivery time. Every message first passes the
-        topic's standard checks (rig.validation: non-finite, ranges, sizes, future or out-of-order
-        stamps; validation "none" skips them), then, for validation "standard+own", `validate(msg)`,
-        the service's own check, which returns a rejection reason or None; rejected messages are
-        counted and never reach the callback."""
+        A reactive input (its declaration) makes lockstep wake the node at the delivery time; a lazy
+        one may be batched into the node's next step, in time order, now_ns() = the delivery time.
+        Every message passes the topic's standard checks (rig.validation), then, if declared
+        "standard+own", `validate(msg)` (a rejection reason or None); rejections are counted."""
         if self._started:
             raise RuntimeError("subscribe() must be called in setup()")
         decl = check_input(self.interface, self.cfg, key, validate is not None)
@@ -344,7 +339,7 @@ class Node:
             self.bus.subscribe(key, self._on_data)
         if self._ls is not None:
             self.bus.subscribe(STEP_KEY + self.name, self._ls.on_step)
-        self.bus.queryable(f"rig/param/{self.name}", self._on_param_query)
+        self.bus.queryable(f"{PARAM}{self.name}", self._on_param_query)
         if not self.lockstep and self.links.statuses():
             # Real time: each subscriber shapes its own links, so each one reports what it injects.
             self._timer(1.0, self._publish_links)
@@ -355,7 +350,7 @@ class Node:
         if self._subs and self._stats_rate > 0 and (self.lockstep or self.cfg["run"]["clock"] != "lockstep"):
             self.publisher(DIAGNOSTICS)
             self._timer(self._stats_rate, self._publish_diagnostics)
-        self.bus.liveliness_token(f"rig/alive/{self.name}")
+        self.bus.liveliness_token(f"{ALIVE}{self.name}")
         self._running = True
 
     def _publish_links(self) -> None:
@@ -364,16 +359,10 @@ class Node:
             self.publisher(LINKS).publish(m.LinkState(header=m.Header(stamp=self.stamp()), owner=self.name,
                                                             links=rows))
 
-    def input_stats(self) -> Any:
+    def input_stats(self) -> m.InputStats:
         """The input counters of this node's subscriptions (rig_msgs/InputStats)."""
-        topics = []
         self.fold_rx()
-        for key in sorted(self._subs):
-            st = self._stats.get(key) or TopicStats()
-            reasons = [m.RejectCount(reason=r, count=n) for r, n in sorted(st.rejected.items())]
-            topics.append(m.TopicInput(topic=key, received=st.received, delivered=st.delivered,
-                                       rejected=sum(st.rejected.values()), reasons=reasons))
-        return m.InputStats(header=m.Header(stamp=self.stamp()), service=self.name, topics=topics)
+        return input_stats(self.name, self.stamp(), {k: self._stats.get(k) for k in sorted(self._subs)})
 
     def _publish_diagnostics(self) -> None:
         self.publisher(DIAGNOSTICS).publish(self.input_stats())

@@ -38,7 +38,7 @@ from mcap.writer import CompressionType
 from protocol import codec, definitions
 from protocol import messages as m
 from protocol.stamps import to_time
-from protocol.topics import REJECTED, topic_for
+from protocol.topics import ALL, RECORDER_FLUSH, REJECTED, topic_for
 from rig import wire
 from rig.mcap_tools import ChunkedWriter
 from rig.transport import key_matches
@@ -303,8 +303,8 @@ def setup(node: Any) -> None:
             rec.close()
         return json.dumps({"ok": not missing, "missing": missing, "counts": rec.counts}).encode()
 
-    node.bus.subscribe("rig/**", on_data)
-    node.bus.queryable("rig/recorder/flush", on_query)
+    node.bus.subscribe(ALL, on_data)
+    node.bus.queryable(RECORDER_FLUSH, on_query)
     announce = [k > 0]
 
     def tick() -> None:

@@ -30,13 +30,13 @@ from mcap.reader import make_reader
 from protocol import codec
 from protocol import messages as m
 from protocol.interface import applies
-from protocol.topics import BY_KEY, CLOCK, LINKS, topic_for
+from protocol.topics import BY_KEY, CLOCK, GROUND_ALL, LINKS, LOCKSTEP_ALL, topic_for
 from rig.services import interface, is_runtime_topic, lockstep_order, publishers_of
 from rig.transport import key_matches
 
 NAME = "replay"
 # Never replayed by default: the rig's own plumbing (clock, link reports, commands and answers).
-PLUMBING = ("rig/lockstep/**", CLOCK, LINKS, "rig/ground/**")
+PLUMBING = (LOCKSTEP_ALL, CLOCK, LINKS, GROUND_ALL)
 
 
 @dataclass(frozen=True, slots=True)

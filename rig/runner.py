@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+from protocol.topics import STANDBY
 from rig import process_identity
 from rig import realtime as rt_settings
 from rig.config import loads_resolved
@@ -49,7 +50,7 @@ def _end_with_supervisor(stop: threading.Event, supervisor: str) -> None:
     threading.Thread(target=watch, daemon=True, name="supervisor-watch").start()
 
 
-STANDBY_KEY = "rig/standby/"
+STANDBY_KEY = STANDBY
 ORPHAN_EXIT_S = 10.0  # (s) an orphan whose shutdown has not ended by then exits at once
 
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
 from rig.analysis import fit_decay_rate, height_series, messages_of, odom_series, relative_position, stamp_s
 
 
@@ -35,18 +36,18 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
 
     # One pass over the file for every topic the summary reads.
-    got = messages_of(mcap_path, ["rig/vehicle/odom", "rig/deck/odom", "rig/controller/status",
-                                  "rig/vehicle/contact", "rig/flow"])
+    got = messages_of(mcap_path, [VEHICLE_ODOM, DECK_ODOM, CONTROLLER_STATUS,
+                                  VEHICLE_CONTACT, FLOW])
 
     def read(topic: str) -> list[Any]:
         return [x for x in got[topic] if lo <= stamp_s(x) <= hi]
 
-    vehicle = read("rig/vehicle/odom")
-    deck = read("rig/deck/odom")
-    status = read("rig/controller/status")
-    contact = read("rig/vehicle/contact")
+    vehicle = read(VEHICLE_ODOM)
+    deck = read(DECK_ODOM)
+    status = read(CONTROLLER_STATUS)
+    contact = read(VEHICLE_CONTACT)
     out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
-                                      "controller_status": len(status), "flow": len(read("rig/flow"))}}
+                                      "controller_status": len(status), "flow": len(read(FLOW))}}
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
     safe = float(cfg["scenario"]["safe_touchdown_speed"])

@@ -24,10 +24,11 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig import process_identity, wire
+from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY, RECORDER_FLUSH, STANDBY
+from rig import inprocess, process_identity, standbys, wire
 from rig.config import dumps
-from rig.lockstep import InlineStepper, LockstepError, Master, ZenohStepper
-from rig.services import lockstep_order, needed, setup_function, standby_order, stop_order
+from rig.lockstep import LockstepError, Master, ZenohStepper
+from rig.services import lockstep_order, needed, stop_order
 
 log = logging.getLogger("rig.supervisor")
 
@@ -85,7 +86,7 @@ class Supervisor:
         stamp = t_ns if t_ns is not None else (0 if self.lockstep else time.time_ns())
         ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
                      text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
-        self.bus.put("rig/events", codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
+        self.bus.put(EVENTS, codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, *, standby: bool = False) -> Proc:
@@ -140,54 +141,6 @@ class Supervisor:
                 self._standby_ready.discard(name)
             self._alive_cv.notify_all()
 
-    def _keep_standbys(self) -> None:
-        """Real time: one standby per service with services.NAME.standby, started one at a time (each once
-        the one before is ready, and only beside a service that is up), at the normal policy."""
-        for name, sb in list(self.standbys.items()):
-            if sb.popen.poll() is not None:  # a standby that died: replaced, up to 3 times per service
-                del self.standbys[name]
-                self._standby_ready.discard(name)
-                self._write_pids()
-                n = self._standby_failures[name] = self._standby_failures.get(name, 0) + 1
-                self.event("standby.died", f"{name}'s standby exited with code {sb.popen.returncode}"
-                           + ("" if n < 3 else ": no more standbys for it"), level=30, service=name)
-        if any(n not in self._standby_ready for n in self.standbys):
-            return  # one is still starting
-        for name in standby_order(self.services):
-            if (name in self.procs and name not in self.standbys and name in self._alive
-                    and self.cfg["services"][name].get("standby", False)
-                    and self.cfg["services"][name]["restart"] != "never"
-                    and self._standby_failures.get(name, 0) < 3):
-                self._spawn(name, standby=True)
-                return
-
-    def _promote(self, name: str) -> Proc | None:
-        """The ready standby of `name` as the service: its go on stdin. None when there is none."""
-        sb = self.standbys.pop(name, None)
-        if sb is None:
-            return None
-        ready = name in self._standby_ready
-        self._standby_ready.discard(name)
-        if ready and sb.popen.poll() is None and sb.popen.stdin is not None:
-            sc = self.cfg["services"][name]
-            if self._rt_priority:  # permitted: the standby reads its go at its service's priority
-                from rig import realtime
-
-                realtime.raise_process(sb.popen.pid, sc["sched"], int(sc["priority"]), int(sc["nice"]))
-            try:
-                sb.popen.stdin.write(b"go\n")
-                sb.popen.stdin.flush()
-                sb.standby = False
-                sb.started = time.monotonic()
-                self.procs[name] = sb
-                self._write_pids()
-                return sb
-            except OSError:  # it died meanwhile
-                pass
-        sb.popen.kill()
-        self._write_pids()
-        return None
-
     def _on_alive(self, sample_key: str, put: bool) -> None:
         name = sample_key.rsplit("/", 1)[-1]
         with self._alive_cv:
@@ -234,7 +187,7 @@ class Supervisor:
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
         try:
             if self.in_process:
-                self._run_in_process()
+                inprocess.run_in_process(self)
             else:
                 self._run_processes()
         except (RunFailed, LockstepError) as exc:
@@ -278,9 +231,9 @@ class Supervisor:
                 log.info("realtime: supervisor sched fifo %d (%s)", self._rt_priority, realtime.sched_summary())
         try:
             self.bus.session.liveliness().declare_subscriber(
-                "rig/alive/*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
+                ALIVE + "*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
             self.bus.session.liveliness().declare_subscriber(
-                "rig/standby/*", lambda s: self._on_standby(str(s.key_expr), s.kind == _PUT), history=True)
+                STANDBY + "*", lambda s: self._on_standby(str(s.key_expr), s.kind == _PUT), history=True)
             timeout = float(self.cfg["run"]["startup_timeout"])
             deadline = time.monotonic() + timeout
             for stage in self._start_stages():
@@ -288,7 +241,7 @@ class Supervisor:
                     self._spawn(name)
                 self._wait_alive(list(self.procs), timeout, deadline)
             self.event("rig.up", f"services up: {', '.join(self.services)}")
-            self.bus.liveliness_token("rig/ready")  # tools and tests wait for this
+            self.bus.liveliness_token(READY)  # tools and tests wait for this
             if self.lockstep:
                 stepper = ZenohStepper(self.bus, float(self.cfg["lockstep"]["ack_timeout"]),
                                        alive=self.process_alive)
@@ -357,8 +310,8 @@ class Supervisor:
                 self.stop_reason = ev.text or f"{ev.source} requested stop"
                 stop_requested.set()
 
-        self.bus.subscribe("rig/events", on_event)
-        self.bus.subscribe("rig/ground/command", self._on_link_command)
+        self.bus.subscribe(EVENTS, on_event)
+        self.bus.subscribe(GROUND_COMMAND, self._on_link_command)
         deadline = time.monotonic() + float(self.cfg["run"]["duration"])
         lost: dict[str, float] = {}
         grace = float(self.cfg["run"]["liveliness_grace"])
@@ -370,7 +323,7 @@ class Supervisor:
                 break
             if watch is not None and watch.due(now) and self._topics_missing(watch):
                 break
-            self._keep_standbys()
+            standbys.keep_standbys(self)
             for p in list(self.procs.values()):
                 if p.popen.poll() is not None:
                     lost.pop(p.name, None)
@@ -433,7 +386,7 @@ class Supervisor:
         now = time.time_ns()
         res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
                               message=text)
-        self.bus.put("rig/ground/command_result", codec.encode(res), wire.pack(b"supervisor", self.events_seq, now, 0))
+        self.bus.put(COMMAND_RESULT, codec.encode(res), wire.pack(b"supervisor", self.events_seq, now, 0))
         self.event("link.changed" if ok else "command.refused", text, level=20 if ok else 30)
 
     def _handle_exit(self, p: Proc) -> None:
@@ -444,7 +397,7 @@ class Supervisor:
         restart = policy == "always" or (policy == "on-failure" and code != 0)
         if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
             t0 = time.monotonic()
-            new = self._promote(p.name)  # first: the go is what the restart waits for
+            new = standbys.promote(self, p.name)  # first: the go is what the restart waits for
             self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
                        service=p.name, exit_code=code)
             how = "its standby"
@@ -472,7 +425,7 @@ class Supervisor:
         if "recorder" not in self.procs:  # left out, or done (a clean exit: service.exited)
             return
         req = {"expect": [[t, s, q] for (t, s), q in sorted(watermarks.items())], "timeout": 20.0}
-        replies = self.bus.session.get("rig/recorder/flush", payload=json.dumps(req).encode(), timeout=25.0)
+        replies = self.bus.session.get(RECORDER_FLUSH, payload=json.dumps(req).encode(), timeout=25.0)
         for r in replies:
             if r.ok is not None:
                 ans = json.loads(r.ok.payload.to_bytes())
@@ -505,62 +458,6 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 sb.popen.kill()
                 sb.popen.wait()
-
-    # ------------------------------------------------------------------ in-process
-    def _run_in_process(self) -> None:
-        from rig.node import Node
-        from rig.transport import MemoryBus, MemoryHub
-
-        hub = MemoryHub()
-        self.bus = MemoryBus(hub)
-        nodes: dict[str, Node] = {}
-        threads: list[threading.Thread] = []
-        node_stop = threading.Event()
-        try:
-            for name in self.services:
-                lock = self.lockstep and name in self.participants
-                node = Node(name, self.cfg, MemoryBus(hub), lockstep=lock)
-                setup_function(name)(node)
-                node.start()
-                nodes[name] = node
-            self.event("rig.up", f"services up: {', '.join(self.services)}")
-            for name, node in nodes.items():
-                if not (self.lockstep and name in self.participants):
-                    th = threading.Thread(target=node.run_realtime, args=(node_stop,), daemon=True,
-                                          name=name)
-                    th.start()
-                    threads.append(th)
-            if self.lockstep:
-                inline = InlineStepper(nodes)
-                master = Master(self.cfg, self.participants, inline, self.bus)
-                self._trace_steps(inline)
-                self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
-                self.stop_reason = self.result.stop_reason
-                self._write_step_profile(inline)
-            else:
-                self._wait_in_process_realtime(nodes)
-        finally:
-            node_stop.set()
-            for th in threads:
-                th.join(5.0)
-            for name in stop_order(list(nodes)):
-                nodes[name].close()
-
-    def _wait_in_process_realtime(self, nodes: dict[str, Any]) -> None:
-        stop_requested = threading.Event()
-
-        def on_event(key: str, payload: bytes, att: bytes | None) -> None:
-            ev = codec.decode(m.Event, payload)
-            if ev.code == "run.stop_requested":
-                self.stop_reason = ev.text
-                stop_requested.set()
-
-        self.bus.subscribe("rig/events", on_event)
-        deadline = time.monotonic() + float(self.cfg["run"]["duration"])
-        while not self.stop.is_set() and not stop_requested.is_set() and time.monotonic() < deadline:
-            stop_requested.wait(0.05)
-        self.stop_reason = self.stop_reason or ("interrupted" if self.stop.is_set() else "duration")
-
 
 def _tail(path: Path, lines: int = 15) -> str:
     try:

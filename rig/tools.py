@@ -13,7 +13,7 @@ from typing import Any
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from protocol.topics import topic_for
+from protocol.topics import COMMAND_RESULT, GROUND_COMMAND, topic_for
 from rig import wire
 from rig.transport import ZenohBus, zenoh_config
 
@@ -56,7 +56,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
                 answers.append(res)
                 got.set()
 
-        bus.subscribe("rig/ground/command_result", on_result)
+        bus.subscribe(COMMAND_RESULT, on_result)
         cmd = m.GroundCommand(header=m.Header(stamp=to_time(time.time_ns())), id=cid, source=source,
                               command=command, args=list(args))
         payload = codec.encode(cmd)
@@ -66,7 +66,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
         while not got.is_set() and time.monotonic() < deadline:
             seq += 1
             if seq == 1 or seq % 10 == 0:
-                bus.put("rig/ground/command", payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
+                bus.put(GROUND_COMMAND, payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
             got.wait(0.05)
         if command == "link" and answers:
             # The supervisor answers a link command, but in real time each subscriber applies it,
@@ -74,7 +74,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
             # the routes to the services were up. Repeat it a little (they skip a repeated id).
             settle = time.monotonic() + LINK_SETTLE
             while time.monotonic() < settle:
-                bus.put("rig/ground/command", payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
+                bus.put(GROUND_COMMAND, payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
                 time.sleep(0.1)
         if not answers:
             print(f"rig cmd {command}: no answer within {timeout} s (is a rig running at "

@@ -16,11 +16,12 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocol.topics import ALL, LOCKSTEP_ALL
 from rig import wire
 from rig.discovery import ParamAnswer, query_params, subscriber_map
 from rig.transport import ZenohBus, key_matches, zenoh_config
 
-INTERNAL = ("rig/lockstep/**",)
+INTERNAL = (LOCKSTEP_ALL,)
 
 
 @dataclass
@@ -62,7 +63,7 @@ class Monitor:
         self.streams: dict[tuple[str, str], Stream] = {}
         self.started = time.time_ns()
         self._lock = threading.Lock()
-        bus.subscribe("rig/**", self._on_data)
+        bus.subscribe(ALL, self._on_data)
 
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         if not self.include_internal and any(key_matches(p, key) for p in INTERNAL):

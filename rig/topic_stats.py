@@ -7,6 +7,8 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+from protocol import messages as m
+
 LATENCY_SAMPLES = 4096  # per topic: the most recent ones
 
 
@@ -35,3 +37,14 @@ def percentiles_us(samples: Iterable[int]) -> dict[str, float | int]:
             "p99_us": xs[min(len(xs) - 1, math.ceil(0.99 * len(xs)) - 1)] / 1e3}
 
 
+
+
+def input_stats(service: str, stamp: m.Time, stats: dict[str, TopicStats | None]) -> m.InputStats:
+    """rig_msgs/InputStats of a node's subscriptions (topic -> its counters, None before any arrival)."""
+    topics = []
+    for key, st in stats.items():
+        st = st or TopicStats()
+        reasons = [m.RejectCount(reason=r, count=n) for r, n in sorted(st.rejected.items())]
+        topics.append(m.TopicInput(topic=key, received=st.received, delivered=st.delivered,
+                                   rejected=sum(st.rejected.values()), reasons=reasons))
+    return m.InputStats(header=m.Header(stamp=stamp), service=service, topics=topics)

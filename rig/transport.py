@@ -18,7 +18,9 @@ from typing import Any
 
 import zenoh
 
-EXPRESS_PREFIX = "rig/lockstep/"
+from protocol.topics import LOCKSTEP_ALL
+
+EXPRESS_PREFIX = LOCKSTEP_ALL[:-2]
 
 DataCallback = Callable[[str, bytes, bytes | None], None]
 QueryHandler = Callable[[str, bytes | None], bytes]

@@ -37,6 +37,7 @@ from typing import Any
 from protocol import messages as m
 from protocol.schema_fields import from_config, schema_field
 from protocol.stamps import to_ns
+from protocol.topics import COMMAND_RESULT, CONTROLLER_STATUS, DIAGNOSTICS, EVENTS, LINKS
 
 REASONS = ("decode", "duplicate", "non-finite", "out-of-range", "not-unit", "size", "encoding",
            "future-stamp", "out-of-order", "mismatch", "invalid", "callback-error", "flood", "foreign")
@@ -316,12 +317,12 @@ class Policy:
 # Topics not listed get the default policy. Display-only or multi-publisher topics relax it.
 POLICIES: dict[str, Policy] = {
     # Status fields such as flow_age are NaN before the first flow sample, the margin inf without a bound.
-    "rig/controller/status": Policy(finite=False),
+    CONTROLLER_STATUS: Policy(finite=False),
     # Several processes stamp events and command answers on their own clocks: no order between them.
-    "rig/events": Policy(ordered=False),
-    "rig/ground/command_result": Policy(ordered=False),
-    "rig/diagnostics": Policy(ordered=False),
-    "rig/links": Policy(ordered=False),
+    EVENTS: Policy(ordered=False),
+    COMMAND_RESULT: Policy(ordered=False),
+    DIAGNOSTICS: Policy(ordered=False),
+    LINKS: Policy(ordered=False),
 }
 
 

@@ -93,6 +93,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_replay_with_a_replaced_flow_estimator_reproduces_the_recorded_flow(recorded: Path, tmp_path: Path) -> None:
+    from rig.services import lockstep_order
     from tests.conftest import endpoint
 
     out = tmp_path / "replay"
@@ -101,7 +102,7 @@ def test_replay_with_a_replaced_flow_estimator_reproduces_the_recorded_flow(reco
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert "rig/camera/image, rig/camera/info, rig/vehicle/imu into flow-estimator (lockstep)" in proc.stdout
     cfg = json.loads((out / "config.resolved.json").read_text())
-    assert cfg["lockstep"]["order"] == ["replay", "flow-estimator"]
+    assert "order" not in cfg["lockstep"] and lockstep_order(cfg) == ["replay", "flow-estimator"]
     assert cfg["replay"]["topics"] == ["rig/camera/image", "rig/camera/info", "rig/vehicle/imu"]
     assert [s for s, v in cfg["services"].items() if v["enabled"]] == ["flow-estimator", "recorder", "replay"]
     new = out / "rig.mcap"

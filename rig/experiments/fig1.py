@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
 from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
 from rig.experiments.common import pyplot, run_simple
 from rig.presets import FIG1_CONTROLLER, as_sets
@@ -35,8 +36,8 @@ FIT_HEIGHTS = (0.3, 0.03)
 
 def analyse(out: Path, cfg: dict[str, Any], fit_heights: tuple[float, float] = FIT_HEIGHTS) -> dict[str, Any]:
     rec = out / "rig.mcap"
-    vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
-    flow = messages(rec, "rig/flow")
+    vehicle, deck = messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM)
+    flow = messages(rec, FLOW)
     h = height_series(vehicle, deck)
     t, hv = h.t, h.values[:, 0]
     lc = cfg["controller"]["landing"]
@@ -48,7 +49,7 @@ def analyse(out: Path, cfg: dict[str, Any], fit_heights: tuple[float, float] = F
     hdot = np.interp(t, deck_t, [d.twist.twist.linear.z for d in deck]) - \
         np.array([o.twist.twist.linear.z for o in vehicle])
     zeta_rate = fit_decay_rate(t[sel], hv[sel] * np.exp(hdot[sel] / lc["k"]))
-    contact = [c for c in messages(rec, "rig/vehicle/contact") if c.in_contact]
+    contact = [c for c in messages(rec, VEHICLE_CONTACT) if c.in_contact]
     t_touch = stamp_s(contact[0]) if contact else float("inf")
     tf = np.array([stamp_s(f) for f in flow])
     wz = np.array([f.w.z for f in flow])

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
 from rig.analysis import height_series, messages, relative_position, stamp_s
 from rig.experiments import common_args, run_rig
 from rig.experiments.common import experiment_config, pyplot, write_json
@@ -80,7 +81,7 @@ def configure(args: argparse.Namespace, latency_ms: float, rate_hz: float, flow_
         cfg["vehicle"]["disturbance"] = [dz[0], y_disturbance(cfg["controller"]["hover"]["ki"], args.y_offset, H0),
                                          dz[2]]
     if latency_ms > 0:
-        cfg["links"] = [*cfg["links"], {"topic": "rig/flow", "subscriber": "controller", "latency_ms": latency_ms,
+        cfg["links"] = [*cfg["links"], {"topic": FLOW, "subscriber": "controller", "latency_ms": latency_ms,
                                         "jitter_ms": 0.0, "drop": 0.0, "rate_hz": 0.0, "rate_mode": "decimate"}]
     return cfg
 
@@ -149,8 +150,8 @@ def lateral_excursion(rel: Any, sig: Any) -> float | None:
 
 def analyse(out: Path, cfg: dict[str, Any], latency_ms: float) -> dict[str, Any]:
     rec = out / "rig.mcap"
-    vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
-    status = messages(rec, "rig/controller/status")
+    vehicle, deck = messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM)
+    status = messages(rec, CONTROLLER_STATUS)
     rel = relative_position(vehicle, deck)
     hs = height_series(vehicle, deck)
     c = cfg["controller"]
@@ -164,7 +165,7 @@ def analyse(out: Path, cfg: dict[str, Any], latency_ms: float) -> dict[str, Any]
     tail = (rel.t >= LAND_AT - 20.0) & (rel.t < LAND_AT)
     landing = [s for s in status if s.phase == "landing"]
     online = next((s for s in landing if s.oscillation_detected), None)
-    touch = [x for x in messages(rec, "rig/vehicle/contact") if x.in_contact]
+    touch = [x for x in messages(rec, VEHICLE_CONTACT) if x.in_contact]
     n_reb, climb = rebounds(sig.t, sig.h) if sig is not None else (0, 0.0)
     flow_ages = [s.flow_age for s in landing if math.isfinite(s.flow_age)]
     result: dict[str, Any] = {

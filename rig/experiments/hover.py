@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import DECK_ODOM, VEHICLE_ODOM
 from rig.analysis import height_series, messages, odom_series, relative_position
 from rig.experiments.common import pyplot, run_simple
 
@@ -30,7 +31,7 @@ def predicted_d_inf(cfg: dict[str, Any], d0: float) -> float:
 
 def analyse(out: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     rec = out / "rig.mcap"
-    vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
+    vehicle, deck = messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM)
     h = height_series(vehicle, deck)
     vs, ds = odom_series(vehicle), odom_series(deck)
     d0 = float(h.values[0, 0])

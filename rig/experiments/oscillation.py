@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, VEHICLE_CONTACT, VEHICLE_ODOM
+
 
 @dataclass(frozen=True)
 class DetectorSettings:
@@ -181,15 +183,15 @@ def landing_signals(rec: Path, min_height: float = 0.0) -> LandingSignals | None
     from rig.analysis import height_series, messages, odom_series, stamp_s
     from rig.summary import landing_window
 
-    status = messages(rec, "rig/controller/status")
+    status = messages(rec, CONTROLLER_STATUS)
     win = landing_window(status) if status else None
     if win is None:
         return None
     t0, t1 = win
-    contact = [stamp_s(c) for c in messages(rec, "rig/vehicle/contact") if c.in_contact]
+    contact = [stamp_s(c) for c in messages(rec, VEHICLE_CONTACT) if c.in_contact]
     if contact and contact[0] > t0:
         t1 = min(t1, contact[0])
-    vehicle, deck = messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom")
+    vehicle, deck = messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM)
     hs = height_series(vehicle, deck)
     vs, ds = odom_series(vehicle), odom_series(deck)
     hdot = np.interp(vs.t, ds.t, ds.values[:, 5]) - vs.values[:, 5]  # h' = z_G' - z'

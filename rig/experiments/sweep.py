@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from protocol.topics import CONTROL_THRUST, CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_ODOM
 from rig.experiments.common import pyplot, write_json
 from rig.experiments.oscillation import DetectorSettings, detect_in_recording
 from rig.experiments.theory import (
@@ -109,7 +110,7 @@ class RunSpec:
         cfg = load(None, sets)
         cfg["run"]["clock"] = "lockstep"
         if self.latency_ms > 0:
-            set_key(cfg, "links", [*cfg["links"], {"topic": "rig/flow", "subscriber": "controller",
+            set_key(cfg, "links", [*cfg["links"], {"topic": FLOW, "subscriber": "controller",
                                                    "latency_ms": float(self.latency_ms)}])
         return cfg
 
@@ -179,8 +180,8 @@ def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, 
 
     rec = run_dir / "rig.mcap"
     onset, sig = detect_in_recording(rec, DetectorSettings(), min_height=cfg["vehicle"]["gear_height"] + 0.005)
-    thrust = messages(rec, "rig/control/thrust")
-    status = messages(rec, "rig/controller/status")
+    thrust = messages(rec, CONTROL_THRUST)
+    status = messages(rec, CONTROLLER_STATUS)
     ts = np.array([stamp_s(x) for x in thrust])
     lags = np.array([stamp_s(x) - to_ns(x.input_stamp) / 1e9 for x in thrust if to_ns(x.input_stamp) > 0])
     landing = [s for s in status if s.phase == "landing"]
@@ -191,7 +192,7 @@ def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, 
     online = next((s for s in landing if s.oscillation_detected), None)
     online_h = None
     if online is not None:
-        h = height_series(messages(rec, "rig/vehicle/odom"), messages(rec, "rig/deck/odom"))
+        h = height_series(messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM))
         online_h = float(np.interp(stamp_s(online), h.t, h.values[:, 0]))
     summary = json.loads((run_dir / "summary.json").read_text())
     td = summary.get("touchdown")

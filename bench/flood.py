@@ -31,7 +31,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-TOPIC = "rig/flow"
+from protocol.topics import FLOW  # noqa: E402  (after the path set-up)
+
+TOPIC = FLOW
 TARGET_P99_DELAY_MS = 5.0
 
 
@@ -82,12 +84,14 @@ def _run_until_stdin_closes(node: Any, applied: Any) -> None:
 def subscriber(endpoint: str) -> None:
     """The node under test; prints its samples as JSON when its stdin closes."""
     from protocol.stamps import to_ns
+    from rig.declared import ad_hoc
     from rig.node import Node
     from rig.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("controller", cfg)
-    node = Node("controller", cfg, ZenohBus(zenoh_config(cfg, service="controller")), lockstep=False)
+    node = Node("controller", cfg, ZenohBus(zenoh_config(cfg, service="controller")), lockstep=False,
+                interface=ad_hoc("controller", inputs=(TOPIC,), timers={"step": 15.0}))
     genuine: list[tuple[int, int, int]] = []  # (callback time, publication -> callback, stamp) ns
     foreign = [0]
     ticks: list[tuple[int, int]] = []  # (due, lateness) ns
@@ -100,7 +104,7 @@ def subscriber(endpoint: str) -> None:
         else:
             foreign[0] += 1
 
-    timer = node.timer(15.0, lambda: ticks.append((timer.next_ns, time.time_ns() - timer.next_ns)))
+    timer = node.timer("step", lambda: ticks.append((timer.next_ns, time.time_ns() - timer.next_ns)))
     node.subscribe(TOPIC, on_flow)
     node.on_params(lambda: {"genuine": len(genuine), "foreign": foreign[0], "ticks": len(ticks)})
     _run_until_stdin_closes(node, applied)
@@ -118,12 +122,14 @@ def subscriber(endpoint: str) -> None:
 
 def publisher(endpoint: str) -> None:
     """The genuine publisher: rig/flow at 30 Hz under the topic's declared name; prints its count at the end."""
+    from rig.declared import ad_hoc
     from rig.node import Node
     from rig.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("flow-estimator", cfg)
-    node = Node("flow-estimator", cfg, ZenohBus(zenoh_config(cfg, service="flow-estimator")), lockstep=False)
+    node = Node("flow-estimator", cfg, ZenohBus(zenoh_config(cfg, service="flow-estimator")), lockstep=False,
+                interface=ad_hoc("flow-estimator", outputs=(TOPIC,), timers={"flow": 30.0}))
     pub = node.publisher(TOPIC)
     sent: list[tuple[int, int]] = []  # (stamp, put done) ns
 
@@ -131,7 +137,7 @@ def publisher(endpoint: str) -> None:
         pub.publish(_flow(node.now_ns(), "genuine"))
         sent.append((node.now_ns(), time.time_ns()))
 
-    node.timer(30.0, tick)
+    node.timer("flow", tick)
     _run_until_stdin_closes(node, applied)
     print(json.dumps({"sent": sent}), flush=True)
     node.bus.close()

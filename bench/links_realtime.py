@@ -23,7 +23,9 @@ import numpy as np
 
 from protocol import messages as m
 from protocol.stamps import to_ns
+from protocol.topics import FLOW
 from rig.config import load
+from rig.declared import ad_hoc
 from rig.node import Node
 from rig.transport import ZenohBus, zenoh_config
 
@@ -40,9 +42,10 @@ def _port() -> int:
 def publisher(endpoint: str, seconds: float) -> None:
     cfg = load(None, [f'zenoh.endpoint="{endpoint}"', "run.clock=realtime"])
     bus = ZenohBus(zenoh_config(cfg))
-    node = Node("flow-estimator", cfg, bus, lockstep=False)
-    pub = node.publisher("rig/flow")
-    node.timer(RATE_HZ, lambda: pub.publish(m.OpticalFlow(header=m.Header(stamp=node.stamp()))))
+    node = Node("flow-estimator", cfg, bus, lockstep=False,
+                interface=ad_hoc("flow-estimator", outputs=(FLOW,), timers={"flow": RATE_HZ}))
+    pub = node.publisher(FLOW)
+    node.timer("flow", lambda: pub.publish(m.OpticalFlow(header=m.Header(stamp=node.stamp()))))
     node.start()
     stop = threading.Event()
     threading.Timer(seconds, stop.set).start()
@@ -58,7 +61,7 @@ def run(seconds: float = 20.0) -> dict[str, Any]:
                       f'links=[{{topic="rig/flow", subscriber="controller", latency_ms={LATENCY_MS}}}]'])
     router = ZenohBus(zenoh_config(cfg, listen=True))
     bus = ZenohBus(zenoh_config(cfg))
-    node = Node("controller", cfg, bus, lockstep=False)
+    node = Node("controller", cfg, bus, lockstep=False, interface=ad_hoc("controller", inputs=(FLOW,)))
     errors: list[float] = []
     deliveries: list[int] = []
 

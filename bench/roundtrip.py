@@ -26,6 +26,7 @@ from protocol import codec
 from protocol import messages as m
 from rig import wire
 from rig.config import load
+from rig.declared import ad_hoc
 from rig.node import Node
 from rig.transport import MemoryBus, MemoryHub, ZenohBus, zenoh_config
 
@@ -58,8 +59,9 @@ def _cfg(endpoint: str) -> dict[str, Any]:
 def echo(endpoint: str) -> None:
     cfg = _cfg(endpoint)
     bus = ZenohBus(zenoh_config(cfg))
-    node = Node("controller", cfg, bus, lockstep=False)
+    node = Node("controller", cfg, bus, lockstep=False, interface=_echo_interface())
     pubs = {k: node.publisher(f"bench/typed/{k}/pong") for k in KINDS}
+    _trust(node, "ping", "flow-estimator")
     for kind in KINDS:
         node.subscribe(f"bench/typed/{kind}/ping", lambda msg, k=kind: pubs[k].publish(msg))
     raw_pubs = {k: bus.session.declare_publisher(f"bench/raw/{k}/pong", congestion_control=CC,
@@ -83,7 +85,18 @@ def _register_topics() -> None:
     for kind in KINDS:  # bench topics, typed like the rig topics they stand for
         for side in ("ping", "pong"):
             key = f"bench/typed/{kind}/{side}"
-            topics.BY_KEY[key] = topics.Topic(key, sample(kind).__msgtype__, "bench", 0, "-", "benchmark")
+            topics.BY_KEY[key] = topics.Topic(key, sample(kind).__msgtype__, 0, "-", "benchmark")
+
+
+def _trust(node: Any, side: str, publisher: str) -> None:
+    """The pings' (pongs') publisher is the topics' own, as flow-estimator is rig/flow's: without this the
+    admission layer treats it as a stranger, and the hop measured its refusal (rig.admission)."""
+    node._admission._declared.update({f"bench/typed/{k}/{side}": frozenset({publisher}) for k in KINDS})
+
+
+def _echo_interface() -> Any:
+    return ad_hoc("controller", inputs=tuple(f"bench/typed/{k}/ping" for k in KINDS),
+                  outputs=tuple(f"bench/typed/{k}/pong" for k in KINDS))
 
 
 class _InlineBus(MemoryBus):
@@ -98,10 +111,11 @@ def runtime_hop(n: int = 3000) -> dict[str, Any]:
     processes take the core, which evicts the interpreter's working set from the caches."""
     _register_topics()
     cfg = load(None, ["run.clock=realtime"])
-    node = Node("controller", cfg, _InlineBus(MemoryHub()), lockstep=False)
+    node = Node("controller", cfg, _InlineBus(MemoryHub()), lockstep=False, interface=_echo_interface())
     for kind in KINDS:
         pub = node.publisher(f"bench/typed/{kind}/pong")
         node.subscribe(f"bench/typed/{kind}/ping", lambda msg, p=pub: p.publish(msg))
+    _trust(node, "ping", "flow-estimator")
     node.start()
     node._realtime_exec().running = True  # deliver in this thread, as run_realtime's node does on Zenoh's threads
     junk = np.ones(1 << 20)
@@ -137,8 +151,11 @@ def run(n: int = 2000) -> dict[str, Any]:
     router = ZenohBus(zenoh_config(cfg, listen=True))
     child = subprocess.Popen([sys.executable, __file__, "--role", "echo", "--endpoint", endpoint])
     bus = ZenohBus(zenoh_config(cfg))
-    node = Node("flow-estimator", cfg, bus, lockstep=False)
+    node = Node("flow-estimator", cfg, bus, lockstep=False, interface=ad_hoc(
+        "flow-estimator", inputs=tuple(f"bench/typed/{k}/pong" for k in KINDS),
+        outputs=tuple(f"bench/typed/{k}/ping" for k in KINDS)))
     got = threading.Event()
+    _trust(node, "pong", "controller")
     for kind in KINDS:
         node.subscribe(f"bench/typed/{kind}/pong", lambda msg: got.set())
     typed_pubs = {k: node.publisher(f"bench/typed/{k}/ping") for k in KINDS}

@@ -36,3 +36,18 @@ def check_input(decl: ServiceInterface, cfg: Mapping[str, Any], key: str, own_ch
                               + ("must pass its own check (validate=)" if declared_own else
                                  "may not pass validate= (declare \"standard+own\")"))
     return i
+
+
+def ad_hoc(name: str, *, inputs: tuple[str, ...] = (), outputs: tuple[str, ...] = (),
+           timers: dict[str, float] | None = None, reactive: tuple[str, ...] = (),
+           own_check: tuple[str, ...] = ()) -> ServiceInterface:
+    """An interface for a node that is not a registered service (a bench's or a test's): it is held to
+    what it declares like any service."""
+    from protocol.interface import Output, Timer
+
+    return ServiceInterface(
+        name=name, node="(ad hoc)", summary="an ad hoc node",
+        inputs=tuple(Input(k, reactive=k in reactive, validation="standard+own" if k in own_check else "standard")
+                     for k in inputs),
+        outputs=tuple(Output(k) for k in outputs),
+        timers=tuple(Timer(n, r) for n, r in (timers or {}).items()), lockstep=99)

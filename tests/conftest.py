@@ -158,15 +158,8 @@ def pid_alive(pid: int) -> bool:
         return False
 
 
-def declared(name: str = "t", *, inputs: tuple[str, ...] = (), outputs: tuple[str, ...] = (),
-             timers: dict[str, float] | None = None, reactive: tuple[str, ...] = (),
-             own_check: tuple[str, ...] = ()) -> Any:
-    """A test node's declared interface (protocol.interface): a Node needs one to publish or subscribe."""
-    from protocol.interface import Input, Output, ServiceInterface, Timer
+def declared(name: str = "t", **kw: Any) -> Any:
+    """A test node's declared interface (rig.declared.ad_hoc): a Node needs one to publish or subscribe."""
+    from rig.declared import ad_hoc
 
-    return ServiceInterface(
-        name=name, node="tests.conftest", summary="a test node",
-        inputs=tuple(Input(k, reactive=k in reactive, validation="standard+own" if k in own_check else "standard")
-                     for k in inputs),
-        outputs=tuple(Output(k) for k in outputs),
-        timers=tuple(Timer(n, r) for n, r in (timers or {}).items()), lockstep=99)
+    return ad_hoc(name, **kw)

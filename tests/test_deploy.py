@@ -165,7 +165,7 @@ def test_deploy_configs_load() -> None:
 
 def test_systemd_units_run_real_rig_commands() -> None:
     from rig.cli import build_parser
-    from rig.services import MODULES
+    from rig.services import interfaces
 
     units = sorted((DEPLOY / "systemd").glob("*.service"))
     assert {u.name for u in units} >= {"flowdeck-rig@.service", "flowdeck-rig-router.service",
@@ -177,7 +177,7 @@ def test_systemd_units_run_real_rig_commands() -> None:
         assert argv[0].endswith("/python") and argv[1] == "-m", unit
         if argv[2] == "rig.runner":
             assert argv[3] == "%i" and argv[4] == "/etc/flowdeck-rig/companion.toml"
-            assert "controller" in MODULES
+            assert "controller" in interfaces()
         else:
             assert argv[2] == "rig.cli"
             args = build_parser().parse_args(argv[3:])  # the options exist and parse

@@ -14,7 +14,7 @@ from rig.validation import Limits, limits_from_config
 from services.camera_renderer.config import CameraConfig
 from services.controller.config import ControllerConfig
 from services.controller.node import controller_config
-from services.flow_estimator import EstimatorConfig
+from services.flow_estimator.estimator import EstimatorConfig
 from services.moving_deck.config import DeckConfig
 from services.moving_deck.motion import Term, VelocitySegment
 from services.vehicle_plant.disturbance import DisturbanceParams

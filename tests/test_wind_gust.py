@@ -11,7 +11,8 @@ import pytest
 
 from services.controller.config import ControllerConfig
 from services.controller.controller import Controller
-from services.vehicle_plant import Disturbance, DisturbanceParams, Plant, PlantParams
+from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
+from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.wind_gust import Gust, GustParams
 from services.wind_gust.gust import one_minus_cosine
 

@@ -21,6 +21,7 @@ FLOW = "rig/flow"
 FLOW_TRACKS = "rig/flow/tracks"
 CONTROL_THRUST = "rig/control/thrust"
 CONTROLLER_STATUS = "rig/controller/status"
+DISTURBANCE_GUST = "rig/disturbance/gust"
 GROUND_COMMAND = "rig/ground/command"
 COMMAND_RESULT = "rig/ground/command_result"
 EVENTS = "rig/events"
@@ -79,6 +80,9 @@ TOPICS: tuple[Topic, ...] = (
           "Thrust vector u of eq 5 with its magnitude and attitude set-point (yaw held)."),
     Topic(CONTROLLER_STATUS, "rig_msgs/msg/ControllerStatus", 15, "world_ned",
           "Phase, set-points, integral state, gain condition eq 26, position estimate eq 34."),
+    Topic(DISTURBANCE_GUST, "geometry_msgs/msg/WrenchStamped", 50, "world_ned",
+          "Optional wind gust (service wind-gust): a force (N, world NED; torque zero) the vehicle plant adds "
+          "to its disturbance Delta of eq 2 from the delivery on."),
     Topic(GROUND_COMMAND, "rig_msgs/msg/GroundCommand", 0, "-",
           "Operator commands (hover, land, abort, resume, set, link)."),
     Topic(COMMAND_RESULT, "rig_msgs/msg/CommandResult", 0, "-",

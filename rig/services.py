@@ -34,6 +34,7 @@ REGISTERED: tuple[str, ...] = (
     "services.flow_estimator.interface",
     "services.controller.interface",
     "services.ground_station.interface",
+    "services.wind_gust.interface",
     "rig.recorder_interface",
     "rig.replay_interface",
 )

@@ -21,7 +21,7 @@ from services.vehicle_plant.disturbance import DisturbanceParams
 from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams
 from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
-from services.wind_gust import GustParams
+from services.wind_gust.gust import GustParams
 
 SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig, GustParams,
             CameraConfig, DeckConfig]

@@ -64,18 +64,19 @@ def test_an_undeclared_service_cannot_start() -> None:
     assert proc.returncode == 2 and "'wind-tunnel' is not declared" in proc.stderr, proc.stderr
 
 
-@pytest.mark.parametrize("mode", ["vision", "oracle"])
+@pytest.mark.parametrize("mode", ["vision", "oracle", "oracle+gust"])
 def test_each_service_uses_exactly_what_it_declares(mode: str, tmp_path: Any) -> None:
     """Each service's setup on a node: it publishes and subscribes to exactly its declared topics that
     apply in this configuration (nothing undeclared, nothing declared that it leaves unused)."""
     cfg = defaults()
-    cfg["flow"]["mode"] = mode
+    cfg["flow"]["mode"] = mode.removesuffix("+gust")
+    cfg["services"]["wind-gust"]["enabled"] = mode.endswith("+gust")
     cfg["run"]["out"] = str(tmp_path)
     cfg["ground"]["viewer"] = "none"
     for name in ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller",
-                 "ground-station"):
+                 "ground-station", "wind-gust"):
         decl = interface(name)
-        if decl.needed is not None and not decl.needed(cfg):
+        if not cfg["services"][name]["enabled"] or (decl.needed is not None and not decl.needed(cfg)):
             continue
         node = Node(name, cfg, MemoryBus(MemoryHub()), lockstep=True)
         service_setup(name)(node)

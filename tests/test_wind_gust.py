@@ -13,8 +13,7 @@ from services.controller.config import ControllerConfig
 from services.controller.controller import Controller
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
-from services.wind_gust import Gust, GustParams
-from services.wind_gust.gust import one_minus_cosine
+from services.wind_gust.gust import Gust, GustParams, one_minus_cosine
 
 # ---- gust shapes --------------------------------------------------------------------------------
 

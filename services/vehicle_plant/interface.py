@@ -1,7 +1,9 @@
 """vehicle-plant's declared interface (protocol.interface)."""
 
 from protocol.interface import Input, Output, Sched, ServiceInterface, Timer
-from protocol.topics import CONTROL_THRUST, DECK_ODOM, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
+from protocol.topics import CONTROL_THRUST, DECK_ODOM, DISTURBANCE_GUST, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
+
+WITH_GUST = ("services.wind-gust.enabled", True)
 
 INTERFACE = ServiceInterface(
     name="vehicle-plant",
@@ -10,7 +12,9 @@ INTERFACE = ServiceInterface(
     inputs=(Input(CONTROL_THRUST, rate="controller rate",
                   note="`u` (N, world NED), `thrust` = \\|u\\|, `attitude` R_d (yaw held); held for "
                        "`vehicle.command_timeout`, then the flight controller's own failsafe"),
-            Input(DECK_ODOM, note="ground contact (simulation only)")),
+            Input(DECK_ODOM, note="ground contact (simulation only)"),
+            Input(DISTURBANCE_GUST, when=WITH_GUST, rate="wind_gust.rate_hz",
+                  note="`wrench.force` added to Delta from its delivery on, held until the next")),
     outputs=(Output(VEHICLE_IMU, rate="vehicle.imu_rate_hz", stamp="sample time; `body_frd`",
                     note="gyro (rad/s), specific force (m/s², z = -g at rest), orientation body -> NED"),
              Output(VEHICLE_CONTACT, rate="event", stamp="contact time; `world_ned`",

@@ -6,12 +6,14 @@ from typing import Any
 
 from protocol import frames
 from protocol import messages as m
+from protocol.interface import applies
 from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
-from protocol.topics import CONTROL_THRUST, DECK_ODOM, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
+from protocol.topics import CONTROL_THRUST, DECK_ODOM, DISTURBANCE_GUST, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant, PlantParams
 from services.vehicle_plant.imu import Imu, ImuParams
+from services.vehicle_plant.interface import WITH_GUST
 
 FAILSAFE_THRUST_FRACTION = 0.95
 
@@ -44,7 +46,7 @@ def setup(node: ServiceNode) -> None:
     imu_pub = node.publisher(VEHICLE_IMU)
     contact_pub = node.publisher(VEHICLE_CONTACT)
     timeout = v["command_timeout"]
-    state: dict[str, Any] = {"last_cmd_ns": None, "failsafe": False, "commands": 0}
+    state: dict[str, Any] = {"last_cmd_ns": None, "failsafe": False, "commands": 0, "gusts": 0}
 
     def advance() -> Any:
         t = node.elapsed()
@@ -92,6 +94,12 @@ def setup(node: ServiceNode) -> None:
         state["commands"] += 1
         plant.set_command((msg.u.x, msg.u.y, msg.u.z), msg.yaw, node.elapsed())
 
+    def on_gust(msg: m.WrenchStamped) -> None:
+        advance()
+        f = msg.wrench.force
+        plant.set_external_force(f.x, f.y, f.z, node.elapsed())
+        state["gusts"] += 1
+
     def on_deck(msg: m.Odometry) -> None:
         p, tw = msg.pose.pose.position, msg.twist.twist.linear
         plant.set_deck(node.model_time(msg.header.stamp), p.z, tw.z, p.x, p.y, tw.x, tw.y)
@@ -135,6 +143,9 @@ def setup(node: ServiceNode) -> None:
     # times the thrust limits, non-unit attitudes and future or out-of-order stamps before on_thrust.
     node.subscribe(CONTROL_THRUST, on_thrust)
     node.subscribe(DECK_ODOM, on_deck)
+    gusty = applies(WITH_GUST, cfg)  # the gust input's `when`: only with the wind-gust service
+    if gusty:
+        node.subscribe(DISTURBANCE_GUST, on_gust)
     node.timer("odom", publish_odom)
     node.timer("imu", publish_imu)
     node.on_params(
@@ -143,5 +154,6 @@ def setup(node: ServiceNode) -> None:
             "commands": state["commands"],
             "in_contact": plant.in_contact,
             "failsafe": state["failsafe"],
+            **({"gusts": state["gusts"], "external_force": list(plant.external_force)} if gusty else {}),
         }
     )

@@ -1,0 +1,3 @@
+# Messages of a topic refused for one reason.
+string reason            # decode, duplicate, non-finite, out-of-range, not-unit, size, encoding, future-stamp, ...
+uint64 count             # (count)

@@ -1,18 +1,24 @@
 """ros2/rig_msgs, the ROS 2 interface package of the rig's own types: the same .msg files as
 protocol/msg/rig_msgs, every one in CMakeLists.txt's rosidl_generate_interfaces, every package they use
-declared in package.xml, and each file accepted by rosidl's own .msg parser (rosidl_adapter, the first
-step of a colcon build)."""
+declared in package.xml, each file accepted by rosidl's own .msg parser, and rosidl's own pipeline
+(Jazzy's rosidl_adapter .msg -> .idl, rosidl_generator_type_description, the first steps of a colcon
+build) giving every protocol/msg type the RIHS01 hash protocol.ros2_names computes with rosbags."""
 
 from __future__ import annotations
 
+import json
 import re
+import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
+from rosidl_adapter.msg import convert_msg_to_idl
 from rosidl_adapter.parser import BaseType, parse_message_string, validate_field_types
+from rosidl_generator_type_description import generate_type_hash
 
-from protocol.definitions import MSG_DIR, all_types, parse_msg
+from protocol import ros2_names
+from protocol.definitions import MSG_DIR, all_types, parse_msg, registry
 from tests.conftest import ROOT
 
 PACKAGE = ROOT / "ros2" / "rig_msgs"
@@ -86,3 +92,36 @@ def test_package_xml_declares_what_the_definitions_use() -> None:
     assert texts("member_of_group") == {"rosidl_interface_packages"}
     assert root.findtext("export/build_type") == "ament_cmake"
     assert root.findtext("license") and root.find("maintainer") is not None and root.findtext("version")
+
+
+def rosidl_hashes(work: Path) -> dict[str, str]:
+    """RIHS01 hash of every protocol/msg type as a colcon build of the packages would generate it."""
+    packages: dict[str, set[str]] = {name.split("/")[0]: set() for name in registry()}
+    for name, mdef in registry().items():
+        packages[name.split("/")[0]] |= {d.split("/")[0] for d in mdef.dependencies} - {name.split("/")[0]}
+    done: list[str] = []
+    hashes: dict[str, str] = {}
+    while len(done) < len(packages):  # each package after the ones it uses, as colcon orders them
+        pkg = next(p for p in sorted(packages) if p not in done and packages[p] <= set(done))
+        src, idl, out = work / "src" / pkg, work / "idl" / pkg, work / "json" / pkg
+        (src / "msg").mkdir(parents=True)
+        tuples = []
+        for file in sorted((MSG_DIR / pkg).glob("*.msg")):
+            shutil.copy(file, src / "msg" / file.name)
+            convert_msg_to_idl(src, pkg, Path("msg") / file.name, idl / "msg")
+            tuples.append(f"{idl}:msg/{file.stem}.idl")
+        args = work / f"{pkg}.json"
+        args.write_text(json.dumps({"package_name": pkg, "output_dir": str(out), "idl_tuples": tuples,
+                                    "include_paths": [f"{p}:{work / 'json' / p}" for p in done]}))
+        for path in generate_type_hash(str(args)):
+            generated = json.loads(Path(path).read_text(encoding="utf-8"))
+            top = generated["type_hashes"][0]
+            hashes[top["type_name"]] = top["hash_string"]
+        done.append(pkg)
+    return hashes
+
+
+def test_rosidl_generates_the_hashes_of_protocol_ros2_names(tmp_path: Path) -> None:
+    generated = rosidl_hashes(tmp_path)
+    assert set(generated) == set(registry())
+    assert generated == dict(ros2_names.type_hashes())

@@ -193,10 +193,10 @@ INFINITE: tuple[int, int] = (9223372036, 854775807)
 class Qos:
     """A resolved QoS profile. The defaults are rmw_zenoh's, which its QoS string leaves empty.
 
-    rmw_zenoh_cpp/src/detail/qos.cpp (L18-33): KEEP_LAST, depth 42, RELIABLE, VOLATILE (it was
-    TRANSIENT_LOCAL before late 2024; docs/design.md's examples, such as "::,7:,:,:,," for the talker's
-    reliable volatile depth-7 publisher, are of the VOLATILE default), infinite deadline, lifespan and
-    lease, AUTOMATIC liveliness.
+    rmw_zenoh_cpp/src/detail/qos.cpp L18-33 (ros2/rmw_zenoh@1322545): KEEP_LAST, depth 42, RELIABLE,
+    VOLATILE (TRANSIENT_LOCAL at bfc065f; docs/design.md's examples, such as "::,7:,:,:,," for the
+    talker's reliable volatile depth-7 publisher, are of the VOLATILE default), infinite deadline,
+    lifespan and lease, AUTOMATIC liveliness.
     """
 
     reliability: Reliability = Reliability.RELIABLE
@@ -294,7 +294,7 @@ class NodeId:
     """A ROS 2 node as rmw_zenoh names it: its session's Zenoh id and its id in that session."""
 
     domain_id: int
-    zid: str  # the Zenoh session id as zenoh prints it (str(session.info.zid()))
+    zid: str  # the session's Zenoh id as zenoh prints it: str(session.info.zid()), rmw_zenoh's zid.to_string()
     node_id: int
     name: str
     namespace: str = "/"
@@ -392,6 +392,9 @@ ATTACHMENT_SIZE = _ATTACHMENT.size  # 33
 class Attachment(NamedTuple):
     sequence_number: int  # from 1, per publisher
     source_timestamp_ns: int  # wall clock, ns since the Unix epoch
+    # rmw_zenoh's own GIDs are XXH3-128 of the entity's liveliness key (liveliness_utils.cpp L446-452).
+    # A subscription keys its lost-message count on it: a sequence step other than +1 from the same GID
+    # raises MESSAGE_LOST (rmw_subscription_data.cpp L611-627), so it must be stable per publisher.
     gid: bytes  # 16 bytes
 
 

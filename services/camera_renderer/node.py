@@ -4,18 +4,17 @@ from the ground-truth camera pose at the exposure time, over the textured deck."
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import cv2
 
 from protocol import frames
 from protocol import messages as m
+from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
 from protocol.stamps import to_ns
 from protocol.topics import CAMERA_IMAGE, CAMERA_INFO, DECK_ODOM, VEHICLE_ODOM
-from services.camera_renderer.render import Renderer
-from services.camera_renderer.texture import default_texture, load_texture
+from services.camera_renderer.config import CameraConfig
 
 
 def extrapolate_pose(odom: Any, dt: float, accel: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -48,23 +47,15 @@ def odom_acceleration(prev: Any, odom: Any, max_gap: float = 0.1) -> tuple[float
     return ((v1.x - v0.x) / dt, (v1.y - v0.y) / dt, (v1.z - v0.z) / dt)
 
 
-def renderer_from_config(cfg: dict[str, Any]) -> Renderer:
-    c = cfg["camera"]
-    seed = cfg["run"]["seed"]
-    texture = load_texture(Path(c["texture"]), c["texture_scale"]) if c["texture"] else default_texture(seed)
-    return Renderer(width=c["width"], height=c["height"], fov_deg=c["fov_deg"], texture=texture,
-                    blur_sigma_px=c["blur_sigma"], noise_std=c["noise_std"], seed=seed)
-
-
 def setup(node: ServiceNode) -> None:
     cv2.setNumThreads(1)
-    cfg = node.cfg
-    renderer = renderer_from_config(cfg)
+    camera = from_config(CameraConfig, node.cfg)
+    renderer = camera.renderer()
     info = renderer.camera_info()
     image_pub = node.publisher(CAMERA_IMAGE)
     info_pub = node.publisher(CAMERA_INFO)
     latest: dict[str, Any] = {"vehicle": None, "deck": None, "accel": (0.0, 0.0, 0.0)}
-    rate = cfg["camera"]["rate_hz"]
+    rate = camera.rate_hz
     stats = {"frames": 0, "skipped": 0, "late": 0}
     last = {"t": -math.inf}
 

@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from protocol import frames
 from protocol import messages as m
+from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
 from protocol.topics import DECK_INFO, DECK_ODOM
-from services.moving_deck.motion import DeckMotion
-
-
-def motion_from_config(deck: dict[str, Any]) -> DeckMotion:
-    lateral = []
-    for term in deck["lateral"]:
-        keys = ("velocity", "start", "stop", "ramp") if term.get("velocity") else \
-            ("amplitude", "frequency_hz", "phase", "start", "stop", "ramp")
-        lateral.append({"axis": term["axis"], **{k: term[k] for k in keys}})
-    vertical = [{k: t[k] for k in ("amplitude", "frequency_hz", "phase", "start", "stop", "ramp")}
-                for t in deck["vertical"]]
-    return DeckMotion.from_config({"z0": deck["z0"], "vertical": vertical, "lateral": lateral})
+from services.moving_deck.config import DeckConfig
 
 
 def setup(node: ServiceNode) -> None:
-    deck = node.cfg["deck"]
-    motion = motion_from_config(deck)
+    motion = from_config(DeckConfig, node.cfg).motion()
     bounds = motion.bounds()
     odom_pub = node.publisher(DECK_ODOM)
     info_pub = node.publisher(DECK_INFO)

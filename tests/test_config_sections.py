@@ -18,9 +18,9 @@ from services.flow_estimator.estimator import EstimatorConfig
 from services.moving_deck.config import DeckConfig
 from services.moving_deck.motion import Term, VelocitySegment
 from services.vehicle_plant.disturbance import DisturbanceParams
-from services.vehicle_plant.dynamics import PlantParams
 from services.vehicle_plant.imu import ImuParams
 from services.vehicle_plant.node import disturbance_params, imu_params, plant_params
+from services.vehicle_plant.params import PlantParams
 from services.wind_gust.gust import GustParams
 
 SECTIONS = [ControllerConfig, PlantParams, DisturbanceParams, ImuParams, Limits, EstimatorConfig, GustParams,

@@ -10,8 +10,9 @@ import pytest
 from protocol.frames import quaternion_to_rotation, thrust_to_attitude
 from services.vehicle_plant.contact import first_crossing
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
-from services.vehicle_plant.dynamics import Plant, PlantParams, limit_thrust_vector
+from services.vehicle_plant.dynamics import Plant
 from services.vehicle_plant.imu import Imu, ImuParams
+from services.vehicle_plant.params import PlantParams, limit_thrust_vector
 
 M, G = 0.85, 9.81
 MG = M * G

@@ -12,7 +12,8 @@ import pytest
 from services.controller.config import ControllerConfig
 from services.controller.controller import Controller
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
-from services.vehicle_plant.dynamics import Plant, PlantParams
+from services.vehicle_plant.dynamics import Plant
+from services.vehicle_plant.params import PlantParams
 from services.wind_gust.gust import Gust, GustParams, one_minus_cosine
 
 # ---- gust shapes --------------------------------------------------------------------------------

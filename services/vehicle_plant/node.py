@@ -11,9 +11,10 @@ from protocol.schema_fields import from_config
 from protocol.service_api import ServiceNode
 from protocol.topics import CONTROL_THRUST, DECK_ODOM, DISTURBANCE_GUST, VEHICLE_CONTACT, VEHICLE_IMU, VEHICLE_ODOM
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
-from services.vehicle_plant.dynamics import Plant, PlantParams
+from services.vehicle_plant.dynamics import Plant
 from services.vehicle_plant.imu import Imu, ImuParams
 from services.vehicle_plant.interface import WITH_GUST
+from services.vehicle_plant.params import PlantParams
 
 FAILSAFE_THRUST_FRACTION = 0.95
 

@@ -49,7 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.hogs import cpu_hogs
 from bench.rigrun import RigRun
-from rig.discovery import query_service
+from rig.tools.discovery import query_service
 
 HOPS = (("camera-renderer", None), ("flow-estimator", "rig/camera/image"), ("controller", "rig/flow"),
         ("controller", None), ("vehicle-plant", "rig/control/thrust"))
@@ -65,7 +65,7 @@ def params(rig: RigRun, service: str, attempts: int = 3) -> dict[str, Any]:
 
 
 def flow_ages(mcap: Path) -> list[float]:
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     ages = [msg.flow_age * 1e3 for msg in messages(mcap, "rig/controller/status")
             if msg.phase == "hover" and math.isfinite(msg.flow_age)]

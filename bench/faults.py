@@ -30,9 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.rigrun import RigRun
 from protocol.stamps import to_ns
-from rig.analysis import messages, records
-from rig.faults import PhaseWatch, TokenWatch, event_data, inject, recorded_events
-from rig.mcap_tools import recover
+from rig.record.analysis import messages, records
+from rig.record.mcap_tools import recover
+from rig.tools.faults import PhaseWatch, TokenWatch, event_data, inject, recorded_events
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station")
 

@@ -3,7 +3,7 @@
 Four processes on loopback Zenoh, as in a rig: the bench's router (the supervisor's place), a
 subscriber node (the controller's place: rig/flow plus a 15 Hz timer), the genuine publisher (the
 flow estimator's place: rig/flow at 30 Hz, stamped at publication), both with the real-time settings
-rig/runner.py gives those services (rig/realtime.py), and, in the flood phases, a
+rig/supervise/runner.py gives those services (rig/runtime/realtime.py), and, in the flood phases, a
 client that puts on rig/flow as fast as it can: random bytes, empty payloads, truncated CDR, huge
 string lengths, NaN-laden bodies and valid-looking foreign messages with current stamps, under 10
 publisher names. Quiet and flood phases alternate in one run. Measured in the subscriber:
@@ -61,8 +61,8 @@ def _flow(stamp_ns: int, source: str) -> Any:
 
 
 def _as_the_rig_runs(service: str, cfg: dict[str, Any]) -> Any:
-    """The real-time settings rig/runner.py gives `service` (switch interval, scheduling, gc)."""
-    from rig import realtime
+    """The real-time settings rig/supervise/runner.py gives `service` (switch interval, scheduling, gc)."""
+    from rig.runtime import realtime
 
     sys.setswitchinterval(float(cfg["run"]["switch_interval_ms"]) / 1e3)
     return realtime.apply(service, cfg)
@@ -84,9 +84,9 @@ def _run_until_stdin_closes(node: Any, applied: Any) -> None:
 def subscriber(endpoint: str) -> None:
     """The node under test; prints its samples as JSON when its stdin closes."""
     from protocol.stamps import to_ns
-    from rig.declared import ad_hoc
-    from rig.node import Node
-    from rig.transport import ZenohBus, zenoh_config
+    from rig.runtime.declared import ad_hoc
+    from rig.runtime.node import Node
+    from rig.runtime.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("controller", cfg)
@@ -109,7 +109,7 @@ def subscriber(endpoint: str) -> None:
     node.on_params(lambda: {"genuine": len(genuine), "foreign": foreign[0], "ticks": len(ticks)})
     _run_until_stdin_closes(node, applied)
     st = node.stats_for(TOPIC)
-    adm = getattr(node, "_admission", None)  # (absent before rig.admission: the bench runs on older code too)
+    adm = getattr(node, "_admission", None)  # (absent before rig.runtime.admission: the bench runs on older code too)
     pending = adm.pending_by_source(TOPIC) if adm is not None else {}
     print(json.dumps({"genuine": genuine, "ticks": ticks, "foreign_delivered": foreign[0],
                       "received": st.received, "delivered": st.delivered, "rejected": st.rejected,
@@ -122,9 +122,9 @@ def subscriber(endpoint: str) -> None:
 
 def publisher(endpoint: str) -> None:
     """The genuine publisher: rig/flow at 30 Hz under the topic's declared name; prints its count at the end."""
-    from rig.declared import ad_hoc
-    from rig.node import Node
-    from rig.transport import ZenohBus, zenoh_config
+    from rig.runtime.declared import ad_hoc
+    from rig.runtime.node import Node
+    from rig.runtime.transport import ZenohBus, zenoh_config
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("flow-estimator", cfg)
@@ -184,7 +184,7 @@ def flooder(endpoint: str, count: int = 0) -> None:
     closes or (count > 0) count payloads of each kind are out; prints what it sent."""
     import zenoh
 
-    from rig import wire
+    from rig.runtime import wire
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -241,7 +241,7 @@ def _pct(xs: list[float], q: float) -> float:
 def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
     import zenoh
 
-    from rig.transport import zenoh_config
+    from rig.runtime.transport import zenoh_config
 
     endpoint = f"tcp/127.0.0.1:{_port()}"
     t = time.perf_counter()
@@ -250,7 +250,7 @@ def run(phase_seconds: float = 8.0, rounds: int = 2) -> dict[str, Any]:
     phases: list[tuple[str, int, int, dict[str, Any]]] = []
     # The router at the supervisor's real-time priority, as `rig up --clock realtime` runs it (the
     # processes it starts begin at the normal policy: the flooder stays there).
-    from rig import realtime
+    from rig.runtime import realtime
 
     router_sched = realtime.supervisor_policy(int(_cfg(endpoint)["realtime"]["supervisor_priority"])) or "fifo"
     with zenoh.open(zenoh_config(_cfg(endpoint), listen=True)):

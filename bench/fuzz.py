@@ -3,7 +3,7 @@ payloads per subscribed topic of every service, over Zenoh, from a fake publishe
 
     .venv/bin/python bench/fuzz.py [--per-topic 10000] [--rate 1500] [--seed 1] [--out runs/bench-fuzz]
 
-The rig hovers (scenario.land_at = -1, vision in the loop). rig.fuzz_payloads builds every payload with one
+The rig hovers (scenario.land_at = -1, vision in the loop). rig.tools.fuzz_payloads builds every payload with one
 thing broken and so knows the reason it must be rejected for; the campaign passes when every
 subscriber rejected exactly what was expected, no service process died or was replaced, every
 liveliness token stayed, no callback raised and the controller kept publishing its status in
@@ -22,8 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.rigrun import RigRun
 from rig.config import defaults
-from rig.fuzz_rig import fuzz_rig
-from rig.validation import limits_from_config
+from rig.runtime.validation import limits_from_config
+from rig.tools.fuzz_rig import fuzz_rig
 
 
 def main() -> int:

@@ -38,7 +38,7 @@ def free_endpoint() -> str:
 
 
 def digests(mcap: Path) -> dict[str, str]:
-    from rig.analysis import records
+    from rig.record.analysis import records
 
     per: dict[str, list[tuple[int, int, bytes]]] = defaultdict(list)
     for r in records(mcap):

@@ -25,9 +25,9 @@ from protocol import messages as m
 from protocol.stamps import to_ns
 from protocol.topics import FLOW
 from rig.config import load
-from rig.declared import ad_hoc
-from rig.node import Node
-from rig.transport import ZenohBus, zenoh_config
+from rig.runtime.declared import ad_hoc
+from rig.runtime.node import Node
+from rig.runtime.transport import ZenohBus, zenoh_config
 
 LATENCY_MS = 50.0
 RATE_HZ = 15.0

@@ -1,6 +1,6 @@
 """What a zenoh-python put costs on its own and within a burst, with 0, 1 and 3 remote subscribers.
 
-Why the lockstep node puts a step's publications together at its end (rig.exec_lockstep, `deferred`): a put
+Why the lockstep node puts a step's publications together at its end (rig.runtime.exec_lockstep, `deferred`): a put
 on an idle link wakes Zenoh's transmission path, a put in a burst joins the batch under way.
 
     .venv/bin/python bench/put_burst.py

@@ -17,9 +17,9 @@ import numpy as np
 
 from protocol import codec
 from protocol import messages as m
-from rig import wire
 from rig.config import load
-from rig.recorder import McapRecorder
+from rig.record.recorder import McapRecorder
+from rig.runtime import wire
 
 
 def run(seconds: float = 5.0, width: int = 640, height: int = 480) -> dict[str, Any]:

@@ -27,8 +27,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.rigrun import RigRun
-from rig.faults import PhaseWatch, TokenWatch, event_data, kill_for_restart, recorded_back_s, wait_publishing
-from rig.mcap_tools import recover
+from rig.record.mcap_tools import recover
+from rig.tools.faults import PhaseWatch, TokenWatch, event_data, kill_for_restart, recorded_back_s, wait_publishing
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station",
             "recorder")

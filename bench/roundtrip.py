@@ -24,11 +24,11 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
-from rig import wire
 from rig.config import load
-from rig.declared import ad_hoc
-from rig.node import Node
-from rig.transport import MemoryBus, MemoryHub, ZenohBus, zenoh_config
+from rig.runtime import wire
+from rig.runtime.declared import ad_hoc
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub, ZenohBus, zenoh_config
 
 KINDS = ("small", "image")
 # The rig's publishers block rather than drop (lockstep must not lose a message): the raw baseline
@@ -90,7 +90,7 @@ def _register_topics() -> None:
 
 def _trust(node: Any, side: str, publisher: str) -> None:
     """The pings' (pongs') publisher is the topics' own, as flow-estimator is rig/flow's: without this the
-    admission layer treats it as a stranger, and the hop measured its refusal (rig.admission)."""
+    admission layer treats it as a stranger, and the hop measured its refusal (rig.runtime.admission)."""
     node._admission._declared.update({f"bench/typed/{k}/{side}": frozenset({publisher}) for k in KINDS})
 
 

@@ -5,7 +5,7 @@
 Each run is `rig up --clock realtime --set scenario.land_at=5` (vision in the loop) on its own
 loopback endpoint. At scenario time --flood-at (6 s) one Zenoh client puts --per-topic payloads on
 every contract topic (the table of protocol/topics.py but rig/clock and the lockstep plumbing), as
-fast as it can: each a valid message of the topic with one thing broken (rig.fuzz_payloads.Mutator:
+fast as it can: each a valid message of the topic with one thing broken (rig.tools.fuzz_payloads.Mutator:
 truncated, a count past the end, random bytes, NaN/inf, a value beyond its bound, a stale or future
 stamp, a duplicate header), interleaved across topics, under a wire header, none, or a random one.
 Right after the flood the flow estimator gets a kill -9; the supervisor restarts it.
@@ -47,10 +47,10 @@ def build_flood(per_topic: int, seed: int) -> list[tuple[str, bytes, bytes | Non
     only through the attachment (the payloads' own stamps are a few ms before build time, which the
     flood makes stale or current: both are payloads a subscriber must refuse or ignore)."""
     from protocol import codec
-    from rig import wire
     from rig.config import defaults
-    from rig.fuzz_payloads import Mutator, built_seed
-    from rig.validation import limits_from_config
+    from rig.runtime import wire
+    from rig.runtime.validation import limits_from_config
+    from rig.tools.fuzz_payloads import Mutator, built_seed
 
     lim = limits_from_config(defaults())
     rng = random.Random(seed)

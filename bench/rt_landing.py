@@ -99,7 +99,7 @@ def one_run(out: Path, hogs: int, tools: bool, sets: list[str], args: argparse.N
 def analyse(out: Path) -> dict[str, Any]:
     """The figures of one finished run (see module doc)."""
     from protocol.stamps import to_ns
-    from rig.analysis import height_series, messages, stamp_s
+    from rig.record.analysis import height_series, messages, stamp_s
 
     summary = json.loads((out / "summary.json").read_text())
     cfg = json.loads((out / "config.resolved.json").read_text())
@@ -175,7 +175,7 @@ def plant_log_touchdown_speed(log: Path) -> float | None:
 def odom_touchdown_speed(vehicle: list[Any], deck: list[Any], gear_height: float) -> float | None:
     """(m/s) relative vertical speed (vehicle minus deck, NED: > 0 closing) at the last odometry sample
     before the height first reaches the gear height; None if it never does."""
-    from rig.analysis import height_series, odom_series
+    from rig.record.analysis import height_series, odom_series
 
     hs, vs, ds = height_series(vehicle, deck), odom_series(vehicle), odom_series(deck)
     if not len(hs.t) or not len(ds.t):

@@ -25,7 +25,7 @@ def machine() -> dict[str, Any]:
     import numpy as np
     import zenoh  # noqa: F401
 
-    from rig.recorder import versions
+    from rig.record.recorder import versions
 
     return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine(), "numpy": np.__version__,
@@ -108,8 +108,8 @@ def table(r: dict[str, Any]) -> str:
     out = ["| measurement | value | ratio | goal |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     out += ["", "Lockstep, where the wall time goes (one more run of each, every step timed by `rig up "
-            "--trace-steps`; sums over the run in ms, phases in sequence, see rig/lockstep_profile.py):", ""]
-    from rig.lockstep_profile import PHASES
+            "--trace-steps`; sums over the run in ms, phases in sequence, see rig/runtime/lockstep_profile.py):", ""]
+    from rig.runtime.lockstep_profile import PHASES
 
     out += ["| run | wall (ms) | " + " | ".join(PHASES) + " |", "|---|---|" + "---|" * len(PHASES)]
     for mode in ("oracle", "vision"):

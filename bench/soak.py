@@ -34,7 +34,7 @@ from bench.rigrun import RigRun
 from protocol import codec
 from protocol import messages as m
 from protocol.topics import BY_KEY
-from rig import wire
+from rig.runtime import wire
 
 SHARED_SOURCE = {"rig/events": (m.Event, "source"), "rig/diagnostics": (m.InputStats, "service"),
                  "rig/links": (m.LinkState, "owner"), "rig/ground/command_result": (m.CommandResult, "source")}
@@ -155,7 +155,7 @@ def main() -> int:
         memory[name] = {"start_kb": samples[0][1], "after_1_min_kb": warm, "end_kb": samples[-1][1],
                         "growth_after_warmup": round(samples[-1][1] / warm - 1.0, 4),
                         "max_kb": max(kb for _, kb in samples)}
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     mcap = run / "rig.mcap"
     status = messages(mcap, "rig/controller/status")

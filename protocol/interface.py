@@ -35,7 +35,7 @@ class Input:
 
     reactive: in lockstep a message wakes the service at its delivery time (it publishes in
     response); otherwise (lazy) deliveries may be batched into the service's next step, still in
-    time order. validation: "standard" = the runtime's checks of the topic's type (rig.validation);
+    time order. validation: "standard" = the runtime's checks of the topic's type (rig.runtime.validation);
     "standard+own" = those plus the service's own check, passed as `validate=` in setup; "none".
     when: (config key, value): subscribed only in that configuration, e.g. ("flow.mode", "vision").
     raw: the service reads the bus itself (undecoded payloads, the recorder), not through the node.

@@ -1,7 +1,7 @@
 """What a service may use of the node it is given in `setup(node)`: the runtime's side of the contract.
 
 Services import nothing from rig/; they type their setup with `ServiceNode`, and mypy checks that the
-runtime's node (rig.node.Node) provides all of it where the runner hands one to a setup function."""
+runtime's node (rig.runtime.node.Node) provides all of it where the runner hands one to a setup function."""
 
 from __future__ import annotations
 

@@ -35,7 +35,7 @@ LOCKSTEP_ALL = "rig/lockstep/**"
 GROUND_ALL = "rig/ground/**"
 
 # Runtime keys that are not topics: queryables and liveliness tokens (NAME appended where it ends in /).
-PARAM = "rig/param/"  # each node's parameters and counters (rig.param_answer)
+PARAM = "rig/param/"  # each node's parameters and counters (rig.runtime.param_answer)
 ALIVE = "rig/alive/"  # each node's liveliness token
 STANDBY = "rig/standby/"  # a standby process's liveliness token (real time)
 READY = "rig/ready"  # the supervisor's token once every service is up

@@ -42,8 +42,8 @@ def _link_sets(items: list[str], field: str) -> list[tuple[str, str, str, str]]:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from rig.logs import setup_logging
-    from rig.supervisor import Supervisor
+    from rig.runtime.logs import setup_logging
+    from rig.supervise.supervisor import Supervisor
 
     setup_logging("supervisor")
     try:
@@ -56,7 +56,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             cfg["run"]["seed"] = int(args.seed)
         if args.trace_steps:
             cfg["lockstep"]["trace"] = True
-        from rig.hil import apply_without
+        from rig.supervise.hil import apply_without
 
         apply_without(cfg, [n for n in (args.without or "").split(",") if n])
         links: dict[tuple[str, str], dict[str, Any]] = {}
@@ -81,7 +81,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     code = sup.run()
-    from rig.summary import apply_verdict
+    from rig.record.summary import apply_verdict
 
     summary = apply_verdict(out / "summary.json")
     print(format_summary(summary))
@@ -134,34 +134,34 @@ def cmd_experiment(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def cmd_cmd(args: argparse.Namespace) -> int:
-    from rig.tools import send_command
+    from rig.tools.tools import send_command
 
     cfg = resolve_config(args)
     return send_command(cfg, args.command, args.args, timeout=args.timeout)
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
-    from rig.tools import echo
+    from rig.tools.tools import echo
 
     cfg = resolve_config(args)
     return echo(cfg, args.topic, count=args.count, timeout=args.timeout)
 
 
 def cmd_top(args: argparse.Namespace) -> int:
-    from rig.top import top
+    from rig.tools.top import top
 
     cfg = resolve_config(args)
     return top(cfg, once=args.once, window=args.window, include_internal=args.all)
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    from rig.view import view
+    from rig.tools.view import view
 
     return view(Path(args.path), spawn=not args.no_spawn)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from rig import replay
+    from rig.record import replay
 
     mcap = Path(args.file)
     topics = [t for item in args.topics for t in item.split(",") if t]
@@ -172,8 +172,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(f"replayed {n} messages into the rig at {cfg['zenoh']['endpoint']}")
             return 0 if n else 1
         from rig.config import defaults, parse_set, set_key, validate
-        from rig.logs import setup_logging
-        from rig.supervisor import Supervisor
+        from rig.runtime.logs import setup_logging
+        from rig.supervise.supervisor import Supervisor
 
         setup_logging("supervisor")
         services = [s for s in args.replace.split(",") if s]
@@ -202,7 +202,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_docs(args: argparse.Namespace) -> int:
-    from rig.docs import write_docs
+    from rig.tools.docs import write_docs
 
     for path in write_docs(Path(args.root)):
         print(f"wrote {path}")
@@ -210,7 +210,7 @@ def cmd_docs(args: argparse.Namespace) -> int:
 
 
 def cmd_mcap(args: argparse.Namespace) -> int:
-    from rig.mcap_tools import recover
+    from rig.record.mcap_tools import recover
 
     if args.action == "recover":
         n = recover(Path(args.input), Path(args.output))
@@ -226,7 +226,7 @@ def cmd_adapter(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from rig.router import run_router
+    from rig.supervise.router import run_router
 
     return run_router(args.config, args.listen)
 

@@ -206,7 +206,7 @@ def validate(cfg: dict[str, Any]) -> None:
         sub = link["subscriber"]
         if sub != "*" and sub not in SERVICES:
             raise ConfigError(f"links[{i}].subscriber: unknown service {sub!r}")
-    from rig.realtime import parse_cpus
+    from rig.runtime.realtime import parse_cpus
 
     for name in SERVICES:
         try:

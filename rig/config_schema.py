@@ -80,8 +80,8 @@ SERVICE = {
     "enabled": B(True, "Start this service. `rig up --without NAME` sets it false."),
     "restart": S("on-failure", "Restart policy when the process dies.", ("never", "on-failure", "always")),
     "max_restarts": I(3, "Restarts allowed before the run fails.", min=0),
-    "command": Key("strs", [], "Command prefix the supervisor puts before `python -m rig.runner NAME CONFIG`, "
-                   "e.g. [\"ip\", \"netns\", \"exec\", \"vehicle\"] to run the service in another network "
+    "command": Key("strs", [], "Command prefix the supervisor puts before `python -m rig.supervise.runner NAME "
+                   "CONFIG`, e.g. [\"ip\", \"netns\", \"exec\", \"vehicle\"] to run the service in another network "
                    "namespace, or an ssh command line."),
     "zenoh_config": S("", "Zenoh JSON5 config of this service (its own TLS certificate or user for access "
                       "control); empty = zenoh.config."),
@@ -459,7 +459,7 @@ SCHEMA: dict[str, Any] = {
         "stats_rate_hz": F(1.0, "Rate of each service's input counters (rig_msgs/InputStats) on "
                            "rig/diagnostics; 0 = not published.", min=0.0),
         "known_rate_hz": F(2000.0, "Real time: payloads per second decoded and validated for a publisher that is "
-                           "not the topic's own but has been sending valid messages (rig/admission.py); the "
+                           "not the topic's own but has been sending valid messages (rig/runtime/admission.py); the "
                            "rest wait in its queue.", min=0.1),
         "untrusted_rate_hz": F(200.0, "Real time: the same for a publisher without such a record (a peer sending "
                                "garbage costs at most this much decoding per second; one valid message makes "

@@ -35,8 +35,8 @@ REGISTERED: tuple[str, ...] = (
     "services.controller.interface",
     "services.ground_station.interface",
     "services.wind_gust.interface",
-    "rig.recorder_interface",
-    "rig.replay_interface",
+    "rig.record.recorder_interface",
+    "rig.record.replay_interface",
 )
 
 # What the runtime itself does on every node's behalf, whatever the service declares: the operator

@@ -49,7 +49,7 @@ def summary(out: Path) -> dict:
 
 def topic_digests(mcap: Path) -> dict[str, str]:
     """sha256 over each topic's payloads in publication order (per publisher, by seq)."""
-    from rig.analysis import records
+    from rig.record.analysis import records
 
     per: dict[str, list[tuple[int, int, bytes]]] = defaultdict(list)
     for r in records(mcap):
@@ -159,7 +159,7 @@ def pid_alive(pid: int) -> bool:
 
 
 def declared(name: str = "t", **kw: Any) -> Any:
-    """A test node's declared interface (rig.declared.ad_hoc): a Node needs one to publish or subscribe."""
-    from rig.declared import ad_hoc
+    """A test node's declared interface (rig.runtime.declared.ad_hoc): a Node needs one to publish or subscribe."""
+    from rig.runtime.declared import ad_hoc
 
     return ad_hoc(name, **kw)

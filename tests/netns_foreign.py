@@ -19,7 +19,7 @@ import zenoh
 from protocol import codec, frames
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig import wire
+from rig.runtime import wire
 
 SRC = b"intruder"
 

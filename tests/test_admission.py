@@ -1,9 +1,9 @@
-"""rig.admission without a transport: who is delivered directly, bounded newest-wins queues, budgets,
+"""rig.runtime.admission without a transport: who is delivered directly, bounded newest-wins queues, budgets,
 publishers with a record of valid messages first."""
 
 from __future__ import annotations
 
-from rig.admission import Admission, cdr_header_ok
+from rig.runtime.admission import Admission, cdr_header_ok
 
 
 def payloads(src: str, n: int, size: int = 10) -> list[bytes]:

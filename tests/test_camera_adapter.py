@@ -191,7 +191,7 @@ def test_video_file_drives_the_flow_estimator_and_controller(video: Path, tmp_pa
     assert adapter.returncode == 0, adapter.stderr[-3000:]
     assert "105 frames read, 105 published" in adapter.stderr
     assert rig.proc.returncode == 0, log[-3000:]
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     mcap = out / "rig.mcap"
     images = messages(mcap, "rig/camera/image")

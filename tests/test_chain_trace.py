@@ -9,8 +9,8 @@ import json
 from bench.chain_latency import linked_commands
 from protocol import messages as m
 from rig.config import defaults
-from rig.node import Node
-from rig.transport import MemoryBus, MemoryHub
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub
 
 MS = 1_000_000
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import ConfigError, load, parse_value
-from rig.docs import config_md, protocol_md
+from rig.tools.docs import config_md, protocol_md
 from tests.conftest import ROOT, rig_cmd, rig_env
 
 

@@ -10,7 +10,7 @@ import pytest
 import rig.config
 from protocol.schema_fields import from_config, schema_field, schema_fields
 from rig.config_schema import SCHEMA, Key
-from rig.validation import Limits, limits_from_config
+from rig.runtime.validation import Limits, limits_from_config
 from services.camera_renderer.config import CameraConfig
 from services.controller.config import ControllerConfig
 from services.controller.node import controller_config

@@ -175,7 +175,7 @@ def test_systemd_units_run_real_rig_commands() -> None:
                      and not line.startswith("#"))
         argv = shlex.split(lines["ExecStart"])
         assert argv[0].endswith("/python") and argv[1] == "-m", unit
-        if argv[2] == "rig.runner":
+        if argv[2] == "rig.supervise.runner":
             assert argv[3] == "%i" and argv[4] == "/etc/flowdeck-rig/companion.toml"
             assert "controller" in interfaces()
         else:
@@ -187,7 +187,7 @@ def test_systemd_units_run_real_rig_commands() -> None:
 def test_runner_refuses_lockstep_without_a_supervisor(tmp_path: Path) -> None:
     cfg = tmp_path / "c.toml"
     cfg.write_text("[run]\nclock = \"lockstep\"\n")
-    proc = subprocess.run([sys.executable, "-m", "rig.runner", "controller", str(cfg)], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "rig.supervise.runner", "controller", str(cfg)], capture_output=True,
                           text=True, timeout=30, env=rig_env(), cwd=ROOT)
     assert proc.returncode != 0 and 'set run.clock = "realtime"' in proc.stderr
 

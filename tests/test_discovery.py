@@ -1,4 +1,4 @@
-"""rig.discovery over real Zenoh sessions on loopback: the answers of every service in one query, one
+"""rig.tools.discovery over real Zenoh sessions on loopback: the answers of every service in one query, one
 service's answer with selector parameters, and the subscriber map; rig top's Monitor and the fuzzer ask
 through it."""
 
@@ -10,10 +10,10 @@ from typing import Any
 import zenoh
 
 from rig.config import defaults
-from rig.discovery import query_params, query_service, subscriber_map, subscriptions
-from rig.fuzz_campaign import subscribers
-from rig.fuzz_payloads import COMMAND_KEY
-from rig.transport import zenoh_config
+from rig.runtime.transport import zenoh_config
+from rig.tools.discovery import query_params, query_service, subscriber_map, subscriptions
+from rig.tools.fuzz_campaign import subscribers
+from rig.tools.fuzz_payloads import COMMAND_KEY
 from tests.conftest import endpoint
 
 

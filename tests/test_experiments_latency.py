@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from protocol.stamps import to_ns
-from rig.analysis import messages, stamp_s
 from rig.experiments import sweep
+from rig.record.analysis import messages, stamp_s
 
 LATENCIES = (0.0, 33.0, 66.0, 100.0, 150.0)
 ARGS = ["--latency", ",".join(f"{x:g}" for x in LATENCIES), "--rate", "15", "--gain", "6", "--omega-star", "0.1",

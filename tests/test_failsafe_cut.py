@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.analysis import height_series, messages, stamp_s
 from rig.experiments.common import experiment_config
-from rig.supervisor import Supervisor
+from rig.record.analysis import height_series, messages, stamp_s
+from rig.supervise.supervisor import Supervisor
 
 HEIGHTS = (3.0, 2.0, 1.2, 0.6, 0.3)  # (m)
 DECKS = {"still": "[]", "sea": f"[{{amplitude=0.1, frequency_hz=0.3, phase={-math.pi / 2}}}]"}  # the default

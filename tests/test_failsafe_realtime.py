@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.analysis import messages, stamp_s
+from rig.record.analysis import messages, stamp_s
 from tests.conftest import RigProcess
 from tests.test_ground_station import rig_command
 

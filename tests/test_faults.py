@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 
 from protocol.stamps import to_ns
-from rig.analysis import messages, records
-from rig.faults import PhaseWatch, TokenWatch, event_data, inject, recorded_events, recorded_phases
-from rig.mcap_tools import recover
+from rig.record.analysis import messages, records
+from rig.record.mcap_tools import recover
+from rig.tools.faults import PhaseWatch, TokenWatch, event_data, inject, recorded_events, recorded_phases
 from tests.conftest import RigProcess
 from tests.test_multihost import finished, rig_config, rig_up, router, topology  # noqa: F401 (fixtures)
 
@@ -401,7 +401,7 @@ def test_restart_after_kill9_within_1s_median_of_5_per_service(tmp_path: Path) -
     (bench/restart.py prints median and p90, also without standbys and beside CPU hogs)."""
     import statistics
 
-    from rig.faults import kill_for_restart, recorded_back_s, wait_publishing
+    from rig.tools.faults import kill_for_restart, recorded_back_s, wait_publishing
 
     out = tmp_path / "restart"
     rig = RigProcess(out, *HOVER, *RESUME, *HIGH, "--set", 'controller.failsafe.behaviour="hold"',

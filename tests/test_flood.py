@@ -22,8 +22,8 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from rig.config import defaults
-from rig.recorder import McapRecorder
-from rig.transport import zenoh_config
+from rig.record.recorder import McapRecorder
+from rig.runtime.transport import zenoh_config
 from tests.conftest import ROOT, endpoint
 from tests.test_recorder_rejected import decode_all, read_file_order
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rig.analysis import messages
 from rig.config import defaults
-from rig.fuzz_payloads import COMMAND_KEY
-from rig.fuzz_rig import fuzz_rig
-from rig.validation import limits_from_config
+from rig.record.analysis import messages
+from rig.runtime.validation import limits_from_config
+from rig.tools.fuzz_payloads import COMMAND_KEY
+from rig.tools.fuzz_rig import fuzz_rig
 from tests.conftest import RigProcess
 
 PER_TOPIC = 300

@@ -16,8 +16,8 @@ import zenoh
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig.analysis import height_series, messages, stamp_s
-from rig.view import rerun_executable
+from rig.record.analysis import height_series, messages, stamp_s
+from rig.tools.view import rerun_executable
 from services.ground_station.scene import FLOW, IMAGE, TRACKS, H, Scene
 from tests.conftest import ROOT, RigProcess, free_port, rig_cmd, rig_env, run_rig
 

@@ -25,12 +25,12 @@ import rerun_bindings
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig import wire
 from rig.config import defaults
-from rig.node import Node
+from rig.runtime import wire
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub
 from rig.services import setup_function as service_setup
-from rig.transport import MemoryBus, MemoryHub
-from rig.view import rerun_executable
+from rig.tools.view import rerun_executable
 from services.ground_station import node as ground_station_node
 from services.ground_station.recording import FOOTER_MAX_S, open_recording
 from tests.conftest import ROOT, rig_env

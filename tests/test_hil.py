@@ -10,8 +10,8 @@ import pytest
 import zenoh
 
 from rig.config import ConfigError, load
-from rig.hil import apply_without
-from rig.topic_watch import TopicWatch, required_topics
+from rig.supervise.hil import apply_without
+from rig.supervise.topic_watch import TopicWatch, required_topics
 from tests.conftest import endpoint, run_rig, summary
 
 
@@ -90,7 +90,7 @@ def test_a_missing_topic_fails_the_real_time_run_by_name(tmp_path: Path) -> None
     assert errors[0].index("Also silent, as their publishers wait on those inputs: rig/flow.") > errors[0].index(
         "rig/camera/info")
     assert "rig/vehicle/imu" not in errors[0] and "rig/deck" not in errors[0]
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     events = [e for e in messages(tmp_path / "run" / "rig.mcap", "rig/events") if e.code == "topic.missing"]
     assert len(events) == 1 and events[0].level == 40 and events[0].source == "supervisor"

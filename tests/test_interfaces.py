@@ -13,10 +13,11 @@ import pytest
 from protocol import messages as m
 from protocol.interface import UndeclaredService, UndeclaredTopic, applies
 from protocol.topics import BY_KEY, CONTROL_THRUST, EVENTS, FLOW, VEHICLE_IMU
-from rig import wire
 from rig.config import defaults
 from rig.config_schema import SERVICES
-from rig.node import Node
+from rig.runtime import wire
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub
 from rig.services import (
     RUNTIME_OUTPUTS,
     interface,
@@ -27,7 +28,6 @@ from rig.services import (
     stop_order,
 )
 from rig.services import setup_function as service_setup
-from rig.transport import MemoryBus, MemoryHub
 from tests.conftest import ROOT, RigProcess, declared
 
 
@@ -59,7 +59,7 @@ def test_an_input_declared_for_another_configuration_is_refused() -> None:
 def test_an_undeclared_service_cannot_start() -> None:
     with pytest.raises(UndeclaredService, match="'wind-tunnel' is not declared"):
         Node("wind-tunnel", defaults(), None, lockstep=True)
-    proc = subprocess.run([sys.executable, "-m", "rig.runner", "wind-tunnel", "resolved.json"],
+    proc = subprocess.run([sys.executable, "-m", "rig.supervise.runner", "wind-tunnel", "resolved.json"],
                           capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert proc.returncode == 2 and "'wind-tunnel' is not declared" in proc.stderr, proc.stderr
 
@@ -151,7 +151,7 @@ def test_a_services_defaults_come_from_its_declaration() -> None:
 def test_a_lockstep_run_steps_the_declared_participants_only() -> None:
     """The master steps the participants the declarations order, in that order, in a real (in-memory)
     run of the oracle chain; the ground station and recorder are not stepped."""
-    from rig.lockstep import InlineStepper, Master
+    from rig.runtime.lockstep import InlineStepper, Master
 
     cfg = defaults()
     cfg["flow"]["mode"] = "oracle"
@@ -175,3 +175,20 @@ def test_test_nodes_declare_too() -> None:
     node.publisher(FLOW).publish(m.OpticalFlow())
     with pytest.raises(UndeclaredTopic):
         node.publisher(CONTROL_THRUST)
+
+
+def test_the_docs_tables_are_generated_from_the_declarations() -> None:
+    from rig.tools.docs import protocol_md
+    from rig.tools.docs_services import BEGIN, fill_hardware, unknown_topics
+
+    hardware = (ROOT / "docs" / "hardware.md").read_text()
+    assert fill_hardware(hardware) == hardware, "run `rig docs`"
+    for name, decl in interfaces().items():
+        if decl.inputs or decl.outputs:
+            if name in ("ground-station", "recorder", "replay"):
+                continue  # observers and the replayer: no contract table
+            assert BEGIN.format(name=name) in hardware, name
+    assert unknown_topics() == []
+    proto = protocol_md()
+    assert "| **controller** | `rig/flow`" in proto  # the services table, from the declarations
+    assert "| `rig/control/thrust` | `rig_msgs/msg/ThrustCommand` | controller | vehicle-plant |" in proto

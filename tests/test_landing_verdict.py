@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from rig.analysis import height_series, messages, stamp_s
-from rig.summary import summarize
+from rig.record.analysis import height_series, messages, stamp_s
+from rig.record.summary import summarize
 from tests.conftest import run_rig, summary
 
 FAST = ["--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=1.0", "--duration", "15"]

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rig.links import LinkCommand, LinkSettings, LinkShaper, LinkTable, parse_link_args, parse_link_command
+from rig.runtime.links import LinkCommand, LinkSettings, LinkShaper, LinkTable, parse_link_args, parse_link_command
 
 NS = 1_000_000_000
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol.stamps import to_ns
-from rig.analysis import messages, stamp_s
+from rig.record.analysis import messages, stamp_s
 from tests.conftest import file_order, run_rig, summary, topic_digests
 
 # Sensor noise on, so that a wrong ordering or a missed input changes the bytes.
@@ -97,7 +97,7 @@ def test_the_window_changes_the_number_of_steps_not_the_stream(tmp_path: Path) -
     import hashlib
     from collections import defaultdict
 
-    from rig.analysis import records
+    from rig.record.analysis import records
 
     def digests(mcap: Path, end_ns: int) -> dict[str, str]:
         # A source runs up to one window ahead: what it published past the end of the run differs.

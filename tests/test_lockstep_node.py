@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from protocol import codec
 from protocol import messages as m
-from rig import wire
 from rig.config import defaults
-from rig.node import Node
-from rig.transport import MemoryBus, MemoryHub
+from rig.runtime import wire
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub
 from tests.conftest import declared
 
 
@@ -68,7 +68,7 @@ def test_a_stop_ends_a_step_waiting_for_a_message_that_never_comes() -> None:
     import threading
     import time
 
-    from rig.node import ACK_KEY, STEP_KEY
+    from rig.runtime.node import ACK_KEY, STEP_KEY
 
     hub = MemoryHub()
     node = Node("t", defaults(), MemoryBus(hub), lockstep=True, interface=declared(inputs=("rig/events",)))

@@ -28,10 +28,10 @@ import zenoh
 from protocol import codec, frames
 from protocol import messages as m
 from protocol.stamps import to_ns, to_time
-from rig import wire
 from rig.adapters import mavlink_codec as mc
 from rig.adapters.mavlink_offboard import OFFBOARD, PRIMING, STOPPED, WAITING, Offboard, OffboardConfig
-from rig.analysis import messages
+from rig.record.analysis import messages
+from rig.runtime import wire
 from tests.conftest import ROOT, RigProcess, endpoint, rig_cmd, rig_env, summary
 from tests.mavlink_peer import OFFBOARD as AP_OFFBOARD
 from tests.mavlink_peer import POSCTL, Kinematic, ScriptedAutopilot, euler_quat

@@ -168,7 +168,7 @@ def test_lockstep_landing_across_three_namespaces_through_the_tls_router(topolog
     log = finished(rig_up(topology, cfg, out, "--clock", "lockstep"), 150)
     s = check_landing(out, log)
     assert s["run"]["clock"] == "lockstep" and s["run"]["sim_end_s"] > 3.0 and s["run"]["steps"] > 100
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     sources = {f.source for f in messages(out / "rig.mcap", "rig/flow")}
     assert sources == {"vision"}  # the camera-renderer / flow-estimator pair in the vehicle namespace
@@ -201,13 +201,13 @@ def test_real_time_landing_and_foreign_thrust_commands_never_reach_the_plant(top
     assert stats["by_source"].get("intruder", 0) == 0 and stats["by_source"].get("controller", 0) > 10, stats
     assert stats["received"] == stats["by_source"]["controller"] and stats["rejected"] == {}
     check_landing(out, log)
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     mcap = out / "rig.mcap"
     assert {f.source for f in messages(mcap, "rig/flow")} == {"vision"}
     probes = [e for e in messages(mcap, "rig/events") if e.code == "foreign.probe"]
     assert len(probes) == 1 and probes[0].source == "intruder"  # the foreign peer was connected and heard
-    from rig.analysis import records
+    from rig.record.analysis import records
 
     seqs = [r.seq for r in records(mcap, ["rig/control/thrust"])]
     # Only the controller's stream was recorded: one run of consecutive sequence numbers (from the first the

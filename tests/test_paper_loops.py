@@ -15,7 +15,7 @@ import pytest
 
 from rig.experiments import fig1, hover
 from rig.experiments.common import experiment_config
-from rig.supervisor import Supervisor
+from rig.supervise.supervisor import Supervisor
 
 RATE = 960  # Hz: the loop delay (about 1 ms) puts the delay-limited height 2 k tau / pi below 8 mm
 

@@ -1,4 +1,4 @@
-"""rig.process_identity: a process named by boot id, pid and start time, not by its pid alone."""
+"""rig.supervise.process_identity: a process named by boot id, pid and start time, not by its pid alone."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from rig import process_identity
+from rig.supervise import process_identity
 
 
 def test_a_process_is_alive_until_it_exits_and_its_identity_then_stays_dead() -> None:

@@ -1,4 +1,4 @@
-"""Real-time process settings (rig.realtime) on real rig processes: the scheduling policy and priority
+"""Real-time process settings (rig.runtime.realtime) on real rig processes: the scheduling policy and priority
 of every thread as the config asked, read back from the kernel; the fallback where the policy is not
 permitted (a service started without CAP_SYS_NICE and CAP_IPC_LOCK); affinity; lockstep untouched."""
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from rig.config import ConfigError, load
-from rig.realtime import parse_cpus
+from rig.runtime.realtime import parse_cpus
 from rig.services import interface
 from tests.conftest import RigProcess
 

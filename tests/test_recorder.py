@@ -69,7 +69,7 @@ def test_metadata_holds_config_versions_and_seed(recording: Path) -> None:
 
 
 def test_frames_are_declared(recording: Path) -> None:
-    from rig.analysis import messages
+    from rig.record.analysis import messages
 
     assert {o.header.frame_id for o in messages(recording, "rig/vehicle/odom")} == {"world_ned"}
     assert {o.child_frame_id for o in messages(recording, "rig/vehicle/odom")} == {"body_frd"}

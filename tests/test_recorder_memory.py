@@ -13,8 +13,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from rig.mcap_tools import ChunkedWriter
-from rig.recorder import HeapKeeper
+from rig.record.mcap_tools import ChunkedWriter
+from rig.record.recorder import HeapKeeper
 
 
 def _feed(w: Writer | ChunkedWriter, rng: random.Random) -> None:

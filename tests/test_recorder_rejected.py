@@ -18,9 +18,9 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
-from rig import wire
 from rig.config import defaults
-from rig.recorder import McapRecorder
+from rig.record.recorder import McapRecorder
+from rig.runtime import wire
 
 S = 1_000_000_000
 

@@ -13,8 +13,8 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from rig.analysis import messages, records
-from rig.mcap_tools import recover
+from rig.record.analysis import messages, records
+from rig.record.mcap_tools import recover
 from tests.conftest import RigProcess, pid_alive, run_rig, summary
 
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "60"]
@@ -24,7 +24,7 @@ HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "6
 def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_path: Path) -> None:
     """The behaviour; the time it takes (1 s, median of 5 per service) is in tests/test_faults.py and
     bench/restart.py, whose figures depend on the machine."""
-    from rig import wire
+    from rig.runtime import wire
 
     rig = RigProcess(tmp_path / "run", *HOVER)
     try:
@@ -163,7 +163,7 @@ def test_a_clean_exit_under_on_failure_or_never_ends_the_service_not_the_run(tmp
     failure: the service is done (service.exited), not restarted, and the run goes on to a clean end."""
     from protocol import codec
     from protocol import messages as m
-    from rig.faults import PhaseWatch, event_data
+    from rig.tools.faults import PhaseWatch, event_data
 
     out = tmp_path / "run"
     rig = RigProcess(out, *HOVER, "--set", "flow.mode=oracle", "--set", 'services.moving-deck.restart="never"')

@@ -11,10 +11,10 @@ import pytest
 
 from protocol import codec
 from protocol import messages as m
-from rig import wire
-from rig.analysis import messages, records
-from rig.top import Stream, format_table
-from rig.view import rerun_executable
+from rig.record.analysis import messages, records
+from rig.runtime import wire
+from rig.tools.top import Stream, format_table
+from rig.tools.view import rerun_executable
 from tests.conftest import ROOT, RigProcess, rig_cmd, rig_env, run_rig
 
 
@@ -160,8 +160,8 @@ def test_rig_cmd_puts_reach_the_services_peers_as_well_as_the_router() -> None:
     import zenoh
 
     from rig.config import defaults
-    from rig.tools import send_command
-    from rig.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.tools.tools import send_command
     from tests.conftest import endpoint
 
     cfg = defaults()

@@ -1,4 +1,4 @@
-"""Input validation: every reason of rig.validation through the node runtime, the duplicate filter,
+"""Input validation: every reason of rig.runtime.validation through the node runtime, the duplicate filter,
 the input counters on rig/diagnostics, and hypothesis fuzzing of every service's subscriptions in
 process (payloads that pass validation reach the real callbacks: nothing may raise, nothing
 non-finite may reach the vehicle)."""
@@ -20,15 +20,15 @@ from protocol import messages as m
 from protocol.definitions import INT_RANGES
 from protocol.stamps import to_time
 from protocol.topics import BY_KEY
-from rig import wire
 from rig.config import defaults
-from rig.fuzz_payloads import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
-from rig.lockstep import InlineStepper, Master
-from rig.node import Node
+from rig.runtime import wire
+from rig.runtime.lockstep import InlineStepper, Master
+from rig.runtime.node import Node
+from rig.runtime.transport import MemoryBus, MemoryHub
+from rig.runtime.validation import REASONS, DuplicateFilter, Limits, content_reason, limits_from_config, nonfinite_field
 from rig.services import lockstep_order
 from rig.services import setup_function as service_setup
-from rig.transport import MemoryBus, MemoryHub
-from rig.validation import REASONS, DuplicateFilter, Limits, content_reason, limits_from_config, nonfinite_field
+from rig.tools.fuzz_payloads import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
 from tests.conftest import declared
 
 
@@ -235,7 +235,7 @@ def test_duplicate_filter_window_restart_and_bounded_sources() -> None:
 
 
 def test_arrivals_per_publisher_are_counted_in_a_bounded_table() -> None:
-    from rig.node import MAX_SOURCES, OTHER_SOURCES
+    from rig.runtime.node import MAX_SOURCES, OTHER_SOURCES
 
     h = Harness("controller", realtime_cfg())
     payload = codec.encode(flow_msg(time.time_ns()))
@@ -320,7 +320,7 @@ def _seed(topic: str, stamp_ns: int) -> Any:
 def test_fuzz_payloads_are_refused_for_what_was_broken_in_them(tmp_path: Path) -> None:
     """Every subscribed topic of every service, through the node runtime: the plausible seed is accepted,
     and each payload the generator built with one thing broken is refused for that thing (the
-    generator's account of what it broke, not rig.validation's), kind by kind."""
+    generator's account of what it broke, not rig.runtime.validation's), kind by kind."""
     rng = random.Random(3)
     kinds_seen: set[str] = set()
     reasons_seen: set[str] = set()
@@ -363,7 +363,7 @@ def test_fuzz_payloads_are_refused_for_what_was_broken_in_them(tmp_path: Path) -
 
 
 def test_the_fuzzers_layout_of_every_message_agrees_with_the_codec() -> None:
-    """rig.fuzz_payloads finds counts and floats in a payload from the .msg definitions alone: its size of every
+    """rig.tools.fuzz_payloads finds counts and floats in a payload from the .msg definitions alone: its size of every
     message type (with strings and sequences filled) equals the codec's, and its float offsets hold
     the message's floats."""
     import struct

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rig.analysis import messages
+from rig.record.analysis import messages
 from tests.conftest import run_rig, summary
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.analysis import height_series, messages, relative_position
+from rig.record.analysis import height_series, messages, relative_position
 from tests.conftest import run_rig, topic_digests
 
 GUST_TOPIC = "rig/disturbance/gust"

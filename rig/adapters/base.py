@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.interface import ServiceInterface
-from rig.logs import setup_logging
-from rig.node import Node
-from rig.transport import ZenohBus, zenoh_config
+from rig.runtime.logs import setup_logging
+from rig.runtime.node import Node
+from rig.runtime.transport import ZenohBus, zenoh_config
 
 
 @dataclass

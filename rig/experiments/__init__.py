@@ -28,13 +28,13 @@ def common_args(ap: argparse.ArgumentParser) -> None:
 
 
 def run_rig(cfg: dict[str, Any], out: Path, in_process: bool) -> dict[str, Any]:
-    from rig.logs import setup_logging
-    from rig.supervisor import Supervisor
+    from rig.runtime.logs import setup_logging
+    from rig.supervise.supervisor import Supervisor
 
     setup_logging("experiment")
     sup = Supervisor(cfg, out, in_process=in_process)
     code = sup.run()
-    from rig.summary import apply_verdict
+    from rig.record.summary import apply_verdict
 
     summary = apply_verdict(out / "summary.json")  # a hard landing is a result here, reported, not a failure
     if code != 0:

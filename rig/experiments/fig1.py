@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from protocol.topics import DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
-from rig.analysis import fit_decay_rate, height_series, messages, stamp_s
 from rig.experiments.common import pyplot, run_simple
 from rig.presets import FIG1_CONTROLLER, as_sets
+from rig.record.analysis import fit_decay_rate, height_series, messages, stamp_s
 
 BASE = [
     "vehicle.model=translational", "vehicle.mass=0.85", "vehicle.disturbance=[0.0, 0.0, -0.9]",

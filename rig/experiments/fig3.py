@@ -39,12 +39,12 @@ from typing import Any
 import numpy as np
 
 from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
-from rig.analysis import height_series, messages, relative_position, stamp_s
 from rig.experiments import common_args, run_rig
 from rig.experiments.common import experiment_config, pyplot, write_json
 from rig.experiments.oscillation import DetectorSettings, Onset, detect_in_recording, detect_onset
 from rig.experiments.theory import predicted_onset_height, predicted_oscillation_hz, total_delay
-from rig.summary import failsafe_episodes
+from rig.record.analysis import height_series, messages, relative_position, stamp_s
+from rig.record.summary import failsafe_episodes
 
 LAND_AT = 140.0  # (s) start of the landing (paper: from 140 s)
 LATERAL_STOP = 100.0  # (s) the pad moves laterally until 100 s

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from protocol.topics import DECK_ODOM, VEHICLE_ODOM
-from rig.analysis import height_series, messages, odom_series, relative_position
 from rig.experiments.common import pyplot, run_simple
+from rig.record.analysis import height_series, messages, odom_series, relative_position
 
 BASE = [
     "vehicle.disturbance=[0.2, -0.1, 0.3]", "vehicle.initial_position=[0.0, 0.0, -2.0]",

@@ -180,8 +180,8 @@ def landing_signals(rec: Path, min_height: float = 0.0) -> LandingSignals | None
     The segment ends at the first contact, at the end of the landing phase, or at the first sample
     with h <= min_height; None when the run has no landing phase.
     """
-    from rig.analysis import height_series, messages, odom_series, stamp_s
-    from rig.summary import landing_window
+    from rig.record.analysis import height_series, messages, odom_series, stamp_s
+    from rig.record.summary import landing_window
 
     status = messages(rec, CONTROLLER_STATUS)
     win = landing_window(status) if status else None

@@ -154,14 +154,14 @@ def select_shard(specs: list[RunSpec], shard: tuple[int, int]) -> list[RunSpec]:
 
 def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
     """Run one rig in-process into OUT/runs/NAME and return its table row."""
-    from rig.supervisor import Supervisor
+    from rig.supervise.supervisor import Supervisor
 
     run_dir = Path(out) / "runs" / spec.name
     if run_dir.exists():  # the recorder never overwrites rig.mcap: start from an empty folder
         shutil.rmtree(run_dir)
     cfg = spec.config()
     code = Supervisor(cfg, run_dir, in_process=True).run()
-    from rig.summary import apply_verdict
+    from rig.record.summary import apply_verdict
 
     summary = apply_verdict(run_dir / "summary.json")  # a hard landing is a row of the table, not a failure
     if code != 0:
@@ -176,7 +176,7 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
 
 def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, Any]:
     from protocol.stamps import to_ns
-    from rig.analysis import height_series, messages, stamp_s
+    from rig.record.analysis import height_series, messages, stamp_s
 
     rec = run_dir / "rig.mcap"
     onset, sig = detect_in_recording(rec, DetectorSettings(), min_height=cfg["vehicle"]["gear_height"] + 0.005)

@@ -111,7 +111,7 @@ def setup(node: ServiceNode) -> None:
         if td is not None and stop_after >= 0 and node.now_ns() - td >= stop_after * 1e9:
             node.request_stop("touchdown")
 
-    # Every input passes the runtime's standard checks first (rig.validation: NaN/inf, quality
+    # Every input passes the runtime's standard checks first (rig.runtime.validation: NaN/inf, quality
     # outside 0..1, absurd values, future or out-of-order stamps): bad data never reaches the laws.
     node.subscribe(FLOW, on_flow)
     node.subscribe(VEHICLE_IMU, on_imu)  # lazy: the velocity estimate between flow samples

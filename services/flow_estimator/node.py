@@ -60,7 +60,7 @@ def setup_oracle(node: Any) -> None:
         latest["prev_ns"] = t_ns
         pub.publish(msg)
 
-    node.subscribe(VEHICLE_ODOM, on_vehicle)  # standard checks by the runtime (rig.validation)
+    node.subscribe(VEHICLE_ODOM, on_vehicle)  # standard checks by the runtime (rig.runtime.validation)
     node.subscribe(DECK_ODOM, on_deck)
     node.timer("oracle", tick)
     node.on_params(lambda: {"mode": "oracle", "noise": fc["noise"], "rate_hz": fc["rate_hz"]})

@@ -140,7 +140,7 @@ def setup(node: ServiceNode) -> None:
             )
         )
 
-    # The runtime's standard checks (rig.validation) refuse NaN/inf, |u| above validation.thrust_margin
+    # The runtime's standard checks (rig.runtime.validation) refuse NaN/inf, |u| above validation.thrust_margin
     # times the thrust limits, non-unit attitudes and future or out-of-order stamps before on_thrust.
     node.subscribe(CONTROL_THRUST, on_thrust)
     node.subscribe(DECK_ODOM, on_deck)

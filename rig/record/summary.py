@@ -1,0 +1,170 @@
+"""summary.json of a run, computed from the recording alone."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
+from rig.record.analysis import fit_decay_rate, height_series, messages_of, odom_series, relative_position, stamp_s
+
+
+def predicted_alpha(cfg: dict[str, Any]) -> float:
+    """Decay rate of h under eq 25 with a constant disturbance: alpha = omega* + Delta_z/(m k) (eq 29)."""
+    lc = cfg["controller"]["landing"]
+    m_, k = cfg["vehicle"]["mass"], lc["k"]
+    return lc["omega_star"] + cfg["vehicle"]["disturbance"][2] / (m_ * k) if k > 0 else float("nan")
+
+
+def landing_window(status: list[Any]) -> tuple[float, float] | None:
+    t0 = next((stamp_s(s) for s in status if s.phase == "landing"), None)
+    if t0 is None:
+        return None
+    t1 = next((stamp_s(s) for s in status if stamp_s(s) > t0 and s.phase != "landing"), None)
+    return t0, (t1 if t1 is not None else stamp_s(status[-1]))
+
+
+def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+    if not mcap_path.exists():
+        return {"error": f"no recording at {mcap_path}"}
+    epoch = cfg["run"].get("epoch_ns", 0) / 1e9  # report scenario time (0 at the start of the run)
+    # Only what is stamped within the run: a fuzzer's or a stray publisher's messages stamped far
+    # away (the recorder keeps every payload on the wire) do not make a touchdown or a phase.
+    lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
+
+    # One pass over the file for every topic the summary reads.
+    got = messages_of(mcap_path, [VEHICLE_ODOM, DECK_ODOM, CONTROLLER_STATUS,
+                                  VEHICLE_CONTACT, FLOW])
+
+    def read(topic: str) -> list[Any]:
+        return [x for x in got[topic] if lo <= stamp_s(x) <= hi]
+
+    vehicle = read(VEHICLE_ODOM)
+    deck = read(DECK_ODOM)
+    status = read(CONTROLLER_STATUS)
+    contact = read(VEHICLE_CONTACT)
+    out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
+                                      "controller_status": len(status), "flow": len(read(FLOW))}}
+    touch = next((c for c in contact if c.in_contact), None)
+    out["touchdown"] = None
+    safe = float(cfg["scenario"]["safe_touchdown_speed"])
+    out["hard_landing"] = None  # no touchdown: neither
+    if touch is not None:
+        rv = touch.relative_velocity
+        out["touchdown"] = {"time_s": stamp_s(touch) - epoch, "vertical_speed": rv.z,
+                            "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height, "source": "contact"}
+    else:  # the contact message is not in the recording (a recorder starved on a loaded machine)
+        out["touchdown"] = touchdown_from_odometry(vehicle, deck, float(cfg["vehicle"]["gear_height"]), epoch)
+    if out["touchdown"] is not None:
+        hard = abs(out["touchdown"]["vertical_speed"]) > safe
+        out["touchdown"].update(safe_speed=safe, hard=hard)
+        out["hard_landing"] = hard
+    if status:
+        last = status[-1]
+        landing = [s for s in status if s.phase == "landing"]
+        ref = landing[-1] if landing else last
+        out["gain_condition"] = {"k": ref.k, "k_min": ref.k_min, "margin": ref.gain_margin,
+                                 "holds": bool(ref.gain_margin > 1.0)}
+        out["phases"] = _phase_changes(status, epoch)
+        out["failsafe"] = failsafe_episodes(status, epoch)
+        out["final_phase"] = last.phase
+    h = height_series(vehicle, deck)
+    win = landing_window(status) if status else None
+    if win is not None and len(h.t):
+        t0, t1 = win
+        lo, hi = cfg["scenario"]["fit_heights"]
+        hv = h.values[:, 0]
+        sel = (h.t >= t0) & (h.t <= t1) & (hv >= lo) & (hv <= hi)
+        ts = h.t[sel]
+        rate = fit_decay_rate(ts, hv[sel]) if sel.sum() > 3 else None
+        out["landing"] = {"start_s": t0 - epoch, "end_s": t1 - epoch, "decay_rate": rate,
+                          "alpha_predicted": predicted_alpha(cfg),
+                          "decay_rate_error": (rate - predicted_alpha(cfg)) / predicted_alpha(cfg)
+                          if rate is not None else None,
+                          "fit_heights_m": [lo, hi],
+                          "fit_window_s": [float(ts[0]) - epoch, float(ts[-1]) - epoch] if sel.any() else None}
+    if status and len(vehicle) and len(deck):
+        rel = relative_position(vehicle, deck)
+        ts = np.array([stamp_s(s) for s in status])
+        est = np.array([[s.position_estimate.x, s.position_estimate.y, s.position_estimate.z] for s in status])
+        truth = np.column_stack([np.interp(ts, rel.t, rel.values[:, i]) for i in range(3)])
+        active = np.array([s.phase in ("hover", "landing") for s in status])
+        if active.any():
+            err = np.linalg.norm(est[active] - truth[active], axis=1)
+            out["position_estimate"] = {"max_error_m": float(err.max()), "rms_error_m": float(np.sqrt((err**2).mean()))}
+    return out
+
+
+def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], gear: float, epoch: float) -> dict[str, Any] | None:
+    """The first touchdown as the odometry shows it: the first sample with the gear on the deck (h within
+    5 mm of the gear height), and the relative velocity of the sample before it (on contact the plant
+    takes the deck's velocity)."""
+    vs, ds = odom_series(vehicle), odom_series(deck)
+    if len(vs.t) < 2 or len(ds.t) == 0:
+        return None
+    h = height_series(vehicle, deck).values[:, 0]
+    on = np.flatnonzero(h <= gear + 0.005)
+    if not len(on) or on[0] == 0:
+        return None
+    i = int(on[0]) - 1
+    rel = vs.values[i, 3:6] - np.array([np.interp(vs.t[i], ds.t, ds.values[:, k]) for k in (3, 4, 5)])
+    return {"time_s": float(vs.t[on[0]]) - epoch, "vertical_speed": float(rel[2]),
+            "lateral_speed": float(math.hypot(rel[0], rel[1])), "height": float(h[on[0]]),
+            "source": "odometry (no contact message in the recording)",
+            "sample_before_s": float(vs.t[on[0]] - vs.t[i])}
+
+
+def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
+    """Each stretch of controller steps in a failsafe phase: start, end (first step out of it, or the
+    last step of the run while still in it), the alarm that started it and the height estimate then."""
+    episodes: list[dict[str, Any]] = []
+    cur: dict[str, Any] | None = None
+    for s in status:
+        if s.phase.startswith("failsafe"):
+            if cur is None:
+                cur = {"start_s": stamp_s(s) - epoch, "end_s": None, "reason": s.alarm, "phase": s.phase,
+                       "height_estimate_m": -s.position_estimate.z}
+                episodes.append(cur)
+        elif cur is not None:
+            cur["end_s"], cur["ended_in"] = stamp_s(s) - epoch, s.phase
+            cur = None
+    if cur is not None:
+        cur["end_s"], cur["ended_in"] = stamp_s(status[-1]) - epoch, None  # still in failsafe at the end
+    return episodes
+
+
+def problems(summary: dict[str, Any]) -> list[str]:
+    """What makes a run that ran to its end a failure anyway: a hard landing."""
+    td = summary.get("touchdown")
+    if td and td.get("hard"):
+        return [f"hard landing: touched down at {abs(td['vertical_speed']):.2f} m/s relative to the deck "
+                f"(safe: {td['safe_speed']:.2f} m/s, scenario.safe_touchdown_speed) at {td['time_s']:.2f} s"]
+    return []
+
+
+def apply_verdict(path: Path) -> dict[str, Any]:
+    """Fold the landing verdict into the supervisor's `run` block of summary.json: a hard landing makes
+    run.ok false and is listed in run.problems (run.errors stay the supervisor's own)."""
+    import json
+
+    summary = json.loads(path.read_text())
+    found = problems(summary)
+    run = summary.setdefault("run", {})
+    run["problems"] = found
+    if found:
+        run["ok"] = False
+    path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+    return summary
+
+
+def _phase_changes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
+    changes = []
+    prev = None
+    for s in status:
+        if s.phase != prev:
+            changes.append({"t": stamp_s(s) - epoch, "phase": s.phase, "alarm": s.alarm})
+            prev = s.phase
+    return changes

@@ -1,0 +1,192 @@
+"""The real-time executor: a node's timers on the wall clock and its inputs through its links.
+
+Timers are drift-free, aligned to multiples of their period. A message from the topic's own
+publisher passes this node's link shaper and is delivered when due: at once on the receiving
+thread when the link is unshaped (under the executor lock), else from the executor's heap.
+Other publishers' messages are classified and queued on the receiving thread (rig.runtime.admission)
+and drained in small batches between the other actions.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from rig.runtime import wire
+from rig.runtime.actions import DRAIN, Call, Drain, Incoming, RealtimeAction, TimerTick
+from rig.runtime.admission import NO_HEADER, cdr_header_ok
+from rig.runtime.timers import AnyTimer
+
+if TYPE_CHECKING:
+    from rig.runtime.node import Node
+
+SPIN_S = 0.0004  # busy-wait at most this long before an action is due
+DRAIN_BATCH = 8  # queued payloads decoded per executor action (rig.runtime.admission), between the others
+LATENCY_SAMPLES = 4096  # timer lateness: the most recent ones
+
+# Ranks at one instant: inputs and calls before timers.
+RANK_INPUT, RANK_TIMER = 0, 1
+
+
+class RealtimeExecutor:
+    def __init__(self, node: Node, control_keys: tuple[str, ...]) -> None:
+        self.node = node
+        self._control_keys = control_keys
+        self._cv = threading.Condition()
+        self._heap: list[tuple[int, int, int, RealtimeAction]] = []
+        self._order = itertools.count()
+        self.exec_lock = threading.RLock()  # callbacks run one at a time, in any thread
+        self.running = False  # run() is on: a due message may be delivered on the receiving thread
+        self.timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # fired - due, ns
+
+    # ---------------------------------------------------------------- the heap
+    def push(self, due: int, action: RealtimeAction) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (due, RANK_INPUT, next(self._order), action))
+            self._cv.notify_all()
+
+    def _push_timer(self, tm: AnyTimer) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, (tm.next_ns, RANK_TIMER, next(self._order), TimerTick(tm)))
+            self._cv.notify_all()
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run fn on the executor thread."""
+        self.push(time.time_ns(), Call(fn))
+
+    # ---------------------------------------------------------------- the receiving threads
+    def receive(self, key: str, payload: bytes, att: bytes | None) -> None:
+        """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.runtime.admission)."""
+        node = self.node
+        name = att[wire.HEAD_SIZE:] if att is not None and len(att) >= wire.HEAD_SIZE else None
+        gate = node._gates.get((key, name)) or node._gate(key, name, att)
+        if gate.echo:
+            return
+        if not gate.own:
+            # Another publisher: counted in its gate; refused unread when it cannot be CDR or its
+            # queue is full, else queued for the executor (rig.runtime.admission).
+            gate.arrivals += 1
+            if not cdr_header_ok(payload):
+                gate.decode += 1
+                return
+            adm = node._admission
+            if adm.saturated(key, gate.src):
+                gate.flood += 1
+                return
+            dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att))
+            gate.flood += dropped
+            if schedule:
+                self.push(time.time_ns(), DRAIN)
+            return
+        meta = wire.unpack(att)
+        if meta is not None and meta.src == node.name:
+            return
+        src = node._count_source(key, meta)
+        # The topic's own publisher, from here on (the others went through their gate above).
+        if not cdr_header_ok(payload):  # random bytes, empty payloads: refused without decoding
+            node._refuse(key, "decode", "not a CDR_LE payload", src)
+            return
+        now = time.time_ns()
+        if meta is None or (key in self._control_keys and key not in node._subs):
+            self.push(now, Incoming(key, payload, meta))
+            return
+        decision = node.links.shaper(key, node.name).offer(meta.seq, meta.pub_ns)
+        if decision.due is None:
+            return
+        if decision.due <= now and self.running and getattr(node.bus, "direct_delivery", False):
+            # Due already (an unshaped link): run the callback here, under the executor lock, rather
+            # than waking the executor thread (one thread hop less on every message).
+            with self.exec_lock:
+                node._now = max(node._now, now)
+                self._dispatch(key, payload, meta)
+            return
+        self.push(max(decision.due, now), Incoming(key, payload, meta))
+
+    # ---------------------------------------------------------------- the executor thread
+    def run(self, stop: threading.Event, until_ns: int | None = None) -> None:
+        """Run the timers and the queued actions until `stop`, or the first action due after until_ns."""
+        now = time.time_ns()
+        for tm in self.node._timers:
+            tm.start_at(now)
+            self._push_timer(tm)
+        self.running = True
+        try:
+            self._loop(stop, until_ns)
+        finally:
+            self.running = False
+
+    def _loop(self, stop: threading.Event, until_ns: int | None) -> None:
+        node = self.node
+        while not stop.is_set():
+            with self._cv:
+                while True:
+                    if stop.is_set():
+                        return
+                    wait = 0.2
+                    if self._heap:
+                        wait = (self._heap[0][0] - time.time_ns()) / 1e9
+                        if wait <= 0:
+                            break
+                    if wait > SPIN_S:
+                        hook = node.idle_hook
+                        if hook is not None and hook(wait):
+                            continue  # it took some of the wait: look again
+                        self._cv.wait(min(wait - SPIN_S / 2, 0.2))
+                    else:
+                        break
+                if not self._heap:
+                    continue
+                due = self._heap[0][0]
+            # Spin the last stretch (at most SPIN_S, on the monotonic clock too, so that a step of the
+            # wall clock cannot make a SCHED_FIFO thread spin): condition waits overshoot by ~0.1 ms.
+            spin_end = time.perf_counter_ns() + int(SPIN_S * 1e9)
+            while time.time_ns() < due and time.perf_counter_ns() < spin_end:
+                pass
+            with self._cv:
+                _due, _rank, _n, action = heapq.heappop(self._heap)
+            if until_ns is not None and due > until_ns:
+                return
+            with self.exec_lock:
+                node._now = max(node._now, due)
+                match action:
+                    case TimerTick(tm):
+                        fired = time.time_ns()
+                        self.timer_lateness.append(fired - due)
+                        if node._rt_trace is not None:
+                            node._traced("timer", str(node._timers.index(tm))).append((due, fired))
+                        tm.callback()
+                        tm.advance()
+                        self._push_timer(tm)
+                    case Incoming(key, payload, meta):
+                        self._dispatch(key, payload, meta)
+                    case Drain():
+                        self._drain()
+                    case Call(fn):
+                        fn()
+
+    def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
+        """Deliver and/or run a command; a publisher that is not the topic's declared one is judged
+        by the outcome (rig.runtime.admission)."""
+        node = self.node
+        ok = None
+        if key in node._subs:
+            ok = node._deliver(key, payload, meta)
+        if key in self._control_keys:
+            decoded = node._control(key, payload, meta.src if meta is not None else NO_HEADER)
+            ok = decoded if ok is None else ok
+        src = meta.src if meta is not None else NO_HEADER
+        if ok is not None and not node._admission.own(key, src):
+            node._admission.verdict(key, src, ok)
+
+    def _drain(self) -> None:
+        """Decode and validate a few queued untrusted payloads, within their budgets."""
+        batch, delay = self.node._admission.take(DRAIN_BATCH)
+        for key, _src, payload, meta in batch:
+            self._dispatch(key, payload, meta)
+        if delay is not None:
+            self.push(time.time_ns() + round(delay * 1e9), DRAIN)

@@ -1,0 +1,219 @@
+"""Transports: a Zenoh session per process, or an in-memory bus for `rig up --in-process`.
+
+Both offer the same small surface (put, subscribe, liveliness token, queryable) so that the node
+runtime does not care which one carries its messages. Payloads are CDR bytes; the attachment
+carries the runtime's per-message header (see rig.runtime.wire).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fnmatch
+import json
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from protocol.topics import LOCKSTEP_ALL
+
+EXPRESS_PREFIX = LOCKSTEP_ALL[:-2]
+
+DataCallback = Callable[[str, bytes, bytes | None], None]
+QueryHandler = Callable[[str, bytes | None], bytes]
+
+
+def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | None = None,
+                 service: str | None = None, tool: bool = False) -> zenoh.Config:
+    """The Zenoh config of one rig process: explicit endpoints, multicast scouting off.
+
+    listen=True: this process listens on zenoh.endpoint (the supervisor); otherwise it connects
+    there. A deployment config file (services.SERVICE.zenoh_config, else zenoh.config) is the base
+    when given.
+
+    tool=True (rig cmd, rig echo, rig top: short-lived processes): a Zenoh client, whatever
+    zenoh.mode, so that the router forwards its puts to every subscriber. A new peer's puts reach only
+    the peers it is linked with, and gossip links it with the rig's peers some time after it opened:
+    an operator command reached the supervisor (the router) but not the services or the recorder."""
+    zcfg = cfg["zenoh"]
+    own = cfg.get("services", {}).get(service, {}).get("zenoh_config", "") if service else ""
+    path = own or zcfg.get("config") or ""
+    conf = zenoh.Config.from_file(path) if path else zenoh.Config()
+    ep = endpoint or zcfg["endpoint"]
+    mode = "router" if listen else "client" if tool else zcfg["mode"]
+    if not path:
+        conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    lease = int(zcfg.get("lease_ms") or 0)
+    if lease > 0:
+        # A frozen or cut-off peer loses its links (and its liveliness tokens) after one lease.
+        conf.insert_json5("transport/link/tx/lease", str(lease))
+        conf.insert_json5("transport/link/tx/keep_alive", "4")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps([ep]))
+        if not path and mode == "peer":
+            # Peers listen on an ephemeral loopback port so that gossip can link them directly.
+            host = ep.split("/", 1)[1].rsplit(":", 1)[0] if "/" in ep else "127.0.0.1"
+            conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:0"]))
+        # Keep retrying the rig endpoint at start: services may come up before the supervisor listens.
+        conf.insert_json5("connect/timeout_ms", "-1")
+    return conf
+
+
+class ZenohBus:
+    # Subscriber callbacks run on Zenoh's threads, which hold no node's lock: a node may run a due
+    # delivery right there (see Node._on_data).
+    direct_delivery = True
+
+    def __init__(self, conf: zenoh.Config) -> None:
+        self.session = zenoh.open(conf)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keep: list[Any] = []
+        self._lock = threading.Lock()
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self._declare(key)
+                    self._pubs[key] = pub
+        pub.put(payload, attachment=attachment)
+
+    def _declare(self, key: str) -> zenoh.Publisher:
+        # Lockstep steps and acknowledgements are on the critical path of every simulated period:
+        # sent at once (express), never waiting to be batched with other messages.
+        return self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+            express=key.startswith(EXPRESS_PREFIX))
+
+    def wait_matching(self, key: str, timeout: float) -> bool:
+        """Declare the publisher of `key` and wait until a subscriber matches it: a put made before the
+        session has learnt of the subscribers' interest can be lost."""
+        self.put_publisher(key)
+        pub = self._pubs[key]
+        deadline = time.monotonic() + timeout
+        # (zenoh's stub types matching_status as bool; at run time it is a MatchingStatus)
+        while not pub.matching_status.matching:  # type: ignore[attr-defined]
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)  # polling a status flag: Zenoh has no blocking wait for it here
+        return True
+
+    def put_publisher(self, key: str) -> None:
+        if key not in self._pubs:
+            with self._lock:
+                if key not in self._pubs:
+                    self._pubs[key] = self._declare(key)
+
+    def subscribe(self, key_expr: str, callback: DataCallback) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            callback(str(sample.key_expr), sample.payload.to_bytes(),
+                     att.to_bytes() if att is not None else None)
+
+        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def liveliness_token(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def queryable(self, key: str, handler: QueryHandler) -> None:
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            try:
+                reply = handler(str(query.selector.parameters), payload)
+            except Exception as exc:  # the asker gets the reason, the service keeps running
+                reply = json.dumps({"ok": False, "error": str(exc)}).encode()
+            query.reply(query.key_expr, reply)
+
+        self._keep.append(self.session.declare_queryable(key, on_query))
+
+    def alive(self, key_expr: str, timeout: float = 1.0) -> list[str]:
+        replies = self.session.liveliness().get(key_expr, timeout=timeout)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+    def close(self) -> None:
+        for obj in self._keep:
+            with contextlib.suppress(Exception):
+                obj.undeclare()
+        self._keep.clear()
+        self.session.close()
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh key-expression match for the forms the rig uses: exact, `*` (one chunk), `**`."""
+    if pattern == key:
+        return True
+    if "*" not in pattern:
+        return False
+    p_parts, k_parts = pattern.split("/"), key.split("/")
+    return _match_parts(p_parts, k_parts)
+
+
+def _match_parts(p: list[str], k: list[str]) -> bool:
+    if not p:
+        return not k
+    if p[0] == "**":
+        return any(_match_parts(p[1:], k[i:]) for i in range(len(k) + 1))
+    if not k:
+        return False
+    return fnmatch.fnmatchcase(k[0], p[0]) and _match_parts(p[1:], k[1:])
+
+
+class MemoryHub:
+    """The shared medium of the in-process mode: every MemoryBus attached to one hub sees the
+    others' puts, synchronously, in the publisher's thread."""
+
+    def __init__(self) -> None:
+        self.subs: list[tuple[str, DataCallback]] = []
+        self.queryables: dict[str, QueryHandler] = {}
+        self.tokens: set[str] = set()
+        self.lock = threading.Lock()
+        self._cache: dict[str, list[DataCallback]] = {}
+
+    def targets(self, key: str) -> list[DataCallback]:
+        cbs = self._cache.get(key)
+        if cbs is None:
+            cbs = [cb for pat, cb in self.subs if key_matches(pat, key)]
+            self._cache[key] = cbs
+        return cbs
+
+
+class MemoryBus:
+    # put() calls subscribers in the publisher's thread, inside the publisher's own callback: running
+    # them there would take two nodes' locks in either order. Deliveries go through the executor.
+    direct_delivery = False
+
+    def __init__(self, hub: MemoryHub) -> None:
+        self.hub = hub
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        for cb in self.hub.targets(key):
+            cb(key, payload, attachment)
+
+    def subscribe(self, key_expr: str, callback: DataCallback) -> None:
+        with self.hub.lock:
+            self.hub.subs.append((key_expr, callback))
+            self.hub._cache.clear()
+
+    def liveliness_token(self, key: str) -> None:
+        self.hub.tokens.add(key)
+
+    def queryable(self, key: str, handler: QueryHandler) -> None:
+        self.hub.queryables[key] = handler
+
+    def alive(self, key_expr: str, timeout: float = 1.0) -> list[str]:
+        return [t for t in self.hub.tokens if key_matches(key_expr, t)]
+
+    def close(self) -> None:
+        pass
+
+
+def read_json_file(path: str | Path) -> Any:
+    return json.loads(Path(path).read_text())

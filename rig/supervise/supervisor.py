@@ -1,0 +1,475 @@
+"""The supervisor behind `rig up`: one config in, a whole rig running, a recording out.
+
+It listens on zenoh.endpoint, starts each service as its own OS process (or all in one process
+with --in-process), waits for their liveliness tokens, drives the lockstep clock or lets the
+real-time rig run, watches every OS process and its liveliness token, restarts by policy,
+and stops everything in order (controller first, recorder last) with SIGTERM, then SIGKILL
+after run.stop_timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocol import codec
+from protocol import messages as m
+from protocol.stamps import to_time
+from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY, RECORDER_FLUSH, STANDBY
+from rig.config import dumps
+from rig.runtime import wire
+from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
+from rig.services import lockstep_order, needed, stop_order
+from rig.supervise import inprocess, process_identity, standbys
+
+log = logging.getLogger("rig.supervisor")
+
+# The stop order (the controller first: no more commands; the recorder last: it records the rest) and
+# the standby order (one at a time, the control chain's first) come from the services' declarations.
+
+
+class RunFailed(RuntimeError):
+    pass
+
+
+@dataclass
+class Proc:
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    restarts: int = 0
+    started: float = field(default_factory=time.monotonic)
+    standby: bool = False  # a pre-started process waiting for its go (rig.supervise.runner --standby)
+
+
+class Supervisor:
+    def __init__(self, cfg: dict[str, Any], out: Path, *, in_process: bool = False) -> None:
+        self.cfg = cfg
+        self.out = out
+        self.in_process = in_process
+        self.stop = threading.Event()
+        self.procs: dict[str, Proc] = {}
+        self.failed: list[str] = []
+        self.events_seq = 0
+        self.bus: Any = None
+        self.stop_reason = ""
+        self.result: Any = None
+        self.participants = lockstep_order(cfg)
+        self.services = [s for s in ("recorder", "ground-station") if needed(cfg, s)] + self.participants
+        for name in cfg["services"]:
+            if name not in self.services and needed(cfg, name):
+                self.services.append(name)
+        self.lockstep = cfg["run"]["clock"] == "lockstep"
+        self._alive: set[str] = set()
+        self._answered: set[tuple[str, int]] = set()
+        self._alive_cv = threading.Condition()
+        # Real time: a standby per service (services.NAME.standby), promoted at a restart.
+        self.standbys: dict[str, Proc] = {}
+        self._standby_ready: set[str] = set()
+        self._standby_failures: dict[str, int] = {}
+        self._rt_priority = 0  # real time: the supervisor's SCHED_FIFO priority (realtime.supervisor_priority)
+
+    # ------------------------------------------------------------------ events
+    def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
+        log.log(level, "%s: %s", code, text)
+        if self.bus is None:
+            return
+        self.events_seq += 1
+        stamp = t_ns if t_ns is not None else (0 if self.lockstep else time.time_ns())
+        ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
+                     text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
+        self.bus.put(EVENTS, codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
+
+    # ------------------------------------------------------------------ processes
+    def _spawn(self, name: str, *, standby: bool = False) -> Proc:
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        log_path = logs / f"{name}.log"
+        fh = open(log_path, "ab")  # noqa: SIM115 - owned by the child
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        # services.NAME.command: a prefix such as `ip netns exec NS` (another network namespace).
+        prefix = [str(a) for a in self.cfg["services"].get(name, {}).get("command", [])]
+        popen = subprocess.Popen(
+            [*prefix, sys.executable, "-m", "rig.supervise.runner", name, str(self.out / "config.resolved.json"),
+             *(["--standby"] if standby else [])],
+            stdin=subprocess.PIPE if standby else None, stdout=fh, stderr=subprocess.STDOUT, env=env,
+            start_new_session=True)
+        fh.close()
+        proc = Proc(name, popen, log_path, standby=standby)
+        if standby:
+            self.standbys[name] = proc
+        else:
+            self.procs[name] = proc
+        self._write_pids()
+        # Woken at the exit of the process (waitpid in a thread of its own), not at the next poll.
+        threading.Thread(target=self._watch_exit, args=(popen,), daemon=True, name=f"wait-{name}").start()
+        return proc
+
+    def _watch_exit(self, popen: subprocess.Popen[bytes]) -> None:
+        if self._rt_priority:
+            from rig.runtime import realtime
+
+            realtime.thread_policy(self._rt_priority)
+        popen.wait()
+        with self._alive_cv:
+            self._alive_cv.notify_all()
+
+    def _write_pids(self) -> None:
+        pids = {name: p.popen.pid for name, p in self.procs.items()}
+        standby = {name: p.popen.pid for name, p in self.standbys.items()}
+        # Written aside and renamed: tests and tools read it while the supervisor rewrites it.
+        path = self.out / "processes.json"
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids, "standby": standby}))
+        os.replace(tmp, path)
+
+    def _on_standby(self, sample_key: str, put: bool) -> None:
+        name = sample_key.rsplit("/", 1)[-1]
+        with self._alive_cv:
+            if put:
+                self._standby_ready.add(name)
+            else:
+                self._standby_ready.discard(name)
+            self._alive_cv.notify_all()
+
+    def _on_alive(self, sample_key: str, put: bool) -> None:
+        name = sample_key.rsplit("/", 1)[-1]
+        with self._alive_cv:
+            if put:
+                self._alive.add(name)
+            else:
+                self._alive.discard(name)
+            self._alive_cv.notify_all()
+
+    def _wait_alive(self, names: list[str], timeout: float, deadline: float) -> None:
+        """Until every one of `names` has its liveliness token; RunFailed at `deadline` (monotonic),
+        the end of run.startup_timeout = `timeout`, or when one exits."""
+        with self._alive_cv:
+            while True:
+                missing = [n for n in names if n not in self._alive]
+                if not missing:
+                    return
+                for n in missing:
+                    p = self.procs.get(n)
+                    if p is not None and p.popen.poll() is not None:
+                        raise RunFailed(f"{n} exited with code {p.popen.returncode} at start-up; "
+                                        f"see {p.log_path}:\n{_tail(p.log_path)}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RunFailed(f"services not up after {timeout} s: {', '.join(missing)}")
+                self._alive_cv.wait(min(left, 0.05))
+
+    def process_alive(self, name: str) -> bool:
+        p = self.procs.get(name)
+        return p is None or p.popen.poll() is None
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> int:
+        if not self.lockstep:  # as in every service
+            sys.setswitchinterval(float(self.cfg["run"]["switch_interval_ms"]) / 1e3)
+        self.out.mkdir(parents=True, exist_ok=True)
+        # The run owns its folder: outputs of an earlier run there would be mistaken for this one's.
+        for stale in [*self.out.glob("rig*.mcap"), self.out / "summary.json", self.out / "ground.rrd",
+                      self.out / "processes.json", *self.out.glob("logs/*.log")]:
+            stale.unlink(missing_ok=True)
+        self.cfg["run"]["out"] = str(self.out)
+        self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
+        self.cfg["run"]["supervisor"] = process_identity.identity(os.getpid())
+        (self.out / "config.resolved.json").write_text(dumps(self.cfg))
+        try:
+            if self.in_process:
+                inprocess.run_in_process(self)
+            else:
+                self._run_processes()
+        except (RunFailed, LockstepError) as exc:
+            log.error("run failed: %s", exc)
+            self.failed.append(str(exc))
+        code = 1 if self.failed else 0
+        summary_path = self.out / "summary.json"
+        try:
+            from rig.record.summary import summarize
+
+            summary = summarize(self.out / "rig.mcap", self.cfg)
+        except Exception as exc:  # a broken recording must still leave a summary saying so
+            log.exception("summary failed")
+            summary = {"error": f"summary failed: {exc}"}
+            code = code or 1
+        summary["run"] = {"ok": not self.failed, "errors": self.failed, "stop_reason": self.stop_reason,
+                          "clock": self.cfg["run"]["clock"], "seed": self.cfg["run"]["seed"],
+                          "in_process": self.in_process, "out": str(self.out)}
+        if self.result is not None:
+            summary["run"].update({"sim_end_s": self.result.end_ns / 1e9, "steps": self.result.steps,
+                                   "wall_s": self.result.wall_s,
+                                   "real_time_factor": (self.result.end_ns / 1e9) / max(self.result.wall_s, 1e-9)})
+        summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        return code
+
+    def _run_processes(self) -> None:
+        from rig.runtime.transport import ZenohBus, zenoh_config
+
+        listen = bool(self.cfg["zenoh"]["listen"])
+        self.bus = ZenohBus(zenoh_config(self.cfg, listen=listen))
+        rt = self.cfg.get("realtime") or {}
+        if not self.lockstep and rt.get("enabled", True):
+            from rig.runtime import realtime
+
+            self._rt_priority = int(rt.get("supervisor_priority", 0))
+            why = realtime.supervisor_policy(self._rt_priority)
+            if why:
+                self._rt_priority = 0
+                log.warning("realtime fallback: supervisor: %s", why)
+            else:
+                log.info("realtime: supervisor sched fifo %d (%s)", self._rt_priority, realtime.sched_summary())
+        try:
+            self.bus.session.liveliness().declare_subscriber(
+                ALIVE + "*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
+            self.bus.session.liveliness().declare_subscriber(
+                STANDBY + "*", lambda s: self._on_standby(str(s.key_expr), s.kind == _PUT), history=True)
+            timeout = float(self.cfg["run"]["startup_timeout"])
+            deadline = time.monotonic() + timeout
+            for stage in self._start_stages():
+                for name in stage:
+                    self._spawn(name)
+                self._wait_alive(list(self.procs), timeout, deadline)
+            self.event("rig.up", f"services up: {', '.join(self.services)}")
+            self.bus.liveliness_token(READY)  # tools and tests wait for this
+            if self.lockstep:
+                stepper = ZenohStepper(self.bus, float(self.cfg["lockstep"]["ack_timeout"]),
+                                       alive=self.process_alive)
+                master = Master(self.cfg, self.participants, stepper, self.bus)
+                watcher = threading.Thread(target=self._watch_lockstep, daemon=True)
+                watcher.start()
+                self._trace_steps(stepper)
+                self.result = master.run(float(self.cfg["run"]["duration"]), stop=self.stop)
+                self.stop_reason = self.result.stop_reason
+                self._write_step_profile(stepper)
+                self._flush_recorder(self.result.watermarks)
+            else:
+                self._run_realtime()
+        finally:
+            self._stop_all()
+            self.bus.close()
+            if self._rt_priority:
+                from rig.runtime import realtime
+
+                realtime.normal_policy()  # the summary next: seconds of CPU
+
+    def _trace_steps(self, stepper: Any) -> None:
+        if self.cfg["lockstep"]["trace"]:
+            stepper.trace = []
+
+    def _write_step_profile(self, stepper: Any) -> None:
+        if stepper.trace is None or self.result is None:
+            return
+        from rig.runtime import lockstep_profile
+
+        result = lockstep_profile.write(self.out, stepper.trace, self.result.wall_s)
+        log.info("lockstep profile (median us / sum ms per phase), %s:\n%s",
+                 self.out / "lockstep_profile.json", lockstep_profile.table(result))
+
+    def _start_stages(self) -> list[list[str]]:
+        """Real time: the recorder first, the controller last, the rest in between, each stage once the
+        previous one's tokens are up. A service's token is declared after its subscriptions, so the
+        recording holds every stream from its first message, and the flight (the controller's
+        autostart) begins once the rig is up rather than while a slow service (the ground station,
+        seconds on a loaded machine) still starts. Lockstep: all at once (nothing moves before the
+        master's first step, and the recorder's flush checks that it got everything)."""
+        if self.lockstep:
+            return [list(self.services)]
+        first = [s for s in self.services if s == "recorder"]
+        last = [s for s in self.services if s == "controller"]
+        middle = [s for s in self.services if s not in first and s not in last]
+        return [stage for stage in (first, middle, last) if stage]
+
+    def _watch_lockstep(self) -> None:
+        # Lockstep cannot restart a service without losing determinism: a death fails the run.
+        while not self.stop.is_set():
+            for name, p in list(self.procs.items()):
+                if p.popen.poll() is not None and name not in self.participants:
+                    self._handle_exit(p)
+            time.sleep(0.05)
+
+    def _run_realtime(self) -> None:
+        stop_requested = threading.Event()
+
+        def on_event(key: str, payload: bytes, att: bytes | None) -> None:
+            try:
+                ev = codec.decode(m.Event, payload)
+            except codec.DecodeError:
+                return
+            if ev.code == "run.stop_requested":
+                self.stop_reason = ev.text or f"{ev.source} requested stop"
+                stop_requested.set()
+
+        self.bus.subscribe(EVENTS, on_event)
+        self.bus.subscribe(GROUND_COMMAND, self._on_link_command)
+        deadline = time.monotonic() + float(self.cfg["run"]["duration"])
+        lost: dict[str, float] = {}
+        grace = float(self.cfg["run"]["liveliness_grace"])
+        watch = self._start_topic_watch()
+        while not self.stop.is_set() and not stop_requested.is_set():
+            now = time.monotonic()
+            if now >= deadline:
+                self.stop_reason = "duration"
+                break
+            if watch is not None and watch.due(now) and self._topics_missing(watch):
+                break
+            standbys.keep_standbys(self)
+            for p in list(self.procs.values()):
+                if p.popen.poll() is not None:
+                    lost.pop(p.name, None)
+                    self._handle_exit(p)
+                    continue
+                # A live process whose liveliness token vanished is hung (or cut off): kill it so
+                # that the restart policy applies.
+                if p.name not in self._alive and now - p.started > float(self.cfg["run"]["startup_timeout"]):
+                    since = lost.setdefault(p.name, now)
+                    if now - since > grace:
+                        self.event("service.unresponsive", f"{p.name} lost its liveliness token for "
+                                   f"{now - since:.1f} s while its process runs: killing it", level=30,
+                                   service=p.name)
+                        p.popen.kill()
+                        lost.pop(p.name, None)
+                elif p.name in self._alive:
+                    lost.pop(p.name, None)
+            with self._alive_cv:
+                self._alive_cv.wait(0.02)
+        if self.stop.is_set():
+            self.stop_reason = "interrupted"
+
+    def _start_topic_watch(self) -> Any:
+        """Real time: watch that every stream the running services consume gets a publisher."""
+        if self.cfg["run"]["missing_topics"] == "off":
+            return None
+        from rig.supervise.topic_watch import start_watch
+
+        return start_watch(self.bus.session, list(self.procs), float(self.cfg["run"]["startup_timeout"]))
+
+    def _topics_missing(self, watch: Any) -> bool:
+        """Report the consumed topics that stayed silent; True when that fails the run."""
+        text = watch.report(float(self.cfg["run"]["startup_timeout"]), tuple(self.procs))
+        if not text:
+            return False
+        fail = self.cfg["run"]["missing_topics"] == "fail"
+        self.event("topic.missing", text, level=40 if fail else 30, topics=",".join(watch.missing()))
+        if fail:
+            self.failed.append(text)
+            self.stop_reason = "missing topic"
+        return fail
+
+    def _on_link_command(self, key: str, payload: bytes, att: bytes | None) -> None:
+        """Real time: the nodes apply link changes themselves; the supervisor validates and answers."""
+        try:
+            cmd = codec.decode(m.GroundCommand, payload)
+        except codec.DecodeError:
+            return
+        if cmd.command != "link" or (cmd.source, cmd.id) in self._answered:
+            return
+        self._answered.add((cmd.source, cmd.id))
+        from rig.runtime.links import parse_link_command
+
+        try:
+            lc = parse_link_command(cmd.args)
+            ok, text = True, f"link {lc.topic} ({lc.subscriber}): {lc.changes}"
+        except ValueError as exc:
+            ok, text = False, f"link refused: {exc}"
+        self.events_seq += 1
+        now = time.time_ns()
+        res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
+                              message=text)
+        self.bus.put(COMMAND_RESULT, codec.encode(res), wire.pack(b"supervisor", self.events_seq, now, 0))
+        self.event("link.changed" if ok else "command.refused", text, level=20 if ok else 30)
+
+    def _handle_exit(self, p: Proc) -> None:
+        policy = self.cfg["services"][p.name]["restart"]
+        code = p.popen.returncode
+        if self.stop.is_set():
+            return
+        restart = policy == "always" or (policy == "on-failure" and code != 0)
+        if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
+            t0 = time.monotonic()
+            new = standbys.promote(self, p.name)  # first: the go is what the restart waits for
+            self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
+                       service=p.name, exit_code=code)
+            how = "its standby"
+            if new is None:
+                new = self._spawn(p.name)
+                how = "a new process"
+            new.restarts = p.restarts + 1
+            self.event("service.restarted", f"{p.name} restarted (restart {new.restarts}, {how})", level=30,
+                       service=p.name, restarts=new.restarts, spawn_ms=round((time.monotonic() - t0) * 1e3, 1),
+                       standby=how == "its standby")
+            return
+        if code == 0 and policy in ("on-failure", "never"):
+            # A clean exit is not a failure: the service is done, the run goes on without it.
+            del self.procs[p.name]
+            self._write_pids()
+            self.event("service.exited", f"{p.name} exited cleanly (code 0, restart policy {policy}): "
+                       "done, the run goes on without it", level=30, service=p.name, exit_code=code)
+            return
+        self.failed.append(f"{p.name} exited with code {code} (restart policy {policy}, "
+                           f"{p.restarts} restarts); see {p.log_path}:\n{_tail(p.log_path)}")
+        self.event("service.failed", f"{p.name} exited with code {code}", level=40, service=p.name)
+        self.stop.set()
+
+    def _flush_recorder(self, watermarks: dict[tuple[str, str], int]) -> None:
+        if "recorder" not in self.procs:  # left out, or done (a clean exit: service.exited)
+            return
+        req = {"expect": [[t, s, q] for (t, s), q in sorted(watermarks.items())], "timeout": 20.0}
+        replies = self.bus.session.get(RECORDER_FLUSH, payload=json.dumps(req).encode(), timeout=25.0)
+        for r in replies:
+            if r.ok is not None:
+                ans = json.loads(r.ok.payload.to_bytes())
+                if not ans.get("ok"):
+                    self.failed.append(f"recorder missed messages: {ans.get('missing')[:5]}")
+                return
+        self.failed.append("recorder did not answer the flush request")
+
+    def _stop_all(self) -> None:
+        self.stop.set()
+        timeout = float(self.cfg["run"]["stop_timeout"])
+        for sb in self.standbys.values():  # they run nothing: at once, in parallel with the rest
+            if sb.popen.poll() is None:
+                sb.popen.send_signal(signal.SIGTERM)
+        for name in stop_order(list(self.procs)):
+            p = self.procs[name]
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGTERM)
+                try:
+                    p.popen.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", name, timeout)
+                    p.popen.kill()
+                    p.popen.wait()
+            if p.popen.returncode not in (0, -signal.SIGTERM):
+                log.warning("%s exited with %s at shutdown", name, p.popen.returncode)
+        for sb in self.standbys.values():
+            try:
+                sb.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                sb.popen.kill()
+                sb.popen.wait()
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+try:
+    import zenoh as _zenoh
+
+    _PUT = _zenoh.SampleKind.PUT
+except Exception:  # pragma: no cover
+    _PUT = None  # type: ignore[assignment]  # (zenoh absent: no sample is ever a put)

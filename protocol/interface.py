@@ -104,6 +104,9 @@ class ServiceInterface:
     outputs: tuple[Output, ...] = ()
     timers: tuple[Timer, ...] = ()
     config: tuple[str, ...] = ()  # config sections the service reads (besides run, links, validation)
+    # Config sections the service owns, declared here rather than in rig/config_schema.py: section name
+    # -> {key: protocol.config_keys.Key}. They join the schema (docs/config.md, validation at load).
+    config_schema: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     lockstep: int | None = None
     stop_rank: int = 50
     standby_rank: int = 50

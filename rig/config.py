@@ -14,7 +14,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from rig.config_schema import SCHEMA, Key
+from protocol.config_keys import Key
+from rig.config_schema import SCHEMA
 
 
 class ConfigError(ValueError):

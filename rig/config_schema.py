@@ -6,44 +6,13 @@ docs/config.md is generated from this table (and a test checks it is current).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
+from protocol.config_keys import B, F, I, Key, S, V
 from protocol.topics import LOCKSTEP_ALL
 from rig.services import interface, names
 
 SERVICES = names()  # the registered services (rig/services.py), in registration order
-
-
-@dataclass(frozen=True)
-class Key:
-    type: str  # float, int, str, bool, vec3, floats, strs, table, tables
-    default: Any
-    doc: str
-    choices: tuple[str, ...] = ()
-    min: float | None = None
-    max: float | None = None
-    schema: dict[str, Any] = field(default_factory=dict)  # for table / tables
-
-
-def F(default: float, doc: str, min: float | None = None, max: float | None = None) -> Key:
-    return Key("float", default, doc, min=min, max=max)
-
-
-def I(default: int, doc: str, min: float | None = None, max: float | None = None) -> Key:  # noqa: E743
-    return Key("int", default, doc, min=min, max=max)
-
-
-def S(default: str, doc: str, choices: tuple[str, ...] = ()) -> Key:
-    return Key("str", default, doc, choices=choices)
-
-
-def B(default: bool, doc: str) -> Key:
-    return Key("bool", default, doc)
-
-
-def V(default: tuple[float, float, float], doc: str) -> Key:
-    return Key("vec3", list(default), doc)
 
 
 TONE = {
@@ -369,20 +338,6 @@ SCHEMA: dict[str, Any] = {
                            "the decay rate of h during landing (eq 29 predicts alpha there when "
                            "alpha h / k is small)."),
     },
-    "wind_gust": {
-        "mode": S("one_minus_cosine", "Gust of the optional wind-gust service (services.wind-gust.enabled): "
-                  "one_minus_cosine: the force rises as force (1 - cos(pi (t - start) / rise_time)) / 2, then "
-                  "holds (a constant Delta, as Theorem 3.1 assumes); dryden: the same plus Dryden turbulence.",
-                  ("one_minus_cosine", "dryden")),
-        "force": V((0.5, 0.0, 0.0), "Force held after the rise (N, world NED), added to the plant's Delta."),
-        "start": F(1.0, "Sim time the rise begins (s).", min=0.0),
-        "rise_time": F(1.0, "Duration of the 1-cosine rise (s).", min=1e-3),
-        "intensity": F(0.2, "Dryden: stationary standard deviation of the turbulence force per axis (N).",
-                       min=0.0),
-        "length_scale": F(10.0, "Dryden: turbulence length scale L (m); time constant L / airspeed.", min=1e-3),
-        "airspeed": F(5.0, "Dryden: airspeed V (m/s) that turns L into the time constant L / V.", min=1e-3),
-        "rate_hz": F(50.0, "Rate of rig/disturbance/gust (Hz), also the Dryden sample rate.", min=1.0),
-    },
     "recorder": {
         "chunk_seconds": F(0.5, "Upper bound on the time a chunk stays open (s): a SIGKILL loses at "
                            "most this much.", min=0.01),
@@ -486,3 +441,16 @@ SCHEMA: dict[str, Any] = {
                    min=1e-3),
     },
 }
+
+
+def _with_declared_sections(schema: dict[str, Any]) -> dict[str, Any]:
+    """The rig's sections plus the ones registered services declare (ServiceInterface.config_schema)."""
+    for name in SERVICES:
+        for section, keys in interface(name).config_schema.items():
+            if section in schema:
+                raise ValueError(f"{name} declares config section {section!r}, which already exists")
+            schema[section] = dict(keys)
+    return schema
+
+
+SCHEMA = _with_declared_sections(SCHEMA)

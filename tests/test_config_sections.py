@@ -8,8 +8,9 @@ from typing import Any
 import pytest
 
 import rig.config
+from protocol.config_keys import Key
 from protocol.schema_fields import from_config, schema_field, schema_fields
-from rig.config_schema import SCHEMA, Key
+from rig.config_schema import SCHEMA
 from rig.runtime.validation import Limits, limits_from_config
 from services.camera_renderer.config import CameraConfig
 from services.controller.config import ControllerConfig

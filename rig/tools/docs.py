@@ -8,8 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from protocol import definitions
+from protocol.config_keys import Key
 from protocol.topics import TOPICS
-from rig.config_schema import SCHEMA, Key
+from rig.config_schema import SCHEMA
 from rig.tools.docs_services import fill_hardware, services_md, topic_publishers, topic_subscribers
 
 

@@ -441,18 +441,28 @@ class Supervisor:
         for sb in self.standbys.values():  # they run nothing: at once, in parallel with the rest
             if sb.popen.poll() is None:
                 sb.popen.send_signal(signal.SIGTERM)
-        for name in stop_order(list(self.procs)):
-            p = self.procs[name]
-            if p.popen.poll() is None:
+        # Real time: one at a time in the declared stop order (the controller first: no more commands).
+        # Lockstep: once the master has stopped stepping nobody publishes, so all at once, the
+        # recorder (which records the rest) last.
+        names = stop_order(list(self.procs))
+        waves = [[n] for n in names]
+        if self.lockstep:
+            waves = [[n for n in names if n != "recorder"], [n for n in names if n == "recorder"]]
+        for wave in waves:
+            live = [self.procs[n] for n in wave if self.procs[n].popen.poll() is None]
+            for p in live:
                 p.popen.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + timeout
+            for p in live:
                 try:
-                    p.popen.wait(timeout)
+                    p.popen.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", name, timeout)
+                    log.warning("%s ignored SIGTERM for %.1f s: SIGKILL", p.name, timeout)
                     p.popen.kill()
                     p.popen.wait()
-            if p.popen.returncode not in (0, -signal.SIGTERM):
-                log.warning("%s exited with %s at shutdown", name, p.popen.returncode)
+            for p in (self.procs[n] for n in wave):
+                if p.popen.returncode not in (0, -signal.SIGTERM):
+                    log.warning("%s exited with %s at shutdown", p.name, p.popen.returncode)
         for sb in self.standbys.values():
             try:
                 sb.popen.wait(timeout)

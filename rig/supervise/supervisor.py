@@ -134,21 +134,19 @@ class Supervisor:
         os.replace(tmp, path)
 
     def _on_standby(self, sample_key: str, put: bool) -> None:
-        name = sample_key.rsplit("/", 1)[-1]
-        with self._alive_cv:
-            if put:
-                self._standby_ready.add(name)
-            else:
-                self._standby_ready.discard(name)
-            self._alive_cv.notify_all()
+        self._on_token(self._standby_ready, sample_key, put)
 
     def _on_alive(self, sample_key: str, put: bool) -> None:
+        self._on_token(self._alive, sample_key, put)
+
+    def _on_token(self, names: set[str], sample_key: str, put: bool) -> None:
+        """A liveliness token .../NAME came (put) or went: `names` follows it."""
         name = sample_key.rsplit("/", 1)[-1]
         with self._alive_cv:
             if put:
-                self._alive.add(name)
+                names.add(name)
             else:
-                self._alive.discard(name)
+                names.discard(name)
             self._alive_cv.notify_all()
 
     def _wait_alive(self, names: list[str], timeout: float, deadline: float) -> None:

@@ -1,8 +1,10 @@
 """The runtime's per-message header, carried in the Zenoh attachment next to the CDR payload.
 
 Layout (little-endian): u64 seq, i64 publication time (ns; sim time in lockstep, Unix time in
-real time), u8 flags, then the publishing node's name in UTF-8. The CDR payload stays exactly
-what ROS 2 writes, so any ROS 2 / rmw_zenoh tool can read it.
+real time), u8 flags, then the publishing node's name in UTF-8. The CDR payload is exactly what
+ROS 2 writes (an MCAP or rosbags reader decodes it), but the keys and this attachment are not
+rmw_zenoh's: a ROS 2 node on rmw_zenoh does not see these topics yet (protocol/ros2_names.py holds
+rmw_zenoh's encodings, tested against a PyPI rmw_zenoh client).
 """
 
 from __future__ import annotations

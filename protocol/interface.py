@@ -91,7 +91,9 @@ class ServiceInterface:
 
     lockstep: rank in the lockstep master's causal order within one sim instant (producers first,
     lower first); None = not stepped (it runs on the wall clock in both modes: recorder, ground
-    station). stop_rank: the supervisor stops lower ranks first (the controller first, no more
+    station). start_stage: in real time the supervisor starts stage 0 (the recorder: every stream from
+    its first message), then 1, then 2 (the controller: the flight begins once the rig is up), each
+    once the one before has its tokens. stop_rank: the supervisor stops lower ranks first (the controller first, no more
     commands; the recorder last, it records the rest). standby_rank: real time, standbys are
     started in this order (the control chain's first). needed: whether the configuration needs the
     service at all once it is enabled (e.g. no camera with oracle flow), with `needed_doc` saying when.
@@ -108,6 +110,7 @@ class ServiceInterface:
     # -> {key: protocol.config_keys.Key}. They join the schema (docs/config.md, validation at load).
     config_schema: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     lockstep: int | None = None
+    start_stage: int = 1  # real time: started in stages, lower first, each once the one before is up
     stop_rank: int = 50
     standby_rank: int = 50
     enabled: bool = True  # default of services.NAME.enabled
@@ -128,6 +131,11 @@ class ServiceInterface:
                 return t
         raise UndeclaredTopic(f"{self.name}: timer {name!r} is not declared in its interface "
                               f"(declared: {', '.join(t.name for t in self.timers) or 'none'})")
+
+    @property
+    def observer(self) -> bool:
+        """It only watches: it publishes nothing of the contract, so nothing waits on it."""
+        return not self.outputs
 
     def publishes(self, topic: str) -> bool:
         return any(o.topic == topic or o.topic == ANY_TOPIC for o in self.outputs)

@@ -192,3 +192,18 @@ def test_the_docs_tables_are_generated_from_the_declarations() -> None:
     proto = protocol_md()
     assert "| **controller** | `rig/flow`" in proto  # the services table, from the declarations
     assert "| `rig/control/thrust` | `rig_msgs/msg/ThrustCommand` | controller | vehicle-plant |" in proto
+
+
+def test_the_supervisors_orders_come_from_the_declarations(tmp_path: Any) -> None:
+    from rig.supervise.supervisor import Supervisor
+
+    cfg = defaults()
+    cfg["run"]["clock"] = "realtime"
+    sup = Supervisor(cfg, tmp_path)
+    stages = sup._start_stages()
+    assert [sorted({interface(n).start_stage for n in s}) for s in stages] == [[0], [1], [2]]
+    assert stages[0] == ["recorder"] and stages[-1] == ["controller"]  # every stream recorded; the flight last
+    cfg["services"]["wind-gust"]["enabled"] = True
+    assert "wind-gust" in Supervisor(cfg, tmp_path).services  # declared, enabled: started, nothing else to edit
+    lock = Supervisor(defaults(), tmp_path)
+    assert lock.participants == lockstep_order(defaults()) and lock._start_stages() == [lock.services]

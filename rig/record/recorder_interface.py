@@ -10,6 +10,7 @@ INTERFACE = ServiceInterface(
     inputs=(Input(ANY_TOPIC, validation="none", raw=True, note="undecoded, from the bus"),),
     timers=(Timer("tick", 10.0, "chunk time bound, heap upkeep"),),
     config=("recorder",),
+    start_stage=0,
     stop_rank=90,
     standby_rank=60,
     sched=Sched("fifo", 20, -2, False),

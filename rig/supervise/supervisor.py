@@ -28,7 +28,7 @@ from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY
 from rig.config import dumps
 from rig.runtime import wire
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
-from rig.services import lockstep_order, needed, stop_order
+from rig.services import interface, lockstep_order, needed, stop_order
 from rig.supervise import inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
@@ -64,10 +64,9 @@ class Supervisor:
         self.stop_reason = ""
         self.result: Any = None
         self.participants = lockstep_order(cfg)
-        self.services = [s for s in ("recorder", "ground-station") if needed(cfg, s)] + self.participants
-        for name in cfg["services"]:
-            if name not in self.services and needed(cfg, name):
-                self.services.append(name)
+        rank = {n: i for i, n in enumerate(self.participants)}
+        self.services = sorted((n for n in cfg["services"] if needed(cfg, n)),
+                               key=lambda n: (interface(n).start_stage, rank.get(n, -1)))
         self.lockstep = cfg["run"]["clock"] == "lockstep"
         self._alive: set[str] = set()
         self._answered: set[tuple[str, int]] = set()
@@ -276,18 +275,18 @@ class Supervisor:
                  self.out / "lockstep_profile.json", lockstep_profile.table(result))
 
     def _start_stages(self) -> list[list[str]]:
-        """Real time: the recorder first, the controller last, the rest in between, each stage once the
-        previous one's tokens are up. A service's token is declared after its subscriptions, so the
-        recording holds every stream from its first message, and the flight (the controller's
+        """Real time: in the declared start stages (the recorder first, the controller last, the rest in
+        between), each stage once the previous one's tokens are up. A service's token is declared after
+        its subscriptions, so the recording holds every stream from its first message, and the flight (the controller's
         autostart) begins once the rig is up rather than while a slow service (the ground station,
         seconds on a loaded machine) still starts. Lockstep: all at once (nothing moves before the
         master's first step, and the recorder's flush checks that it got everything)."""
         if self.lockstep:
             return [list(self.services)]
-        first = [s for s in self.services if s == "recorder"]
-        last = [s for s in self.services if s == "controller"]
-        middle = [s for s in self.services if s not in first and s not in last]
-        return [stage for stage in (first, middle, last) if stage]
+        stages: dict[int, list[str]] = {}
+        for name in self.services:
+            stages.setdefault(interface(name).start_stage, []).append(name)
+        return [stages[k] for k in sorted(stages)]
 
     def _watch_lockstep(self) -> None:
         # Lockstep cannot restart a service without losing determinism: a death fails the run.
@@ -440,12 +439,14 @@ class Supervisor:
             if sb.popen.poll() is None:
                 sb.popen.send_signal(signal.SIGTERM)
         # Real time: one at a time in the declared stop order (the controller first: no more commands).
-        # Lockstep: once the master has stopped stepping nobody publishes, so all at once, the
-        # recorder (which records the rest) last.
+        # Lockstep: once the master has stopped stepping nobody publishes, so all at once, and those
+        # of the last stop rank (the recorder: it records the rest) after them.
         names = stop_order(list(self.procs))
         waves = [[n] for n in names]
-        if self.lockstep:
-            waves = [[n for n in names if n != "recorder"], [n for n in names if n == "recorder"]]
+        if self.lockstep and names:
+            last = interface(names[-1]).stop_rank
+            waves = [[n for n in names if interface(n).stop_rank != last],
+                     [n for n in names if interface(n).stop_rank == last]]
         for wave in waves:
             live = [self.procs[n] for n in wave if self.procs[n].popen.poll() is None]
             for p in live:

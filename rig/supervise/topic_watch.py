@@ -16,11 +16,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.topics import BY_KEY
-from rig.services import publishers_of
+from rig.services import interface, publishers_of, replays_anything
 from rig.tools.discovery import query_service, subscriptions
-
-# Services that only observe (they consume everything, nothing waits on them).
-OBSERVERS = ("recorder", "ground-station", "replay")
 
 
 def required_topics(subscriptions: dict[str, list[str]]) -> dict[str, list[str]]:
@@ -94,7 +91,8 @@ class TopicWatch:
 
 
 def start_watch(session: Any, services: list[str], timeout_s: float) -> TopicWatch:
-    consumers = [s for s in services if s not in OBSERVERS]
+    # Observers (no outputs: nothing waits on them) and the replayer do not make a topic required.
+    consumers = [s for s in services if not interface(s).observer and not replays_anything(s)]
     required = required_topics(query_subscriptions(session, consumers))
     watch = TopicWatch(required, time.monotonic() + timeout_s)
     watch.start(session)

@@ -21,6 +21,7 @@ INTERFACE = ServiceInterface(
     timers=(Timer("step", "controller.rate_hz", "the outer loop (the paper's 15 Hz)"),),
     config=("controller", "scenario"),
     lockstep=50,
+    start_stage=2,
     stop_rank=10,
     standby_rank=20,
     sched=Sched("fifo", 70, -8, True),

@@ -27,7 +27,11 @@ def machine() -> dict[str, Any]:
 
     from rig.record.recorder import versions
 
-    return {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
+    t0 = time.perf_counter()
+    sum(range(3 * 10**7))  # the brief's yardstick of a machine's speed: absolute figures scale with it
+    yardstick = time.perf_counter() - t0
+    return {"sum_range_3e7_s": round(yardstick, 3), "python": platform.python_version(),
+            "platform": platform.platform(), "cpus": os.cpu_count(),
             "processor": platform.processor() or platform.machine(), "numpy": np.__version__,
             "load_average": os.getloadavg(), "versions": versions(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
@@ -88,6 +92,9 @@ def table(r: dict[str, Any]) -> str:
          f"{ls['oracle']['in_process_rtf']:.1f}x", f"{ls['oracle']['ratio']:.2f}", ">= 0.8, >= 20x"),
         ("lockstep RTF, vision", f"distributed {ls['vision']['distributed_rtf']:.1f}x, in-process "
          f"{ls['vision']['in_process_rtf']:.1f}x", f"{ls['vision']['ratio']:.2f}", ">= 0.8, >= 5x"),
+        ("`rig up` overhead beyond the loop, oracle (in-process / distributed)",
+         f"{ls['oracle']['in_process_overhead_s']:.2f} / {ls['oracle']['distributed_overhead_s']:.2f} s",
+         f"machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s", "<= 1.0 / 1.5 s"),
         ("real-time 50 ms injection on 15 Hz",
          f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",
          f"rate {lk['rate_error_pct']:+.3f} %", "<= 0.5 / 2 ms, 0.5 %"),

@@ -91,12 +91,13 @@ class ServiceInterface:
 
     lockstep: rank in the lockstep master's causal order within one sim instant (producers first,
     lower first); None = not stepped (it runs on the wall clock in both modes: recorder, ground
-    station). start_stage: in real time the supervisor starts stage 0 (the recorder: every stream from
-    its first message), then 1, then 2 (the controller: the flight begins once the rig is up), each
-    once the one before has its tokens. stop_rank: the supervisor stops lower ranks first (the controller first, no more
-    commands; the recorder last, it records the rest). standby_rank: real time, standbys are
-    started in this order (the control chain's first). needed: whether the configuration needs the
-    service at all once it is enabled (e.g. no camera with oracle flow), with `needed_doc` saying when.
+    station). start_stage: in real time the supervisor starts stage 0 (the recorder: every stream
+    from its first message), then 1, then 2 (the controller: the flight begins once the rig is up),
+    each once the one before has its tokens. stop_rank: the supervisor stops lower ranks first (the
+    controller first, no more commands; the recorder last, it records the rest). standby_rank: real
+    time, standbys are started in this order (the control chain's first). needed: whether the
+    configuration needs the service at all once it is enabled (e.g. no camera with oracle flow),
+    with `needed_doc` saying when.
     """
 
     name: str

@@ -138,8 +138,6 @@ class ServiceInterface:
         """It only watches: it publishes nothing of the contract, so nothing waits on it."""
         return not self.outputs
 
-    def publishes(self, topic: str) -> bool:
-        return any(o.topic == topic or o.topic == ANY_TOPIC for o in self.outputs)
 
 
 def config_value(cfg: Mapping[str, Any], dotted: str) -> Any:

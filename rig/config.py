@@ -222,13 +222,6 @@ def validate(cfg: dict[str, Any]) -> None:
             raise ConfigError(f"deck term {i}: stop must be after start")
 
 
-def get(cfg: dict[str, Any], dotted: str) -> Any:
-    node: Any = cfg
-    for part in dotted.split("."):
-        node = node[part]
-    return node
-
-
 def dumps(cfg: dict[str, Any]) -> str:
     return json.dumps(cfg, indent=2, sort_keys=True, default=_json_default)
 

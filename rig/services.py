@@ -114,16 +114,20 @@ def standby_order(names_: list[str] | tuple[str, ...]) -> list[str]:
     return sorted(names_, key=lambda n: (interface(n).standby_rank, n))
 
 
+def _matches(key: str, patterns: tuple[str, ...]) -> bool:
+    """`key` is one of `patterns`, or falls under one ending in a one-chunk wildcard `/*`."""
+    return key in patterns or any(p.endswith("/*") and key.startswith(p[:-1]) for p in patterns)
+
+
 def is_runtime_topic(key: str) -> bool:
-    return key in RUNTIME_OUTPUTS or key in RUNTIME_INPUTS or any(
-        p.endswith("/*") and key.startswith(p[:-1]) for p in (*RUNTIME_OUTPUTS, *RUNTIME_INPUTS))
+    return _matches(key, (*RUNTIME_OUTPUTS, *RUNTIME_INPUTS))
 
 
 @functools.cache
 def publishers_of(key: str) -> frozenset[str]:
     """The services that declare `key` as an output (every service and the supervisor for the runtime's
     topics; the supervisor for the lockstep clock's)."""
-    if key in SUPERVISOR_OUTPUTS or any(p.endswith("/*") and key.startswith(p[:-1]) for p in SUPERVISOR_OUTPUTS):
+    if _matches(key, SUPERVISOR_OUTPUTS):
         return frozenset({SUPERVISOR})
     if is_runtime_topic(key):
         return frozenset(interfaces()) | {SUPERVISOR}

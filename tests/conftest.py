@@ -163,3 +163,18 @@ def declared(name: str = "t", **kw: Any) -> Any:
     from rig.runtime.declared import ad_hoc
 
     return ad_hoc(name, **kw)
+
+
+def inline_nodes(cfg: dict[str, Any], hub: Any, names: list[str]) -> dict[str, Any]:
+    """The named services' nodes on an in-memory hub, set up and started, for an inline lockstep run."""
+    from rig.runtime.node import Node
+    from rig.runtime.transport import MemoryBus
+    from rig.services import setup_function
+
+    nodes = {}
+    for name in names:
+        node = Node(name, cfg, MemoryBus(hub), lockstep=True)
+        setup_function(name)(node)
+        node.start()
+        nodes[name] = node
+    return nodes

@@ -28,7 +28,7 @@ from rig.services import (
     stop_order,
 )
 from rig.services import setup_function as service_setup
-from tests.conftest import ROOT, RigProcess, declared
+from tests.conftest import ROOT, RigProcess, declared, inline_nodes
 
 
 def test_a_node_refuses_what_its_service_did_not_declare() -> None:
@@ -158,12 +158,7 @@ def test_a_lockstep_run_steps_the_declared_participants_only() -> None:
     hub = MemoryHub()
     order = lockstep_order(cfg)
     assert order == ["moving-deck", "vehicle-plant", "flow-estimator", "controller"]
-    nodes = {}
-    for name in order:
-        node = Node(name, cfg, MemoryBus(hub), lockstep=True)
-        service_setup(name)(node)
-        node.start()
-        nodes[name] = node
+    nodes = inline_nodes(cfg, hub, order)
     thrusts: list[int] = []
     MemoryBus(hub).subscribe(CONTROL_THRUST, lambda k, p, a: thrusts.append(1))
     Master(cfg, order, InlineStepper(nodes), MemoryBus(hub)).run(1.0)

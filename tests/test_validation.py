@@ -29,7 +29,7 @@ from rig.runtime.validation import REASONS, DuplicateFilter, Limits, content_rea
 from rig.services import lockstep_order
 from rig.services import setup_function as service_setup
 from rig.tools.fuzz_payloads import KINDS, Mutator, built_seed, flip_bits, layout, numeric_slots
-from tests.conftest import declared
+from tests.conftest import declared, inline_nodes
 
 
 def realtime_cfg(tmp: Path | None = None, **flow: Any) -> dict[str, Any]:
@@ -286,12 +286,7 @@ def test_input_stats_message_and_diagnostics_in_a_lockstep_run() -> None:
     hub = MemoryHub()
     diag: list[Any] = []
     MemoryBus(hub).subscribe("rig/diagnostics", lambda k, p, a: diag.append(codec.decode(m.InputStats, p)))
-    nodes = {}
-    for name in order:
-        node = Node(name, cfg, MemoryBus(hub), lockstep=True)
-        service_setup(name)(node)
-        node.start()
-        nodes[name] = node
+    nodes = inline_nodes(cfg, hub, order)
     master = Master(cfg, list(nodes), InlineStepper(nodes), MemoryBus(hub))
     master.run(2.5)
     by_service = {d.service: d for d in diag}

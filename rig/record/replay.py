@@ -73,12 +73,12 @@ def end_ns(mcap: Path, topics: list[str]) -> int:
     return last
 
 
-def load(mcap: Path, topics: list[str], skip: tuple[str, ...] = (), order: list[str] | None = None) -> list[Recorded]:
+def load(mcap: Path, topics: list[str], skip: tuple[str, ...] = ()) -> list[Recorded]:
     """The recorded messages of `topics` (none published by a service in `skip`), in publication order.
 
     Equal publication times are ordered as the lockstep master ordered them: by the publishing
-    service's place in lockstep.order (producers first), then as recorded."""
-    rank = {name: i for i, name in enumerate(order or [])}
+    service's declared lockstep rank (producers first), then as recorded."""
+    rank = {name: i for i, name in enumerate(lockstep_order())}
     rows: list[tuple[int, int, int, Recorded]] = []
     with open(mcap, "rb") as f:
         for i, (_schema, channel, msg) in enumerate(make_reader(f).iter_messages(topics=topics, log_time_order=False)):
@@ -184,7 +184,7 @@ def setup(node: Any) -> threading.Event:
     rc = node.cfg["replay"]
     mcap = Path(rc["file"])
     skip = tuple(s for s in rc["skip_source"].split(",") if s)
-    recs = load(mcap, list(rc["topics"]), skip, order=_recorded_order(mcap))
+    recs = load(mcap, list(rc["topics"]), skip)
     speed = 1.0 if node.lockstep else float(rc["speed"])
     origin = int(rc["origin_ns"])
     groups: list[list[Recorded]] = []
@@ -220,11 +220,6 @@ def setup(node: Any) -> threading.Event:
     return done
 
 
-def _recorded_order(mcap: Path) -> list[str]:
-    """The order equal-time messages were delivered in: the lockstep order (that of the declarations)."""
-    return lockstep_order()
-
-
 def _own_topics(services: list[str]) -> set[str]:
     return {t.key for t in BY_KEY.values() if not is_runtime_topic(t.key) and publishers_of(t.key) & set(services)}
 
@@ -244,7 +239,7 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
     chosen = [t for t in present if (t in topics if topics else not _plumbing(t) and t in BY_KEY)]
     for t in topics or []:
         topic_for(t)  # unknown topics fail here, with the list of known ones
-    recs = load(mcap, chosen, order=_recorded_order(mcap))
+    recs = load(mcap, chosen)
     if not recs:
         return 0
     run = json.loads(json.dumps(cfg))

@@ -411,3 +411,16 @@ def unpack_attachment(data: bytes) -> Attachment:
     if size != GID_SIZE:
         raise ValueError(f"attachment GID length byte is {size}, not {GID_SIZE}")
     return Attachment(seq, stamp, gid)
+
+
+# --- the rig's endpoints -----------------------------------------------------------------------
+
+# Every contract topic is published reliably (the rig's Zenoh publishers block rather than drop) and
+# read without history, as rclcpp's default profile: what the rig's liveliness tokens and its
+# recordings' offered_qos_profiles announce.
+RIG_QOS = ROS_DEFAULT_QOS
+
+
+def topic_qos(key: str) -> Qos:
+    """The QoS the rig offers on a contract topic (`key` is the rig key, "rig/vehicle/odom")."""
+    return RIG_QOS

@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,7 @@ def run(quick: bool) -> dict[str, Any]:
     import lockstep_rtf
     import recorder_throughput
     import roundtrip
+    import vision_floor
 
     from rig.experiments import flow_accuracy
 
@@ -55,6 +57,8 @@ def run(quick: bool) -> dict[str, Any]:
     res["codec"] = bench_codec.run()
     print("lockstep real-time factor ...", file=sys.stderr)
     res["lockstep"] = lockstep_rtf.run(1 if quick else 2)
+    print("vision loop against its OpenCV floor ...", file=sys.stderr)
+    res["vision_floor"] = vision_floor.run(1 if quick else 3)
     print("real-time link shaping ...", file=sys.stderr)
     res["links_realtime"] = links_realtime.run(10.0 if quick else 30.0)
     print("real-time chain latency ...", file=sys.stderr)
@@ -72,6 +76,7 @@ def run(quick: bool) -> dict[str, Any]:
 def table(r: dict[str, Any]) -> str:
     rt, ls, lk, vi, rc = r["roundtrip"], r["lockstep"], r["links_realtime"], r["vision"], r["recorder"]
     ch = r["chain_latency"]
+    vf = r["vision_floor"]
     imu = r["codec"]["types"].get("sensor_msgs/msg/Imu", {})
     img = next((v for k, v in r["codec"]["types"].items() if k.startswith("sensor_msgs/msg/Image")), {})
     rows = [
@@ -92,6 +97,10 @@ def table(r: dict[str, Any]) -> str:
          f"{ls['oracle']['in_process_rtf']:.1f}x", f"{ls['oracle']['ratio']:.2f}", ">= 0.8, >= 20x"),
         ("lockstep RTF, vision", f"distributed {ls['vision']['distributed_rtf']:.1f}x, in-process "
          f"{ls['vision']['in_process_rtf']:.1f}x", f"{ls['vision']['ratio']:.2f}", ">= 0.8, >= 5x"),
+        ("in-process vision loop against its OpenCV floor (render + LK + fit alone, bench/vision_floor.py)",
+         f"loop {vf['loop_rtf_median']:.1f}x, floor {vf['floor_rtf_median']:.1f}x real time "
+         f"({statistics.median(vf['floor_frame_ms']):.2f} ms a frame)", f"{vf['ratio']:.2f}",
+         f">= 0.6; machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s"),
         ("`rig up` overhead beyond the loop, oracle (in-process / distributed)",
          f"{ls['oracle']['in_process_overhead_s']:.2f} / {ls['oracle']['distributed_overhead_s']:.2f} s",
          f"machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s", "<= 1.0 / 1.5 s"),

@@ -1,6 +1,8 @@
 """The recorder service: every rig topic into DIR/rig.mcap.
 
-Schemas are ros2msg with every dependent definition (builtin_interfaces/Time included), messages
+Schemas are ros2msg with every dependent definition (builtin_interfaces/Time included), channels carry
+rosbag2's metadata (offered_qos_profiles, topic_type_hash) and the folder gets rosbag2's metadata.yaml
+when the file is closed (rig.record.rosbag2_metadata), messages
 are the CDR payloads exactly as published, chunks are zstd and closed at least every
 recorder.chunk_seconds (wall time), so a SIGKILL loses at most that much. Metadata records hold
 the resolved config, package versions and the seed. log_time and publish_time are the
@@ -39,6 +41,7 @@ from protocol import codec, definitions
 from protocol import messages as m
 from protocol.stamps import to_time
 from protocol.topics import ALL, RECORDER_FLUSH, REJECTED, topic_for
+from rig.record import rosbag2_metadata
 from rig.record.mcap_tools import ChunkedWriter
 from rig.runtime import wire
 from rig.runtime.transport import key_matches
@@ -176,7 +179,7 @@ class McapRecorder:
             sid = self._writer.register_schema(msgtype, "ros2msg",
                                                definitions.schema_text(msgtype).encode())
             self._schemas[msgtype] = sid
-        ch = self._writer.register_channel(key, "cdr", sid)
+        ch = self._writer.register_channel(key, "cdr", sid, rosbag2_metadata.channel_metadata(key, msgtype))
         self._channels[key] = ch
         return ch
 
@@ -295,12 +298,16 @@ def setup(node: Any) -> None:
     def on_data(key: str, payload: bytes, att: bytes | None) -> None:
         rec.write(key, payload, att, time.time_ns())
 
+    def close() -> None:
+        rec.close()
+        rosbag2_metadata.write_quietly(out)  # the folder is a rosbag2 bag (docs/ros2.md)
+
     def on_query(params: str, payload: bytes | None) -> bytes:
         req = json.loads(payload or b"{}")
         expected = {(t, s): int(q) for t, s, q in req.get("expect", [])}
         missing = rec.wait_for(expected, float(req.get("timeout", 10.0)))
         if req.get("close"):
-            rec.close()
+            close()
         return json.dumps({"ok": not missing, "missing": missing, "counts": rec.counts}).encode()
 
     node.bus.subscribe(ALL, on_data)
@@ -321,5 +328,5 @@ def setup(node: Any) -> None:
         heap.tick()
 
     node.timer("tick", tick)
-    node.on_shutdown(rec.close)
+    node.on_shutdown(close)
     node.recorder = rec  # in-process mode reaches it directly

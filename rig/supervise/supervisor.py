@@ -176,8 +176,8 @@ class Supervisor:
             sys.setswitchinterval(float(self.cfg["run"]["switch_interval_ms"]) / 1e3)
         self.out.mkdir(parents=True, exist_ok=True)
         # The run owns its folder: outputs of an earlier run there would be mistaken for this one's.
-        for stale in [*self.out.glob("rig*.mcap"), self.out / "summary.json", self.out / "ground.rrd",
-                      self.out / "processes.json", *self.out.glob("logs/*.log")]:
+        for stale in [*self.out.glob("rig*.mcap"), self.out / "summary.json", self.out / "metadata.yaml",
+                      self.out / "ground.rrd", self.out / "processes.json", *self.out.glob("logs/*.log")]:
             stale.unlink(missing_ok=True)
         self.cfg["run"]["out"] = str(self.out)
         self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
@@ -209,6 +209,10 @@ class Supervisor:
                                    "wall_s": self.result.wall_s,
                                    "real_time_factor": (self.result.end_ns / 1e9) / max(self.result.wall_s, 1e-9)})
         summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        from rig.record import rosbag2_metadata
+
+        # Again here: a killed recorder wrote none, a restarted one listed only what it saw at its close.
+        rosbag2_metadata.write_quietly(self.out)
         return code
 
     def _run_processes(self) -> None:

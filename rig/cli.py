@@ -210,11 +210,22 @@ def cmd_docs(args: argparse.Namespace) -> int:
 
 
 def cmd_mcap(args: argparse.Namespace) -> int:
+    from rig.record import rosbag2_metadata
     from rig.record.mcap_tools import recover
 
     if args.action == "recover":
+        if args.output is None:
+            print("rig mcap recover: give INPUT and OUTPUT", file=sys.stderr)
+            return 2
         n = recover(Path(args.input), Path(args.output))
         print(f"recovered {n} messages into {args.output}")
+        return 0
+    if args.action == "bag":
+        path = rosbag2_metadata.write(Path(args.input))
+        if path is None:
+            print(f"rig mcap bag: no rig*.mcap in {args.input}", file=sys.stderr)
+            return 1
+        print(f"wrote {path}")
         return 0
     return 2
 
@@ -317,10 +328,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--root", default=".")
     d.set_defaults(func=cmd_docs)
 
-    mc = sub.add_parser("mcap", help="MCAP tools: recover a truncated recording")
-    mc.add_argument("action", choices=("recover",))
+    mc = sub.add_parser("mcap", help="MCAP tools: recover a truncated recording (recover IN OUT); write a run "
+                        "folder's rosbag2 metadata.yaml (bag RUN_DIR)")
+    mc.add_argument("action", choices=("recover", "bag"))
     mc.add_argument("input")
-    mc.add_argument("output")
+    mc.add_argument("output", nargs="?")
     mc.set_defaults(func=cmd_mcap)
     return ap
 

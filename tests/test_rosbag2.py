@@ -4,6 +4,7 @@ its counts are the MCAP's; a killed recorder's file is listed with what can be r
 from __future__ import annotations
 
 import shutil
+import subprocess
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from protocol.topics import REJECTED, topic_for
 from rig.record import rosbag2_metadata
 from rig.record.analysis import records
 from rig.record.mcap_tools import recover
-from tests.conftest import run_rig
+from tests.conftest import ROOT, rig_cmd, run_rig
 
 # convert<BagMetadata>::encode and convert<TopicMetadata>::encode, rosbag2 jazzy (rosbag2_storage/yaml.hpp)
 BAG_KEYS = ["version", "storage_identifier", "duration", "starting_time", "message_count",
@@ -144,3 +145,16 @@ def test_a_killed_recorders_file_is_listed_with_its_readable_messages(run_dir: P
 def test_a_folder_without_recordings_gets_no_metadata(tmp_path: Path) -> None:
     assert rosbag2_metadata.write(tmp_path) is None
     assert not (tmp_path / "metadata.yaml").exists()
+
+
+def test_rig_mcap_bag_writes_the_metadata_of_a_folder(run_dir: Path, tmp_path: Path) -> None:
+    """`rig mcap bag DIR` (an older run, or a recovered rig.mcap put back) writes what the run wrote."""
+    shutil.copy(run_dir / "rig.mcap", tmp_path / "rig.mcap")
+    res = subprocess.run(rig_cmd("mcap", "bag", str(tmp_path)), capture_output=True, text=True, timeout=60,
+                         cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "metadata.yaml").read_text() == (run_dir / "metadata.yaml").read_text()
+    (tmp_path / "empty").mkdir()
+    res = subprocess.run(rig_cmd("mcap", "bag", str(tmp_path / "empty")), capture_output=True, text=True,
+                         timeout=60, cwd=ROOT)
+    assert res.returncode == 1 and "no rig*.mcap" in res.stderr

@@ -103,6 +103,8 @@ def channel_metadata(key: str, msgtype: str) -> dict[str, str]:
 
 def recordings(run_dir: Path) -> list[Path]:
     """rig.mcap, then the files of restarted recorders (rig.1.mcap, rig.2.mcap, ...), in that order."""
+    if not run_dir.is_dir():
+        return []
     found = [(int(m[1] or 0), p) for p in run_dir.iterdir() if (m := _RECORDING.fullmatch(p.name))]
     return [p for _k, p in sorted(found)]
 

@@ -24,6 +24,8 @@ those of ros2/rosbag2 branch jazzy (64717ee), metadata version 9:
 The channels keep their rig keys ("rig/vehicle/odom", no leading '/'): the player creates a publisher
 for each name of metadata.yaml (rosbag2_transport player.cpp L1094-1139) and rclcpp resolves
 the relative name against the player's namespace, "/" by default, so they play on "/rig/vehicle/odom".
+But `ros2 bag play --topics` expands the names it is given to "/rig/..." (player.cpp L366-375) and so
+matches none of them; `--regex` matches the bag's names (docs/ros2.md).
 """
 
 from __future__ import annotations
@@ -98,7 +100,14 @@ def channel_metadata(key: str, msgtype: str) -> dict[str, str]:
     """The MCAP channel metadata rosbag2's mcap plugin writes (mcap_storage.cpp L935-938): the rig's one
     publisher's offered QoS as a YAML string, and the type hash."""
     return {"offered_qos_profiles": _dump([qos_profile(topic_qos(key))], nested_lists=False),
-            "topic_type_hash": type_hash(msgtype)}
+            "topic_type_hash": _hash_or_empty(msgtype)}
+
+
+def _hash_or_empty(msgtype: str) -> str:
+    try:
+        return type_hash(msgtype)
+    except KeyError:  # not a packaged type: rosbag2 writes an empty hash when it has none
+        return ""
 
 
 def recordings(run_dir: Path) -> list[Path]:
@@ -177,10 +186,7 @@ def _topic_metadata(t: _Topic) -> dict[str, Any]:
     profiles = YAML(typ="safe").load(qos) if qos else [qos_profile(topic_qos(t.name))]
     digest = t.metadata.get("topic_type_hash")
     if digest is None:  # a recording from before the channels carried it
-        try:
-            digest = type_hash(t.type)
-        except KeyError:
-            digest = ""
+        digest = _hash_or_empty(t.type)
     return {"name": t.name, "type": t.type, "serialization_format": t.encoding,
             "offered_qos_profiles": profiles, "type_description_hash": digest}
 

@@ -27,11 +27,6 @@ class FitResult:
     ok: bool
 
 
-def _solve(ata: np.ndarray, atb: np.ndarray) -> np.ndarray:
-    reg = 1e-12 * (np.trace(ata, axis1=-2, axis2=-1)[..., None, None] + 1e-30) * np.eye(3)
-    return np.linalg.solve(ata + reg, atb[..., None])[..., 0]
-
-
 def _errors(x2: np.ndarray, b: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Squared reprojection errors (M, N) of hypotheses t (M, 3): the algebraic residual A t - b
     of (M1), (M2) divided by (1 - s tz)."""
@@ -46,32 +41,35 @@ def _features(x2: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Per-track terms (N, 7) of the normal equations of (M1), (M2), whose rows of A are
     (s, 0, -s x~2) and (0, s, -s y~2): s^2, s^2 x~2, s^2 y~2, s^2 |x~2|^2, s bx, s by, s x~2.b."""
     s2 = s * s
-    return np.stack(
-        [
-            s2,
-            s2 * x2[:, 0],
-            s2 * x2[:, 1],
-            s2 * (x2[:, 0] ** 2 + x2[:, 1] ** 2),
-            s * b[:, 0],
-            s * b[:, 1],
-            s * (x2[:, 0] * b[:, 0] + x2[:, 1] * b[:, 1]),
-        ],
-        axis=1,
-    )
+    x, y, bx, by = x2[:, 0], x2[:, 1], b[:, 0], b[:, 1]
+    f = np.empty((len(s), 7))
+    f[:, 0] = s2
+    np.multiply(s2, x, out=f[:, 1])
+    np.multiply(s2, y, out=f[:, 2])
+    np.multiply(s2, x * x + y * y, out=f[:, 3])
+    np.multiply(s, bx, out=f[:, 4])
+    np.multiply(s, by, out=f[:, 5])
+    np.multiply(s, x * bx + y * by, out=f[:, 6])
+    return f
 
 
 def _solve_sums(f: np.ndarray) -> np.ndarray:
-    """Solve A^T W A t = A^T W b from summed features f (..., 7) -> t (..., 3)."""
-    z = np.zeros(f.shape[:-1])
-    ata = np.stack(
-        [
-            np.stack([f[..., 0], z, -f[..., 1]], -1),
-            np.stack([z, f[..., 0], -f[..., 2]], -1),
-            np.stack([-f[..., 1], -f[..., 2], f[..., 3]], -1),
-        ],
-        -2,
-    )
-    return _solve(ata, np.stack([f[..., 4], f[..., 5], -f[..., 6]], -1))
+    """Solve A^T W A t = A^T W b from summed features f (..., 7) -> t (..., 3).
+
+    A^T W A = [[f0, 0, -f1], [0, f0, -f2], [-f1, -f2, f3]], regularised by 1e-12 of its trace."""
+    f0, f1, f2, f3 = f[..., 0], f[..., 1], f[..., 2], f[..., 3]
+    reg = 1e-12 * (f0 + f0 + f3 + 1e-30)
+    ata = np.zeros((*f.shape[:-1], 3, 3))
+    ata[..., 0, 0] = f0 + reg
+    ata[..., 1, 1] = f0 + reg
+    ata[..., 2, 2] = f3 + reg
+    ata[..., 0, 2] = ata[..., 2, 0] = -f1
+    ata[..., 1, 2] = ata[..., 2, 1] = -f2
+    atb = np.empty((*f.shape[:-1], 3, 1))
+    atb[..., 0, 0] = f[..., 4]
+    atb[..., 1, 0] = f[..., 5]
+    atb[..., 2, 0] = -f[..., 6]
+    return np.linalg.solve(ata, atb)[..., 0]
 
 
 def robust_fit(

@@ -24,6 +24,8 @@ from protocol.frames import quaternion_to_rotation
 
 __all__ = ["GyroBuffer", "quat_to_matrix", "so3_exp"]
 
+_ARANGE4 = np.arange(4)
+
 
 def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w), body -> world, to a 3x3 rotation matrix (normalised first)."""
@@ -101,14 +103,16 @@ class GyroBuffer:
             return np.stack([np.interp(t, ts, s[:, i]) for i in (1, 2, 3)], axis=-1)
         tc = np.clip(t, 2.0 * ts[0] - ts[1], 2.0 * ts[-1] - ts[-2])
         i = np.clip(np.searchsorted(ts, tc, side="right") - 2, 0, len(s) - 4)  # nodes i .. i+3
-        nodes = ts[i[:, None] + np.arange(4)]  # (N, 4)
-        wts = np.ones((len(t), 4))
-        for a in range(4):
-            for b in range(4):
-                if a != b:
-                    wts[:, a] *= (tc - nodes[:, b]) / (nodes[:, a] - nodes[:, b])
-        vals = s[i[:, None] + np.arange(4), 1:]  # (N, 4, 3)
-        return np.einsum("na,nak->nk", wts, vals)
+        idx = i[:, None] + _ARANGE4
+        nodes = ts[idx]  # (N, 4)
+        # Lagrange weights: w_a = prod_{b != a} (t - t_b) / (t_a - t_b), one (N, 4, 4) array of the
+        # factors with 1 on the diagonal, multiplied in the order of b.
+        den = nodes[:, :, None] - nodes[:, None, :]
+        den[:, _ARANGE4, _ARANGE4] = 1.0
+        fac = (tc[:, None] - nodes)[:, None, :] / den
+        fac[:, _ARANGE4, _ARANGE4] = 1.0
+        wts = fac[..., 0] * fac[..., 1] * fac[..., 2] * fac[..., 3]
+        return np.einsum("na,nak->nk", wts, s[idx, 1:])
 
     def delta_rotation(self, t1: float, t2: float) -> np.ndarray:
         """dR = R(t1)^T R(t2) from the rates over [t1, t2] (eq 3, Magnus-4); identity if empty."""
@@ -120,8 +124,13 @@ class GyroBuffer:
         h = np.diff(knots)
         c = np.sqrt(3.0) / 6.0
         nodes = np.concatenate([knots[:-1] + (0.5 - c) * h, knots[:-1] + (0.5 + c) * h])  # Gauss-Legendre
-        wa, wb = np.split(self.rate_at(nodes), 2)
-        phi = (0.5 * h)[:, None] * (wa + wb) + (np.sqrt(3.0) / 12.0 * h * h)[:, None] * np.cross(wa, wb)
+        rates = self.rate_at(nodes)
+        wa, wb = rates[: len(h)], rates[len(h) :]
+        cross = np.empty_like(wa)  # wa x wb
+        cross[:, 0] = wa[:, 1] * wb[:, 2] - wa[:, 2] * wb[:, 1]
+        cross[:, 1] = wa[:, 2] * wb[:, 0] - wa[:, 0] * wb[:, 2]
+        cross[:, 2] = wa[:, 0] * wb[:, 1] - wa[:, 1] * wb[:, 0]
+        phi = (0.5 * h)[:, None] * (wa + wb) + (np.sqrt(3.0) / 12.0 * h * h)[:, None] * cross
         r = np.eye(3)
         for e in so3_exp(phi):
             r = r @ e

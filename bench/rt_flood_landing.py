@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench.hogs import cpu_hogs
 from bench.rigrun import RigRun
 from bench.rt_landing import SAFE_SPEED, analyse, epoch_s, fmt
+from rig.record.channel_names import channel_key
 
 SKIP = ("rig/clock",)
 
@@ -116,7 +117,7 @@ def typed_decode_check(mcap_path: Path) -> dict[str, Any]:
                 first_error = first_error or f"{channel.topic}: {exc!r}"[:200]
                 continue
             n += 1
-            rejected += channel.topic == "rig/rejected"
+            rejected += channel_key(channel.topic) == "rig/rejected"
     return {"decoded": n, "undecodable": bad, "rejected_raw": rejected, "first_error": first_error}
 
 

@@ -34,6 +34,7 @@ from bench.rigrun import RigRun
 from protocol import codec
 from protocol import messages as m
 from protocol.topics import BY_KEY
+from rig.record.channel_names import channel_key
 from rig.runtime import wire
 
 SHARED_SOURCE = {"rig/events": (m.Event, "source"), "rig/diagnostics": (m.InputStats, "service"),
@@ -81,7 +82,7 @@ def seq_gaps(mcap: Path) -> dict[str, Any]:
     seqs: dict[tuple[str, str], list[int]] = defaultdict(list)
     with open(mcap, "rb") as f:
         for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=False):
-            topic = channel.topic
+            topic = channel_key(channel.topic)
             if topic in SHARED_SOURCE:
                 cls, attr = SHARED_SOURCE[topic]
                 try:

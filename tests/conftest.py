@@ -67,10 +67,12 @@ def file_order(mcap: Path) -> dict[str, list[tuple[int, bytes]]]:
     """Per topic, (log time, payload) of every message in the order the file holds them."""
     from mcap.reader import make_reader
 
+    from rig.record.channel_names import channel_key
+
     per: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
     with open(mcap, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            per[channel.topic].append((message.log_time, message.data))
+            per[channel_key(channel.topic)].append((message.log_time, message.data))
     return dict(per)
 
 

@@ -12,6 +12,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from rig.record.channel_names import channel_key
 from tests.conftest import run_rig
 
 
@@ -53,7 +54,7 @@ def test_every_message_decodes_with_rosbags_and_mcap_ros2(recording: Path) -> No
                 assert via_rosbags.header.stamp.sec == decoded.header.stamp.sec
                 assert via_rosbags.header.stamp.nanosec == decoded.header.stamp.nanosec
                 assert via_rosbags.header.frame_id == decoded.header.frame_id
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            counts[channel_key(channel.topic)] = counts.get(channel_key(channel.topic), 0) + 1
     for topic in ("rig/vehicle/odom", "rig/vehicle/imu", "rig/deck/odom", "rig/flow", "rig/control/thrust",
                   "rig/controller/status", "rig/events", "rig/links", "rig/clock"):
         assert counts.get(topic, 0) > 0, topic

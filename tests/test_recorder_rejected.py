@@ -19,6 +19,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
 from rig.config import defaults
+from rig.record.channel_names import channel_key
 from rig.record.recorder import McapRecorder
 from rig.runtime import wire
 
@@ -50,7 +51,7 @@ def read_file_order(path: Path) -> dict[str, list[tuple[int, bytes]]]:
     out: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            out[channel.topic].append((message.log_time, message.data))
+            out[channel_key(channel.topic)].append((message.log_time, message.data))
     return out
 
 
@@ -66,7 +67,7 @@ def decode_all(path: Path) -> dict[str, list[Any]]:
             store.register(get_types_from_msg(schema.data.decode(), schema.name))
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             store.deserialize_cdr(message.data, schema.name)
-            out[channel.topic].append(decoded)
+            out[channel_key(channel.topic)].append(decoded)
     return out
 
 

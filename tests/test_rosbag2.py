@@ -20,6 +20,7 @@ from protocol.ros2_names import INFINITE, SENSOR_DATA_QOS, topic_qos, type_hash
 from protocol.topics import REJECTED, topic_for
 from rig.record import rosbag2_metadata
 from rig.record.analysis import records
+from rig.record.channel_names import channel_key, channel_name
 from rig.record.mcap_tools import recover
 from tests.conftest import ROOT, rig_cmd, run_rig
 
@@ -69,19 +70,22 @@ def test_rosbags_opens_the_run_folder_with_the_mcaps_counts(run_dir: Path) -> No
         assert bag.message_count == sum(counts.values())
         read = Counter(conn.topic for conn, _t, _raw in bag.messages())
     assert read == counts
+    # the ROS 2 names, as rosbag2 records them: `ros2 bag play --topics /rig/flow` selects them
+    assert all(t.startswith("/rig/") for t in counts), sorted(counts)
     for key in ("rig/vehicle/odom", "rig/vehicle/imu", "rig/camera/image", "rig/flow", "rig/control/thrust"):
-        assert counts[key] > 0, key
+        assert counts["/" + key] > 0, key
 
 
 def test_each_topic_has_its_type_hash_and_qos(run_dir: Path) -> None:
     with Reader(run_dir) as bag:
         for conn in bag.connections:
-            msgtype = "rig_msgs/msg/Rejected" if conn.topic == REJECTED else topic_for(conn.topic).type
+            key = channel_key(conn.topic)
+            msgtype = "rig_msgs/msg/Rejected" if key == REJECTED else topic_for(key).type
             assert conn.msgtype == msgtype, conn.topic
             assert conn.digest == type_hash(msgtype), conn.topic
             assert conn.ext.serialization_format == "cdr"
             profiles = conn.ext.offered_qos_profiles
-            assert [as_tuple(q) for q in profiles] == [expected_qos(conn.topic)], conn.topic
+            assert [as_tuple(q) for q in profiles] == [expected_qos(key)], conn.topic
             assert (profiles[0].deadline.sec, profiles[0].deadline.nsec) == INFINITE
 
 
@@ -95,7 +99,7 @@ def test_mcap_channels_carry_rosbag2s_channel_metadata(run_dir: Path) -> None:
         # A YAML string holding the list, as serialize_rclcpp_qos_vector writes it (rosbags parses it so too).
         text = ch.metadata["offered_qos_profiles"]
         assert text.startswith("- history: keep_last\n")
-        assert [as_tuple(q) for q in parse_qos(text)] == [expected_qos(ch.topic)], ch.topic
+        assert [as_tuple(q) for q in parse_qos(text)] == [expected_qos(channel_key(ch.topic))], ch.topic
 
 
 def test_metadata_yaml_is_rosbag2_jazzy_version_9(run_dir: Path) -> None:
@@ -130,7 +134,7 @@ def test_a_killed_recorders_file_is_listed_with_its_readable_messages(run_dir: P
     assert rosbag2_metadata.write(tmp_path) == tmp_path / "metadata.yaml"
     meta = load_yaml(tmp_path / "metadata.yaml")
     assert meta["relative_file_paths"] == ["rig.mcap", "rig.1.mcap"]
-    readable = Counter(r.topic for r in records(tmp_path / "rig.mcap"))
+    readable = Counter(channel_name(r.topic) for r in records(tmp_path / "rig.mcap"))
     assert 0 < sum(readable.values()) < sum(mcap_counts(run_dir / "rig.mcap").values())
     assert meta["files"][0]["message_count"] == sum(readable.values())
     assert meta["files"][0]["message_count"] == recover(tmp_path / "rig.mcap", tmp_path / "fixed.mcap")

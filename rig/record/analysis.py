@@ -25,6 +25,7 @@ from protocol.topics import (
     VEHICLE_CONTACT,
     VEHICLE_ODOM,
 )
+from rig.record.channel_names import channel_filter, channel_key
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,7 +39,8 @@ class Record:
 def records(path: Path, topics: Iterable[str] | None = None) -> Iterator[Record]:
     """Every message of `topics` (all when None). A recording cut short (recorder killed: no
     summary or footer) is read up to its last complete chunk, as `rig mcap recover` would keep it."""
-    wanted = list(topics) if topics else None
+    keys = list(topics) if topics else None
+    wanted = channel_filter(keys) if keys else None
     with open(path, "rb") as f:
         try:
             reader = make_reader(f)
@@ -48,11 +50,11 @@ def records(path: Path, topics: Iterable[str] | None = None) -> Iterator[Record]
             first, it = None, None
         if it is not None:
             if first is not None:
-                yield Record(first[1].topic, first[2].log_time, first[2].sequence, first[2].data)
+                yield Record(channel_key(first[1].topic), first[2].log_time, first[2].sequence, first[2].data)
                 for _schema, channel, message in it:
-                    yield Record(channel.topic, message.log_time, message.sequence, message.data)
+                    yield Record(channel_key(channel.topic), message.log_time, message.sequence, message.data)
             return
-    yield from _records_truncated(path, set(wanted) if wanted else None)
+    yield from _records_truncated(path, set(keys) if keys else None)
 
 
 def _records_truncated(path: Path, wanted: set[str] | None) -> Iterator[Record]:
@@ -65,7 +67,7 @@ def _records_truncated(path: Path, wanted: set[str] | None) -> Iterator[Record]:
         try:
             for rec in reader.records:
                 if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
+                    channels[rec.id] = channel_key(rec.topic)
                 elif isinstance(rec, Message):
                     topic = channels.get(rec.channel_id)
                     if topic is not None and (wanted is None or topic in wanted):

@@ -42,6 +42,7 @@ from protocol import messages as m
 from protocol.stamps import to_time
 from protocol.topics import ALL, RECORDER_FLUSH, REJECTED, topic_for
 from rig.record import rosbag2_metadata
+from rig.record.channel_names import channel_name
 from rig.record.mcap_tools import ChunkedWriter
 from rig.runtime import wire
 from rig.runtime.transport import key_matches
@@ -179,7 +180,8 @@ class McapRecorder:
             sid = self._writer.register_schema(msgtype, "ros2msg",
                                                definitions.schema_text(msgtype).encode())
             self._schemas[msgtype] = sid
-        ch = self._writer.register_channel(key, "cdr", sid, rosbag2_metadata.channel_metadata(key, msgtype))
+        ch = self._writer.register_channel(channel_name(key), "cdr", sid,
+                                          rosbag2_metadata.channel_metadata(key, msgtype))
         self._channels[key] = ch
         return ch
 

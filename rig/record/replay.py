@@ -31,6 +31,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.interface import applies
 from protocol.topics import BY_KEY, CLOCK, GROUND_ALL, LINKS, LOCKSTEP_ALL, topic_for
+from rig.record.channel_names import channel_filter, channel_key
 from rig.runtime.transport import key_matches
 from rig.services import interface, is_runtime_topic, lockstep_order, publishers_of
 
@@ -61,14 +62,14 @@ def recorded_topics(mcap: Path) -> list[str]:
         summary = make_reader(f).get_summary()
     if summary is None:
         raise ValueError(f"{mcap}: no summary (truncated? try `rig mcap recover`)")
-    return sorted({ch.topic for ch in summary.channels.values()})
+    return sorted({channel_key(ch.topic) for ch in summary.channels.values()})
 
 
 def end_ns(mcap: Path, topics: list[str]) -> int:
     """The last publication time of `topics` in the recording (0 when none)."""
     last = 0
     with open(mcap, "rb") as f:
-        for _schema, _channel, msg in make_reader(f).iter_messages(topics=topics, log_time_order=False):
+        for _schema, _channel, msg in make_reader(f).iter_messages(topics=channel_filter(topics), log_time_order=False):
             last = max(last, msg.log_time)
     return last
 
@@ -81,11 +82,12 @@ def load(mcap: Path, topics: list[str], skip: tuple[str, ...] = ()) -> list[Reco
     rank = {name: i for i, name in enumerate(lockstep_order())}
     rows: list[tuple[int, int, int, Recorded]] = []
     with open(mcap, "rb") as f:
-        for i, (_schema, channel, msg) in enumerate(make_reader(f).iter_messages(topics=topics, log_time_order=False)):
-            if any(_published_by(channel.topic, msg.data, s) for s in skip):
+        stream = make_reader(f).iter_messages(topics=channel_filter(topics), log_time_order=False)
+        for i, (_schema, channel, msg) in enumerate(stream):
+            key = channel_key(channel.topic)
+            if any(_published_by(key, msg.data, s) for s in skip):
                 continue
-            rows.append((msg.log_time, _rank(channel.topic, rank), i,
-                         Recorded(channel.topic, msg.log_time, msg.sequence, msg.data)))
+            rows.append((msg.log_time, _rank(key, rank), i, Recorded(key, msg.log_time, msg.sequence, msg.data)))
     rows.sort(key=lambda r: r[:3])
     return [r[3] for r in rows]
 

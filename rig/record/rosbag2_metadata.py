@@ -21,11 +21,10 @@ those of ros2/rosbag2 branch jazzy (64717ee), metadata version 9:
   list, version 9 by default, qos.hpp L83-85) and "topic_type_hash" = the RIHS01 hash; read back at
   mcap_storage.cpp L483-492.
 
-The channels keep their rig keys ("rig/vehicle/odom", no leading '/'): the player creates a publisher
-for each name of metadata.yaml (rosbag2_transport player.cpp L1094-1139) and rclcpp resolves
-the relative name against the player's namespace, "/" by default, so they play on "/rig/vehicle/odom".
-But `ros2 bag play --topics` expands the names it is given to "/rig/..." (player.cpp L366-375) and so
-matches none of them; `--regex` matches the bag's names (docs/ros2.md).
+The channels are the ROS 2 topic names ("/rig/vehicle/odom", rig.record.channel_names), as rosbag2
+records them: the player creates a publisher for each name of metadata.yaml (rosbag2_transport
+player.cpp L1094-1139), and `ros2 bag play --topics /rig/flow` compares the fully qualified names it is
+given with the bag's exactly (player.cpp L366-375).
 """
 
 from __future__ import annotations
@@ -44,6 +43,7 @@ from mcap.stream_reader import StreamReader
 from ruamel.yaml import YAML
 
 from protocol.ros2_names import Durability, History, Liveliness, Qos, Reliability, topic_qos, type_hash
+from rig.record.channel_names import channel_key
 
 log = logging.getLogger("rig.record.rosbag2")
 
@@ -183,7 +183,7 @@ def file_stats(path: Path) -> FileStats:
 
 def _topic_metadata(t: _Topic) -> dict[str, Any]:
     qos = t.metadata.get("offered_qos_profiles")
-    profiles = YAML(typ="safe").load(qos) if qos else [qos_profile(topic_qos(t.name))]
+    profiles = YAML(typ="safe").load(qos) if qos else [qos_profile(topic_qos(channel_key(t.name)))]
     digest = t.metadata.get("topic_type_hash")
     if digest is None:  # a recording from before the channels carried it
         digest = _hash_or_empty(t.type)

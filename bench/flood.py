@@ -86,11 +86,11 @@ def subscriber(endpoint: str) -> None:
     from protocol.stamps import to_ns
     from rig.runtime.declared import ad_hoc
     from rig.runtime.node import Node
-    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import open_bus
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("controller", cfg)
-    node = Node("controller", cfg, ZenohBus(zenoh_config(cfg, service="controller")), lockstep=False,
+    node = Node("controller", cfg, open_bus(cfg, service="controller"), lockstep=False,
                 interface=ad_hoc("controller", inputs=(TOPIC,), timers={"step": 15.0}))
     genuine: list[tuple[int, int, int]] = []  # (callback time, publication -> callback, stamp) ns
     foreign = [0]
@@ -124,11 +124,11 @@ def publisher(endpoint: str) -> None:
     """The genuine publisher: rig/flow at 30 Hz under the topic's declared name; prints its count at the end."""
     from rig.runtime.declared import ad_hoc
     from rig.runtime.node import Node
-    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import open_bus
 
     cfg = _cfg(endpoint)
     applied = _as_the_rig_runs("flow-estimator", cfg)
-    node = Node("flow-estimator", cfg, ZenohBus(zenoh_config(cfg, service="flow-estimator")), lockstep=False,
+    node = Node("flow-estimator", cfg, open_bus(cfg, service="flow-estimator"), lockstep=False,
                 interface=ad_hoc("flow-estimator", outputs=(TOPIC,), timers={"flow": 30.0}))
     pub = node.publisher(TOPIC)
     sent: list[tuple[int, int]] = []  # (stamp, put done) ns
@@ -185,6 +185,7 @@ def flooder(endpoint: str, count: int = 0) -> None:
     import zenoh
 
     from rig.runtime import wire
+    from rig.runtime.ros2_graph import zenoh_key
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -192,12 +193,12 @@ def flooder(endpoint: str, count: int = 0) -> None:
     conf.insert_json5("scouting/multicast/enabled", "false")
     payloads = flood_payloads()
     prev_at = stamp_prev_offset()
-    names = {kind: f"intruder-{kind}".encode() for kind, _ in payloads}
+    names = {kind: f"intruder-{kind}" for kind, _ in payloads}
     seqs = dict.fromkeys(names, 0)  # per kind
     done = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
     with zenoh.open(conf) as session:
-        pub = session.declare_publisher(TOPIC)
+        pub = session.declare_publisher(zenoh_key(TOPIC))
         print("ready", flush=True)
         while not done.is_set() and not (count and min(seqs.values()) >= count):
             for kind, payload in payloads:
@@ -211,7 +212,7 @@ def flooder(endpoint: str, count: int = 0) -> None:
                     prev = now - 33_333_333
                     struct.pack_into("<iI", body, prev_at, prev // 1_000_000_000, prev % 1_000_000_000)
                     payload = bytes(body)
-                pub.put(payload, attachment=wire.pack(names[kind], seqs[kind], now, 0))
+                pub.put(payload, attachment=wire.attach(names[kind], TOPIC, seqs[kind], now))
         print(json.dumps({"sent": seqs}), flush=True)
         done.wait()
 

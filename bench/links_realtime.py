@@ -27,7 +27,7 @@ from protocol.topics import FLOW
 from rig.config import load
 from rig.runtime.declared import ad_hoc
 from rig.runtime.node import Node
-from rig.runtime.transport import ZenohBus, zenoh_config
+from rig.runtime.transport import open_bus
 
 LATENCY_MS = 50.0
 RATE_HZ = 15.0
@@ -41,7 +41,7 @@ def _port() -> int:
 
 def publisher(endpoint: str, seconds: float) -> None:
     cfg = load(None, [f'zenoh.endpoint="{endpoint}"', "run.clock=realtime"])
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = open_bus(cfg)
     node = Node("flow-estimator", cfg, bus, lockstep=False,
                 interface=ad_hoc("flow-estimator", outputs=(FLOW,), timers={"flow": RATE_HZ}))
     pub = node.publisher(FLOW)
@@ -59,8 +59,8 @@ def run(seconds: float = 20.0) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{_port()}"
     cfg = load(None, [f'zenoh.endpoint="{endpoint}"', "run.clock=realtime",
                       f'links=[{{topic="rig/flow", subscriber="controller", latency_ms={LATENCY_MS}}}]'])
-    router = ZenohBus(zenoh_config(cfg, listen=True))
-    bus = ZenohBus(zenoh_config(cfg))
+    router = open_bus(cfg, listen=True)
+    bus = open_bus(cfg)
     node = Node("controller", cfg, bus, lockstep=False, interface=ad_hoc("controller", inputs=(FLOW,)))
     errors: list[float] = []
     deliveries: list[int] = []

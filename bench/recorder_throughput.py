@@ -35,8 +35,8 @@ def run(seconds: float = 5.0, width: int = 640, height: int = 480) -> dict[str, 
         n = 0
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            rec.write("rig/camera/image", frames[n % len(frames)],
-                      wire.pack(b"camera-renderer", n + 1, n * 33_333_333, 1), time.time_ns())
+            att = wire.attach("camera-renderer", "rig/camera/image", n + 1, n * 33_333_333, wire.MANAGED)
+            rec.write("rig/camera/image", frames[n % len(frames)], att, time.time_ns())
             n += 1
             rec.tick()
         rec.close()

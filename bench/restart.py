@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.rigrun import RigRun
 from rig.record.mcap_tools import recover
+from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.faults import PhaseWatch, TokenWatch, event_data, kill_for_restart, recorded_back_s, wait_publishing
 
 SERVICES = ("moving-deck", "vehicle-plant", "camera-renderer", "flow-estimator", "controller", "ground-station",
@@ -96,7 +97,7 @@ def main() -> int:
         standbys = None if args.no_standby else TokenWatch(rig.session(), "rig/standby/*")
         # live: the supervisor's restart events (the recorder's own are published while it is down)
         restarted: list[dict[str, str]] = []
-        events_sub = rig.session().declare_subscriber("rig/events", lambda smp: _on_event(smp, restarted))
+        events_sub = rig.session().declare_subscriber(zenoh_key("rig/events"), lambda smp: _on_event(smp, restarted))
         if phases.wait({"hover"}, 0.0, 60.0) is None:
             raise RuntimeError("the rig never hovered")
         for rnd in range(args.repeats):

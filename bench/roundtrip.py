@@ -28,7 +28,7 @@ from rig.config import load
 from rig.runtime import wire
 from rig.runtime.declared import ad_hoc
 from rig.runtime.node import Node
-from rig.runtime.transport import MemoryBus, MemoryHub, ZenohBus, zenoh_config
+from rig.runtime.transport import MemoryBus, MemoryHub, open_bus
 
 KINDS = ("small", "image")
 # The rig's publishers block rather than drop (lockstep must not lose a message): the raw baseline
@@ -58,7 +58,7 @@ def _cfg(endpoint: str) -> dict[str, Any]:
 
 def echo(endpoint: str) -> None:
     cfg = _cfg(endpoint)
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = open_bus(cfg)
     node = Node("controller", cfg, bus, lockstep=False, interface=_echo_interface())
     pubs = {k: node.publisher(f"bench/typed/{k}/pong") for k in KINDS}
     _trust(node, "ping", "flow-estimator")
@@ -136,7 +136,7 @@ def runtime_hop(n: int = 3000) -> dict[str, Any]:
                 if between is not None:
                     between()
                 seq += 1
-                att = wire.pack(b"flow-estimator", seq, time.time_ns(), 0)
+                att = wire.attach("flow-estimator", key, seq, time.time_ns())
                 t0 = time.perf_counter_ns()
                 node._on_data(key, payload, att)
                 times.append(time.perf_counter_ns() - t0)
@@ -148,9 +148,9 @@ def run(n: int = 2000) -> dict[str, Any]:
     _register_topics()
     endpoint = f"tcp/127.0.0.1:{_port()}"
     cfg = _cfg(endpoint)
-    router = ZenohBus(zenoh_config(cfg, listen=True))
+    router = open_bus(cfg, listen=True)
     child = subprocess.Popen([sys.executable, __file__, "--role", "echo", "--endpoint", endpoint])
-    bus = ZenohBus(zenoh_config(cfg))
+    bus = open_bus(cfg)
     node = Node("flow-estimator", cfg, bus, lockstep=False, interface=ad_hoc(
         "flow-estimator", inputs=tuple(f"bench/typed/{k}/pong" for k in KINDS),
         outputs=tuple(f"bench/typed/{k}/ping" for k in KINDS)))

@@ -33,6 +33,7 @@ from bench.hogs import cpu_hogs
 from bench.rigrun import RigRun
 from bench.rt_landing import SAFE_SPEED, analyse, epoch_s, fmt
 from rig.record.channel_names import channel_key
+from rig.runtime.ros2_graph import zenoh_key
 
 SKIP = ("rig/clock",)
 
@@ -65,7 +66,7 @@ def build_flood(per_topic: int, seed: int) -> list[tuple[str, bytes, bytes | Non
             p = mut.next(now, sent)
             style = i % 3
             if style == 0:
-                att: bytes | None = wire.pack(b"flood", i + 1, now, 0)
+                att: bytes | None = wire.attach("flood", topic, i + 1, now)
                 sent.append((i + 1, now))
             elif style == 1:
                 att = None
@@ -81,7 +82,7 @@ def build_flood(per_topic: int, seed: int) -> list[tuple[str, bytes, bytes | Non
 
 def flood(session: Any, payloads: list[tuple[str, bytes, bytes | None]]) -> float:
     """Put every payload as fast as one client can; returns the seconds it took."""
-    pubs = {t: session.declare_publisher(t) for t in {p[0] for p in payloads}}
+    pubs = {t: session.declare_publisher(zenoh_key(t)) for t in {p[0] for p in payloads}}
     t0 = time.monotonic()
     for topic, data, att in payloads:
         if att is None:

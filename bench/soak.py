@@ -36,6 +36,7 @@ from protocol import messages as m
 from protocol.topics import BY_KEY
 from rig.record.channel_names import channel_key
 from rig.runtime import wire
+from rig.runtime.ros2_graph import rig_key, zenoh_keys
 
 SHARED_SOURCE = {"rig/events": (m.Event, "source"), "rig/diagnostics": (m.InputStats, "service"),
                  "rig/links": (m.LinkState, "owner"), "rig/ground/command_result": (m.CommandResult, "source")}
@@ -58,22 +59,23 @@ class LatencyProbe:
         self.t0 = time.monotonic()
         self.samples: dict[str, list[tuple[float, float]]] = defaultdict(list)
         self._lock = threading.Lock()
-        self._sub = session.declare_subscriber("rig/**", self._on)
+        self._subs = [session.declare_subscriber(k, self._on) for k in zenoh_keys("rig/**")]
 
     def _on(self, sample: Any) -> None:
         now = time.time_ns()
-        key = str(sample.key_expr)
+        key = rig_key(str(sample.key_expr))
         if key.startswith("rig/lockstep"):
             return
         att = sample.attachment
-        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        meta = wire.unpack(att.to_bytes() if att is not None else None, key)
         if meta is None or meta.managed:
             return
         with self._lock:
             self.samples[key].append((time.monotonic() - self.t0, (now - meta.pub_ns) / 1e6))
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
 
 
 def seq_gaps(mcap: Path) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 """The rig's names on a ROS 2 graph in rmw_zenoh's wire format (issue 17).
 
-Type hashes (REP 2016, "RIHS01_<sha256 hex>") of the protocol/msg definitions, computed by rosbags;
+Type hashes (REP 2016, "RIHS01_<sha256 hex>") of the protocol/msg definitions, computed by rosbags
+(protocol/generate.py checks them in as protocol/type_hashes.py);
 rmw_zenoh's data key expressions, liveliness tokens, QoS strings and the 33-byte attachment;
 ROS 2 node and topic names of services and rig keys; the domain id.
 
@@ -17,20 +18,23 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
-from functools import cache
 from types import MappingProxyType
-from typing import Literal, NamedTuple
-
-from rosbags.interfaces.typing import Typesdict
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-from rosbags.typesys.store import Typestore
+from typing import TYPE_CHECKING, Literal, NamedTuple
 
 from protocol.definitions import full_name, registry
+from protocol.type_hashes import HASHES
+
+if TYPE_CHECKING:
+    from rosbags.typesys import Stores
+    from rosbags.typesys.store import Typestore
 
 # --- type hashes -------------------------------------------------------------------------------
 
 
 def _store(texts: Mapping[str, str], base: Stores) -> Typestore:
+    from rosbags.interfaces.typing import Typesdict
+    from rosbags.typesys import get_types_from_msg, get_typestore
+
     store = get_typestore(base)
     types: Typesdict = {}
     for name, text in texts.items():
@@ -41,26 +45,31 @@ def _store(texts: Mapping[str, str], base: Stores) -> Typestore:
 
 def hashes_of(texts: Mapping[str, str]) -> dict[str, str]:
     """RIHS01 hash of each type of `texts` ("pkg/msg/Type" -> .msg text, closed under dependencies)."""
+    from rosbags.typesys import Stores
+
     store = _store({full_name(k): v for k, v in texts.items()}, Stores.EMPTY)
     return {full_name(name): store.hash_rihs01(full_name(name)) for name in texts}
 
 
-@cache
-def _hashes() -> Mapping[str, str]:
+def computed_hashes() -> dict[str, str]:
+    """Every packaged type's hash as rosbags computes it now (what protocol/type_hashes.py holds)."""
     # An empty store: every hash comes from protocol/msg's own text, none from rosbags' built-in types.
-    return MappingProxyType(hashes_of({name: mdef.text for name, mdef in registry().items()}))
+    return hashes_of({name: mdef.text for name, mdef in registry().items()})
+
+
+_HASHES: Mapping[str, str] = MappingProxyType(HASHES)
 
 
 def type_hashes() -> Mapping[str, str]:
-    """RIHS01 hash of every packaged type, by "pkg/msg/Type" (read-only)."""
-    return _hashes()
+    """RIHS01 hash of every packaged type, by "pkg/msg/Type" (read-only; protocol/type_hashes.py)."""
+    return _HASHES
 
 
 def type_hash(type_name: str) -> str:
     """RIHS01 hash of a packaged type ("pkg/msg/Type" or "pkg/Type")."""
     name = full_name(type_name)
     try:
-        return _hashes()[name]
+        return _HASHES[name]
     except KeyError:
         raise KeyError(f"unknown message type {type_name!r}") from None
 
@@ -71,6 +80,8 @@ def jazzy_typestore() -> Typestore:
     rosbags refuses a type that is already in the store with other fields, so this raises
     (rosbags.typesys.TypesysError) when a standard definition of protocol/msg drifts from Jazzy's.
     """
+    from rosbags.typesys import Stores
+
     return _store({name: mdef.text for name, mdef in registry().items()}, Stores.ROS2_JAZZY)
 
 

@@ -128,6 +128,10 @@ SCHEMA: dict[str, Any] = {
                       "long, then the supervisor acts after run.liveliness_grace; 0 = Zenoh's default (10 s) "
                       "or the deployment config's.", min=0),
     },
+    "ros2": {
+        "domain_id": I(-1, "ROS 2 domain id of the rig's topics (the first chunk of their rmw_zenoh keys, "
+                       "docs/ros2.md); -1 = the ROS_DOMAIN_ID environment variable, else 0.", min=-1),
+    },
     "lockstep": {
         "window": F(0.5, "Longest stretch of sim time (s) one step may grant a service ahead of the slowest "
                     "one (bounds batch sizes; results do not depend on it, except the counters on rig/links, which "

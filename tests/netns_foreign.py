@@ -20,8 +20,9 @@ from protocol import codec, frames
 from protocol import messages as m
 from protocol.stamps import to_time
 from rig.runtime import wire
+from rig.runtime.ros2_graph import zenoh_key
 
-SRC = b"intruder"
+SRC = "intruder"
 
 
 def _plant_thrust_stats(session: zenoh.Session) -> dict | None:
@@ -47,7 +48,7 @@ def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
                 print(json.dumps({"error": "the plant never received the controller's commands"}), flush=True)
                 return 1
             time.sleep(0.2)  # polling the plant's counters: there is no event to wait on
-        pub = session.declare_publisher("rig/control/thrust")
+        pub = session.declare_publisher(zenoh_key("rig/control/thrust"))
         sent = 0
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -56,12 +57,12 @@ def main(config: str, endpoint: str, seconds: float = 3.0) -> int:
                                   input_stamp=to_time(now), u=m.Vector3(x=0.0, y=0.0, z=0.0), thrust=0.0,
                                   attitude=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0), yaw=0.0)
             sent += 1
-            pub.put(codec.encode(cmd), attachment=wire.pack(SRC, sent, now, 0))
+            pub.put(codec.encode(cmd), attachment=wire.attach(SRC, "rig/control/thrust", sent, now))
             time.sleep(0.02)  # the intruder's 50 Hz command rate
         now = time.time_ns()
         ev = m.Event(header=m.Header(stamp=to_time(now)), source="intruder", level=30, code="foreign.probe",
                      text=f"sent {sent} thrust commands")
-        session.put("rig/events", codec.encode(ev), attachment=wire.pack(SRC, 1, now, 0))
+        session.put(zenoh_key("rig/events"), codec.encode(ev), attachment=wire.attach(SRC, "rig/events", 1, now))
         stats = _plant_thrust_stats(session)
         print(json.dumps({"sent": sent, "plant_thrust_stats": stats}), flush=True)
     return 0 if stats is not None else 1

@@ -23,6 +23,7 @@ import zenoh
 
 from protocol.topics import TOPICS
 from rig.config import load
+from rig.runtime.ros2_graph import rig_key, zenoh_key, zenoh_keys
 from tests.conftest import ROOT, free_port, rig_env, run_rig, summary
 
 DEPLOY = ROOT / "deploy"
@@ -90,12 +91,12 @@ def test_access_control_matches_the_contract(deployed: tuple[Path, str]) -> None
     def on_sample(sample: zenoh.Sample) -> None:
         role, _, tag = sample.payload.to_bytes().decode().partition("|")
         with cv:
-            got.setdefault((role, tag), set()).add(str(sample.key_expr))
+            got.setdefault((role, tag), set()).add(rig_key(str(sample.key_expr)))
             cv.notify_all()
 
     keys = [concrete(t.key) for t in TOPICS]
     with client(out, ep, "ground") as watcher:
-        sub = watcher.declare_subscriber("rig/**", on_sample)
+        subs = [watcher.declare_subscriber(k, on_sample) for k in zenoh_keys("rig/**")]
         senders = {role: client(out, ep, role) for role in ROLES}
         try:
             for role, session in senders.items():
@@ -106,8 +107,8 @@ def test_access_control_matches_the_contract(deployed: tuple[Path, str]) -> None
                         if cv.wait_for(lambda r=role: (r, "ready") in got, 0.2):
                             break
                     assert time.monotonic() < deadline, f"{role}: nothing reaches the watcher"
-                for key in keys:
-                    session.put(key, f"{role}|probe".encode())
+                for key in keys:  # the contract topics under their ROS 2 keys, the runtime's as they are
+                    session.put(zenoh_key(key), f"{role}|probe".encode())
                 # Same session, same link: the end marker arrives after everything sent before it.
                 session.put("rig/events", f"{role}|end".encode())
                 with cv:
@@ -115,7 +116,8 @@ def test_access_control_matches_the_contract(deployed: tuple[Path, str]) -> None
         finally:
             for s in senders.values():
                 s.close()
-            sub.undeclare()
+            for sub in subs:
+                sub.undeclare()
     for role in ROLES:
         want = {k for k in keys if allowed(k, role)}
         assert got.get((role, "probe"), set()) == want, (role, sorted(got.get((role, "probe"), set()) ^ want))
@@ -127,7 +129,8 @@ def test_mismatched_or_unknown_credentials(deployed: tuple[Path, str], tmp_path:
     # A vehicle certificate with the controller's user and password matches no role: everything denied.
     with client(out, ep, "ground") as watcher:
         seen: list[str] = []
-        sub = watcher.declare_subscriber("rig/**", lambda s: seen.append(str(s.key_expr)))
+        subs = [watcher.declare_subscriber(k, lambda s: seen.append(rig_key(str(s.key_expr))))
+                for k in zenoh_keys("rig/**")]
         with client(out, ep, "controller") as probe:  # a working sender, to know the route is up
             deadline = time.monotonic() + 10
             while "rig/events" not in seen:
@@ -136,11 +139,12 @@ def test_mismatched_or_unknown_credentials(deployed: tuple[Path, str], tmp_path:
                 time.sleep(0.05)
         with client(out, ep, "vehicle", user="controller") as mixed:
             for _ in range(20):
-                mixed.put("rig/control/thrust", b"x")
-                mixed.put("rig/vehicle/odom", b"x")
+                mixed.put(zenoh_key("rig/control/thrust"), b"x")
+                mixed.put(zenoh_key("rig/vehicle/odom"), b"x")
             mixed.liveliness().declare_token("rig/alive/vehicle-plant")
         threading.Event().wait(1.0)  # a denial can only be observed as silence
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
     assert "rig/control/thrust" not in seen and "rig/vehicle/odom" not in seen
     with pytest.raises(zenoh.ZError):
         client(out, ep, "controller", user="controller", password="wrong")

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from rig.record.analysis import messages, stamp_s
+from rig.runtime.ros2_graph import zenoh_key
 from tests.conftest import RigProcess
 from tests.test_ground_station import rig_command
 
@@ -41,7 +42,7 @@ def test_flow_cut_by_an_operator_mid_landing_lands_softly(tmp_path: Path) -> Non
 
     try:
         rig.wait_ready(timeout=120)
-        sub = rig.session().declare_subscriber("rig/controller/status", on_status)
+        sub = rig.session().declare_subscriber(zenoh_key("rig/controller/status"), on_status)
         with seen:  # 1.5 s into the landing (15 Hz status)
             assert seen.wait_for(lambda: landing_steps >= 22, timeout=90), "no landing"
         res = rig_command(rig.endpoint, "link", "rig/flow", "subscriber=controller", "drop=1.0")

@@ -23,6 +23,7 @@ from protocol import codec
 from protocol import messages as m
 from rig.config import defaults
 from rig.record.recorder import McapRecorder
+from rig.runtime.ros2_graph import rig_key, zenoh_keys
 from rig.runtime.transport import zenoh_config
 from tests.conftest import ROOT, endpoint
 from tests.test_recorder_rejected import decode_all, read_file_order
@@ -77,8 +78,9 @@ def test_a_flood_does_not_starve_the_genuine_stream_nor_the_timers(tmp_path: Pat
     cfg["zenoh"]["endpoint"] = ep
     rec = McapRecorder(tmp_path / "rig.mcap", cfg)
     with zenoh.open(zenoh_config(cfg, listen=True)) as session:
-        session.declare_subscriber(
-            "rig/**", lambda s: rec.write(str(s.key_expr), s.payload.to_bytes(),
+        for zkey in zenoh_keys("rig/**"):
+            session.declare_subscriber(
+                zkey, lambda s: rec.write(rig_key(str(s.key_expr)), s.payload.to_bytes(),
                                           s.attachment.to_bytes() if s.attachment is not None else None,
                                           time.time_ns()))
         sub = child("sub", ep)

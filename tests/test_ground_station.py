@@ -17,6 +17,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
 from rig.record.analysis import height_series, messages, stamp_s
+from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.view import rerun_executable
 from services.ground_station.scene import FLOW, IMAGE, TRACKS, H, Scene
 from tests.conftest import ROOT, RigProcess, free_port, rig_cmd, rig_env, run_rig
@@ -136,7 +137,7 @@ class StatusWatch:
     def __init__(self, session: zenoh.Session) -> None:
         self.cv = threading.Condition()
         self.phases: list[str] = []
-        self.sub = session.declare_subscriber("rig/controller/status", self._on)
+        self.sub = session.declare_subscriber(zenoh_key("rig/controller/status"), self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())

@@ -10,6 +10,7 @@ import pytest
 import zenoh
 
 from rig.config import ConfigError, load
+from rig.runtime.ros2_graph import zenoh_key
 from rig.supervise.hil import apply_without
 from rig.supervise.topic_watch import TopicWatch, required_topics
 from tests.conftest import endpoint, run_rig, summary
@@ -66,7 +67,7 @@ def test_topic_watch_names_the_silent_topics() -> None:
             deadline = time.monotonic() + 10.0
             while "rig/flow" not in watch.seen:
                 assert time.monotonic() < deadline, "rig/flow never seen"
-                pub_session.put("rig/flow", b"x")  # until the subscription has propagated
+                pub_session.put(zenoh_key("rig/flow"), b"x")  # until the subscription has propagated
                 time.sleep(0.02)
             assert watch.due() and watch.missing() == ["rig/deck/info"]
             text = watch.report(7.0)

@@ -17,6 +17,7 @@ from rig.config import defaults
 from rig.config_schema import SERVICES
 from rig.runtime import wire
 from rig.runtime.node import Node
+from rig.runtime.ros2_graph import rig_key, zenoh_keys
 from rig.runtime.transport import MemoryBus, MemoryHub
 from rig.services import (
     RUNTIME_OUTPUTS,
@@ -99,18 +100,20 @@ def test_on_the_wire_every_publisher_publishes_only_its_declared_topics(tmp_path
     all_heard = threading.Event()
 
     def on_sample(sample: Any) -> None:
-        meta = wire.unpack(bytes(sample.attachment) if sample.attachment is not None else None)
+        key = rig_key(str(sample.key_expr))
+        meta = wire.unpack(bytes(sample.attachment) if sample.attachment is not None else None, key)
         if meta is None:
             return
         with lock:
-            seen.setdefault(meta.src, set()).add(str(sample.key_expr))
+            seen.setdefault(meta.src, set()).add(key)
             if wanted <= set().union(*seen.values()):
                 all_heard.set()
 
     try:
-        sub = rig.session().declare_subscriber("rig/**", on_sample)
+        subs = [rig.session().declare_subscriber(k, on_sample) for k in zenoh_keys("rig/**")]
         assert all_heard.wait(120), f"not heard: {wanted - set().union(*seen.values())}"
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
     finally:
         out = rig.close()
     with lock:

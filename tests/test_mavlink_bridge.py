@@ -32,6 +32,7 @@ from rig.adapters import mavlink_codec as mc
 from rig.adapters.mavlink_offboard import OFFBOARD, PRIMING, STOPPED, WAITING, Offboard, OffboardConfig
 from rig.record.analysis import messages
 from rig.runtime import wire
+from rig.runtime.ros2_graph import zenoh_key
 from tests.conftest import ROOT, RigProcess, endpoint, rig_cmd, rig_env, summary
 from tests.mavlink_peer import OFFBOARD as AP_OFFBOARD
 from tests.mavlink_peer import POSCTL, Kinematic, ScriptedAutopilot, euler_quat
@@ -161,8 +162,8 @@ class ZenohSide:
         self.session = zenoh.open(conf)
         self.cv = threading.Condition()
         self.got: dict[str, list] = {"rig/vehicle/imu": [], "rig/flow": [], "rig/events": []}
-        self.subs = [self.session.declare_subscriber(k, lambda s, k=k: self._on(k, s)) for k in self.got]
-        self.thrust = self.session.declare_publisher("rig/control/thrust")
+        self.subs = [self.session.declare_subscriber(zenoh_key(k), lambda s, k=k: self._on(k, s)) for k in self.got]
+        self.thrust = self.session.declare_publisher(zenoh_key("rig/control/thrust"))
         self.seq = 0
 
     def _on(self, key: str, sample: zenoh.Sample) -> None:
@@ -180,7 +181,7 @@ class ZenohSide:
                               u=m.Vector3(x=u[0], y=u[1], z=u[2]), thrust=math.sqrt(sum(c * c for c in u)),
                               attitude=m.Quaternion(x=attitude[0], y=attitude[1], z=attitude[2], w=attitude[3]),
                               yaw=0.0)
-        self.thrust.put(codec.encode(cmd), attachment=wire.pack(b"controller", self.seq, now, 0))
+        self.thrust.put(codec.encode(cmd), attachment=wire.attach("controller", "rig/control/thrust", self.seq, now))
 
     def wait_event(self, code: str, after: int, timeout: float) -> m.Event:
         deadline = time.monotonic() + timeout

@@ -34,7 +34,7 @@ def cfg(clock: str = "lockstep", **recorder: Any) -> dict[str, Any]:
 
 
 def att(src: str, seq: int, pub_ns: int) -> bytes:
-    return wire.pack(src.encode(), seq, pub_ns, 0)
+    return wire.attach(src, "rig/test", seq, pub_ns)
 
 
 def imu(t_ns: int, **kw: Any) -> bytes:

@@ -62,6 +62,13 @@ def test_every_standard_type_matches_rosbags_jazzy_store():
     assert {t: rn.type_hash(t) for t in STANDARD} == {t: jazzy.hash_rihs01(t) for t in STANDARD}
 
 
+def test_the_checked_in_hashes_are_what_rosbags_computes_now():
+    from protocol import generate
+
+    assert dict(rn.type_hashes()) == rn.computed_hashes()
+    assert generate.HASHES_TARGET.read_text() == generate.render_hashes(), "run `python -m protocol.generate`"
+
+
 def test_every_type_has_a_hash_rig_msgs_included():
     hashes = rn.type_hashes()
     assert set(hashes) == set(registry())

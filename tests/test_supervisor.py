@@ -13,8 +13,10 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from protocol.topics import CONTROLLER_STATUS
 from rig.record.analysis import messages, records
 from rig.record.mcap_tools import recover
+from rig.runtime.ros2_graph import zenoh_key
 from tests.conftest import RigProcess, pid_alive, run_rig, summary
 
 HOVER = ["--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "60"]
@@ -49,7 +51,8 @@ def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_pa
         n_before = [0]
 
         def on_status(sample) -> None:
-            meta = wire.unpack(sample.attachment.to_bytes() if sample.attachment is not None else None)
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            meta = wire.unpack(att, CONTROLLER_STATUS)
             if meta is None or meta.src != "controller":
                 return
             # the new process counts its messages from 1 again
@@ -60,7 +63,7 @@ def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_pa
             before.set()
 
         sub = rig.session().liveliness().declare_subscriber("rig/alive/*", on_token)
-        status = rig.session().declare_subscriber("rig/controller/status", on_status)
+        status = rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), on_status)
         # The supervisor keeps a standby per service, started once the rig is up: the restart promotes it.
         deadline = time.monotonic() + 90.0
         while "controller" not in rig.standby_pids() and time.monotonic() < deadline:
@@ -180,7 +183,7 @@ def test_a_clean_exit_under_on_failure_or_never_ends_the_service_not_the_run(tmp
     victims = ("ground-station", "moving-deck")  # on-failure (default), never
     try:
         rig.wait_ready()
-        sub = rig.session().declare_subscriber("rig/events", on_event)
+        sub = rig.session().declare_subscriber(zenoh_key("rig/events"), on_event)
         phases = PhaseWatch(rig.session())
         pids = rig.pids()
         for name in victims:

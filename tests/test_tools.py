@@ -13,6 +13,7 @@ from protocol import codec
 from protocol import messages as m
 from rig.record.analysis import messages, records
 from rig.runtime import wire
+from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.top import Stream, format_table
 from rig.tools.view import rerun_executable
 from tests.conftest import ROOT, RigProcess, rig_cmd, rig_env, run_rig
@@ -38,10 +39,10 @@ def test_top_and_echo_against_a_running_real_time_rig(tmp_path: Path) -> None:
         rig.wait_alive(["recorder", "vehicle-plant", "flow-estimator", "controller", "ground-station"])
         # A flow sample the controller must reject (non-finite), so that top has a rejection to show.
         bad = m.OpticalFlow(header=m.Header(), w=m.Vector3(x=math.nan), quality=1.0, source="test")
-        pub = rig.session().declare_publisher("rig/flow")
+        pub = rig.session().declare_publisher(zenoh_key("rig/flow"))
         echo = rig_tool("echo", "rig/controller/status", *endpoint, "--count", "3", "--timeout", "20")
         for seq in range(1, 4):
-            pub.put(codec.encode(bad), attachment=wire.pack(b"test", seq, 0, 0))
+            pub.put(codec.encode(bad), attachment=wire.attach("test", "rig/flow", seq, 0))
         top = rig_tool("top", *endpoint, "--once", "--window", "2")
     finally:
         log = rig.close()
@@ -160,7 +161,7 @@ def test_rig_cmd_puts_reach_the_services_peers_as_well_as_the_router() -> None:
     import zenoh
 
     from rig.config import defaults
-    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import open_bus, zenoh_config
     from rig.tools.tools import send_command
     from tests.conftest import endpoint
 
@@ -182,10 +183,10 @@ def test_rig_cmd_puts_reach_the_services_peers_as_well_as_the_router() -> None:
             note("router", att.to_bytes() if att is not None else None)
             cmd = codec.decode(m.GroundCommand, sample.payload.to_bytes())
             res = m.CommandResult(header=m.Header(), id=cmd.id, source="supervisor", accepted=True, message="ok")
-            router.put("rig/ground/command_result", codec.encode(res))
+            router.put(zenoh_key("rig/ground/command_result"), codec.encode(res))
 
-        _sub = router.declare_subscriber("rig/ground/command", on_router)
-        service = ZenohBus(zenoh_config(cfg, service="controller"))
+        _sub = router.declare_subscriber(zenoh_key("rig/ground/command"), on_router)
+        service = open_bus(cfg, service="controller")
         try:
             service.subscribe("rig/ground/command", lambda _k, _p, att: note("service", att))
             service.liveliness_token("rig/alive/controller")  # after the subscription, on the same link

@@ -241,7 +241,7 @@ def test_arrivals_per_publisher_are_counted_in_a_bounded_table() -> None:
     payload = codec.encode(flow_msg(time.time_ns()))
     names = [f"peer{i}" for i in range(MAX_SOURCES + 50)]
     for i, name in enumerate(names):
-        h.node._on_data("rig/flow", payload, wire.pack(name.encode(), i + 1, time.time_ns(), 0))
+        h.node._on_data("rig/flow", payload, wire.attach(name, "rig/flow", i + 1, time.time_ns()))
     counts = h.stats("rig/flow").by_source
     assert len(counts) == MAX_SOURCES + 1
     assert counts[OTHER_SOURCES] == 50 and counts["peer0"] == 1

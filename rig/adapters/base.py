@@ -19,7 +19,7 @@ from typing import Any
 from protocol.interface import ServiceInterface
 from rig.runtime.logs import setup_logging
 from rig.runtime.node import Node
-from rig.runtime.transport import ZenohBus, zenoh_config
+from rig.runtime.transport import open_bus
 
 
 @dataclass
@@ -61,7 +61,7 @@ def run_node(name: str, cfg: dict[str, Any], setup: Callable[[Node, AdapterConte
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    bus = ZenohBus(zenoh_config(cfg, service=name))
+    bus = open_bus(cfg, service=name)
     try:
         node = Node(name, cfg, bus, lockstep=False, interface=dataclasses.replace(interface, name=name))
         setup(node, ctx)

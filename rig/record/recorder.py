@@ -194,7 +194,7 @@ class McapRecorder:
     def write(self, key: str, payload: bytes, att: bytes | None, recv_ns: int) -> None:
         if self.excluded(key):
             return
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         pub_ns = meta.pub_ns if meta is not None else recv_ns
         seq = meta.seq if meta is not None else 0
         src = meta.src if meta is not None else ""

@@ -235,7 +235,7 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
                 lead_s: float = 0.5) -> int:
     """Publish the recording into the rig at zenoh.endpoint, on the wall clock; returns the count."""
     from rig.runtime.node import Node
-    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import open_bus
 
     present = recorded_topics(mcap)
     chosen = [t for t in present if (t in topics if topics else not _plumbing(t) and t in BY_KEY)]
@@ -248,7 +248,7 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
     run["run"]["clock"] = "realtime"
     run["replay"] = {"file": str(mcap), "topics": chosen, "skip_source": "", "origin_ns": recs[0].log_ns,
                      "speed": speed}
-    bus = ZenohBus(zenoh_config(run))
+    bus = open_bus(run)
     try:
         # The replay's time 0 once the session is open (that takes a while on a loaded machine): the
         # schedule skips what is already past, so an earlier origin could skip the whole recording.

@@ -51,3 +51,9 @@ def ad_hoc(name: str, *, inputs: tuple[str, ...] = (), outputs: tuple[str, ...] 
                      for k in inputs),
         outputs=tuple(Output(k) for k in outputs),
         timers=tuple(Timer(n, r) for n, r in (timers or {}).items()), lockstep=99)
+
+
+def declared_outputs(decl: ServiceInterface, cfg: Mapping[str, Any]) -> list[str]:
+    """The concrete topics `decl` publishes in this configuration (what the ROS 2 graph shows)."""
+    return [o.topic for o in decl.outputs if o.topic != ANY_TOPIC and "*" not in o.topic
+            and (o.when is None or applies(o.when, cfg))]

@@ -43,8 +43,8 @@ class LockstepExecutor:
         self.node = node
         self._control_keys = control_keys
         self._cv = threading.Condition()
-        # inbox: buffered messages by (topic, src, seq), plus unmanaged (external) ones
-        self._buffer: dict[tuple[str, str, int], tuple[bytes, wire.Meta]] = {}
+        # inbox: buffered messages by (topic, publisher name hash, seq), plus unmanaged (external) ones
+        self._buffer: dict[tuple[str, bytes, int], tuple[bytes, wire.Meta]] = {}
         self._external: list[tuple[str, bytes, wire.Meta | None]] = []
         self._steps: list[tuple[m.LockstepStep, list[int] | None]] = []  # with its trace row
         # lockstep.trace: per step [step, received, began, ended, acknowledged] (perf_counter ns)
@@ -64,7 +64,7 @@ class LockstepExecutor:
         full = False
         with self._cv:
             if meta is not None and meta.managed:
-                self._buffer[(key, meta.src, meta.seq)] = (payload, meta)
+                self._buffer[(key, meta.origin, meta.seq)] = (payload, meta)
             elif len(self._external) < MAX_EXTERNAL:
                 self._external.append((key, payload, meta))
             else:
@@ -167,7 +167,7 @@ class LockstepExecutor:
                         node._deliver(key, payload, meta)
 
     def _wait_buffered(self, topic: str, src: str, seq: int, timeout: float = 30.0) -> bytes:
-        key = (topic, src, seq)
+        key = (topic, wire.name_hash(src), seq)  # the master names the publisher; the GID holds its hash
         name = self.node.name
         with self._cv:
             deadline = time.monotonic() + timeout

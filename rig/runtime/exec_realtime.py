@@ -63,7 +63,7 @@ class RealtimeExecutor:
     def receive(self, key: str, payload: bytes, att: bytes | None) -> None:
         """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.runtime.admission)."""
         node = self.node
-        name = att[wire.HEAD_SIZE:] if att is not None and len(att) >= wire.HEAD_SIZE else None
+        name = wire.publisher_id(att)
         gate = node._gates.get((key, name)) or node._gate(key, name, att)
         if gate.echo:
             return
@@ -78,12 +78,12 @@ class RealtimeExecutor:
             if adm.saturated(key, gate.src):
                 gate.flood += 1
                 return
-            dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att))
+            dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att, key))
             gate.flood += dropped
             if schedule:
                 self.push(time.time_ns(), DRAIN)
             return
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         if meta is not None and meta.src == node.name:
             return
         src = node._count_source(key, meta)

@@ -184,7 +184,6 @@ class Master:
         self._seen: set[tuple[str, int]] = set()
         self._clock_seq = 0
         self._links_seq = 0
-        self._src = b"supervisor"
         clock_hz = float(cfg["lockstep"]["clock_hz"])
         self._clock_period = int(1e9 / clock_hz) if clock_hz > 0 else 0
         self._next_clock = 0
@@ -234,7 +233,7 @@ class Master:
     def _put(self, key: str, payload: bytes, seq: int, t: int) -> None:
         from rig.runtime import wire
 
-        self.bus.put(key, payload, wire.pack(self._src, seq, t, 0))
+        self.bus.put(key, payload, wire.attach("supervisor", key, seq, t))
 
     def _publish_links(self, t: int) -> None:
         rows = [m.LinkStatus(**r) for r in self.links.statuses()]

@@ -28,7 +28,7 @@ from protocol.topics import ALIVE, DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, P
 from rig import services
 from rig.runtime import operator_commands, param_answer, wire
 from rig.runtime.admission import NO_HEADER, Admission, RxGate
-from rig.runtime.declared import check_input, check_output
+from rig.runtime.declared import check_input, check_output, declared_outputs
 from rig.runtime.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
 from rig.runtime.exec_realtime import RealtimeExecutor
 from rig.runtime.links import LinkTable
@@ -66,7 +66,7 @@ class Publisher:
         self.node = node
         self.key = key
         self.seq = 0
-        self._src = node.name.encode()
+        self._gid = wire.gid(node.name, key, wire.MANAGED if node.lockstep else 0)
         self.msgtype = topic_for(key).type
 
     def publish(self, msg: Any) -> None:
@@ -78,8 +78,7 @@ class Publisher:
         node = self.node
         self.seq += 1
         now = node.now_ns()
-        flags = wire.MANAGED if node.lockstep else 0
-        att = wire.pack(self._src, self.seq, now, flags)
+        att = wire.pack(self._gid, self.seq, now)
         ls = node._ls
         if ls is not None and ls.deferred is not None:
             ls.deferred.append((self.key, payload, att))
@@ -295,10 +294,11 @@ class Node:
 
     def _gate(self, key: str, name: bytes | None, att: bytes | None) -> RxGate:
         """Classify a (topic, publisher name) once (rig.runtime.admission); kept for MAX_GATES pairs."""
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         src = meta.src if meta is not None else NO_HEADER
         gate = RxGate(src, self._admission.own(key, src), echo=src == self.name)
-        if len(self._gates) < MAX_GATES:
+        # A rig publisher not named yet (its liveliness token is on its way) is classified again.
+        if len(self._gates) < MAX_GATES and not src.startswith(wire.UNRESOLVED):
             self._gates[(key, name)] = gate
         return gate
 
@@ -352,6 +352,7 @@ class Node:
             self.publisher(DIAGNOSTICS)
             self._timer(self._stats_rate, self._publish_diagnostics)
         self.bus.liveliness_token(f"{ALIVE}{self.name}")
+        self.bus.ros2_node(self.name, [*declared_outputs(self.interface, self.cfg), *self._pubs], self._subs)
         self._running = True
 
     def _publish_links(self) -> None:
@@ -373,7 +374,7 @@ class Node:
         if self._rt is not None:
             self._rt.receive(key, payload, att)
             return
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         if meta is not None and meta.src == self.name:
             return
         src = self._count_source(key, meta)

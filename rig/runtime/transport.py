@@ -1,8 +1,10 @@
 """Transports: a Zenoh session per process, or an in-memory bus for `rig up --in-process`.
 
 Both offer the same small surface (put, subscribe, liveliness token, queryable) so that the node
-runtime does not care which one carries its messages. Payloads are CDR bytes; the attachment
-carries the runtime's per-message header (see rig.runtime.wire).
+runtime does not care which one carries its messages: both speak rig keys ("rig/vehicle/odom").
+Payloads are CDR bytes; the attachment is rmw_zenoh's, with the rig's metadata in its GID (see
+rig.runtime.wire). On Zenoh, the contract topics travel under rmw_zenoh's keys and the nodes are in
+the ROS 2 graph (rig.runtime.ros2_graph).
 """
 
 from __future__ import annotations
@@ -10,15 +12,19 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import json
+import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from protocol import ros2_names as rn
 from protocol.topics import LOCKSTEP_ALL
+from rig.runtime import wire
+from rig.runtime.ros2_graph import Graph, KeyMap
 
 EXPRESS_PREFIX = LOCKSTEP_ALL[:-2]
 
@@ -65,13 +71,29 @@ def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | N
     return conf
 
 
+def ros2_domain(cfg: dict[str, Any]) -> int:
+    """The ROS 2 domain id of a config (ros2.domain_id; -1 or absent: ROS_DOMAIN_ID, else 0)."""
+    configured = int((cfg.get("ros2") or {}).get("domain_id", -1))
+    return rn.domain_id(os.environ, None if configured < 0 else configured)
+
+
+def open_bus(cfg: dict[str, Any], **kwargs: Any) -> ZenohBus:
+    """The Zenoh bus of one rig process (zenoh_config's keywords) on the config's ROS 2 domain."""
+    return ZenohBus(zenoh_config(cfg, **kwargs), domain=ros2_domain(cfg))
+
+
 class ZenohBus:
     # Subscriber callbacks run on Zenoh's threads, which hold no node's lock: a node may run a due
     # delivery right there (see Node._on_data).
     direct_delivery = True
 
-    def __init__(self, conf: zenoh.Config) -> None:
+    def __init__(self, conf: zenoh.Config, domain: int | None = None) -> None:
+        """domain: the ROS 2 domain id of the contract topics' keys (rig.runtime.ros2_graph); None:
+        ROS_DOMAIN_ID, else 0."""
         self.session = zenoh.open(conf)
+        self.keys = KeyMap(rn.domain_id(os.environ) if domain is None else domain)
+        self.graph = Graph(self.session, self.keys)
+        wire.foreign_resolver = self.graph.foreign_publisher
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[Any] = []
         self._lock = threading.Lock()
@@ -84,14 +106,15 @@ class ZenohBus:
                 if pub is None:
                     pub = self._declare(key)
                     self._pubs[key] = pub
+            self.graph.announce(attachment)
         pub.put(payload, attachment=attachment)
 
     def _declare(self, key: str) -> zenoh.Publisher:
         # Lockstep steps and acknowledgements are on the critical path of every simulated period:
         # sent at once (express), never waiting to be batched with other messages.
         return self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
-            express=key.startswith(EXPRESS_PREFIX))
+            self.keys.zenoh_key(key), congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE, express=key.startswith(EXPRESS_PREFIX))
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Declare the publisher of `key` and wait until a subscriber matches it: a put made before the
@@ -113,15 +136,27 @@ class ZenohBus:
                     self._pubs[key] = self._declare(key)
 
     def subscribe(self, key_expr: str, callback: DataCallback) -> None:
-        def on_sample(sample: zenoh.Sample) -> None:
-            att = sample.attachment
-            callback(str(sample.key_expr), sample.payload.to_bytes(),
-                     att.to_bytes() if att is not None else None)
+        """Deliver (rig key, payload, attachment) of every message on `key_expr` (a rig key expression)."""
+        keys = self.keys
+        if "*" not in key_expr:
+            def on_sample(sample: zenoh.Sample) -> None:
+                att = sample.attachment
+                callback(key_expr, sample.payload.to_bytes(), att.to_bytes() if att is not None else None)
+        else:
+            def on_sample(sample: zenoh.Sample) -> None:
+                att = sample.attachment
+                callback(keys.rig_key(str(sample.key_expr)), sample.payload.to_bytes(),
+                         att.to_bytes() if att is not None else None)
 
-        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+        for zkey in keys.patterns(key_expr):
+            self._keep.append(self.session.declare_subscriber(zkey, on_sample))
 
     def liveliness_token(self, key: str) -> None:
         self._keep.append(self.session.liveliness().declare_token(key))
+
+    def ros2_node(self, name: str, publishes: Iterable[str], subscribes: Iterable[str]) -> None:
+        """Show a rig node in the ROS 2 graph (rmw_zenoh's liveliness tokens)."""
+        self.graph.declare_node(name, publishes, subscribes)
 
     def queryable(self, key: str, handler: QueryHandler) -> None:
         def on_query(query: zenoh.Query) -> None:
@@ -143,6 +178,9 @@ class ZenohBus:
             with contextlib.suppress(Exception):
                 obj.undeclare()
         self._keep.clear()
+        self.graph.close()
+        if wire.foreign_resolver == self.graph.foreign_publisher:
+            wire.foreign_resolver = None
         self.session.close()
 
 
@@ -204,6 +242,9 @@ class MemoryBus:
 
     def liveliness_token(self, key: str) -> None:
         self.hub.tokens.add(key)
+
+    def ros2_node(self, name: str, publishes: Iterable[str], subscribes: Iterable[str]) -> None:
+        pass  # in-process: no ROS 2 peer can see the bus
 
     def queryable(self, key: str, handler: QueryHandler) -> None:
         self.hub.queryables[key] = handler

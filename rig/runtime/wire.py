@@ -1,20 +1,41 @@
-"""The runtime's per-message header, carried in the Zenoh attachment next to the CDR payload.
+"""The per-message metadata of the rig, carried in rmw_zenoh's attachment (issue 17).
 
-Layout (little-endian): u64 seq, i64 publication time (ns; sim time in lockstep, Unix time in
-real time), u8 flags, then the publishing node's name in UTF-8. The CDR payload is exactly what
-ROS 2 writes (an MCAP or rosbags reader decodes it), but the keys and this attachment are not
-rmw_zenoh's: a ROS 2 node on rmw_zenoh does not see these topics yet (protocol/ros2_names.py holds
-rmw_zenoh's encodings, tested against a PyPI rmw_zenoh client).
+The attachment is exactly rmw_zenoh's 33 bytes (protocol.ros2_names.pack_attachment): int64 LE
+sequence number (from 1, per publisher), int64 LE source timestamp (ns: Unix time in real time, sim
+time in lockstep), a length byte 16 and the publisher's 16-byte GID. A ROS 2 node reads the rig's
+messages as any other publisher's, and the rig reads theirs.
+
+What the rig needs beyond that travels in its GIDs, which rmw_zenoh treats as opaque identifiers
+(stable per publisher, as its lost-message count requires):
+
+    b"rig" | flags (bit 0: managed, published by a lockstep participant) | 8 bytes blake2b(publisher
+    name) | 4 bytes blake2b(topic key)
+
+The publisher's name is resolved from the 8-byte hash: every registered service's name is known
+here, a process learns the names it publishes under, and a Zenoh bus learns the others from the
+rig's liveliness tokens (rig.runtime.transport). Lockstep never needs the name: the master names a
+message by (topic, publisher, seq) and the receiver compares hashes. A GID that is not the rig's (a
+ROS 2 node's) resolves through `foreign_resolver` (the bus's ROS 2 graph) to "/<node>", else to
+"ros2:<first 8 hex digits>".
 """
 
 from __future__ import annotations
 
+import hashlib
 import struct
+from collections.abc import Callable
+from functools import lru_cache
 from typing import NamedTuple
 
-_HEAD = struct.Struct("<QqB")
-HEAD_SIZE = _HEAD.size  # the publisher's name follows
+from protocol.ros2_names import ATTACHMENT_SIZE, GID_SIZE
+
+_ATT = struct.Struct(f"<qqB{GID_SIZE}s")
+SIZE = ATTACHMENT_SIZE  # 33
+GID_AT = SIZE - GID_SIZE  # the GID is the attachment's last 16 bytes
+RIG_GID = b"rig"
 MANAGED = 1  # published by a lockstep participant: the clock master schedules its delivery
+UNRESOLVED = "rig:"  # prefix of a rig publisher whose name this process has not learnt (yet)
+FOREIGN = "ros2:"  # prefix of a foreign publisher the ROS 2 graph does not name
 
 
 class Meta(NamedTuple):  # a tuple: built for every message received, at a third of a dataclass's cost
@@ -22,22 +43,92 @@ class Meta(NamedTuple):  # a tuple: built for every message received, at a third
     seq: int
     pub_ns: int
     flags: int = 0
+    origin: bytes = b""  # the publisher's name hash (a rig GID's bytes 4-12), or a foreign GID
 
     @property
     def managed(self) -> bool:
         return bool(self.flags & MANAGED)
 
 
-def pack(src_utf8: bytes, seq: int, pub_ns: int, flags: int) -> bytes:
-    return _HEAD.pack(seq, pub_ns, flags) + src_utf8
+@lru_cache(maxsize=4096)
+def name_hash(name: str) -> bytes:
+    return hashlib.blake2b(name.encode(), digest_size=8).digest()
 
 
-def unpack(att: bytes | None) -> Meta | None:
-    if att is None or len(att) < _HEAD.size:
+_names: dict[bytes, str] = {}
+# (src, flags, origin) of each GID heard, once its name is known.
+_resolved: dict[bytes, tuple[str, int, bytes]] = {}
+# Set by a Zenoh bus: the ROS 2 node name of a foreign publisher, from (rig key, GID), or None.
+foreign_resolver: Callable[[str, bytes], str | None] | None = None
+
+
+def learn(name: str) -> bytes:
+    """Make `name` resolvable from its hash in this process; returns the hash."""
+    h = name_hash(name)
+    _names.setdefault(h, name)
+    return h
+
+
+def known(h: bytes) -> bool:
+    return h in _names
+
+
+def name_of(h: bytes) -> str | None:
+    return _names.get(h)
+
+
+def gid(src: str, key: str, flags: int = 0) -> bytes:
+    """The GID of `src`'s publisher on `key`."""
+    return RIG_GID + bytes((flags,)) + learn(src) + hashlib.blake2b(key.encode(), digest_size=4).digest()
+
+
+def pack(gid_: bytes, seq: int, pub_ns: int) -> bytes:
+    return _ATT.pack(seq, pub_ns, GID_SIZE, gid_)
+
+
+def attach(src: str, key: str, seq: int, pub_ns: int, flags: int = 0) -> bytes:
+    """The attachment of one message of `src` on `key` (for publishers outside a node)."""
+    return pack(gid(src, key, flags), seq, pub_ns)
+
+
+def publisher_id(att: bytes | None) -> bytes | None:
+    """The GID of an attachment without parsing it (the receiving thread's cache key)."""
+    if att is None or len(att) != SIZE:
         return None
-    seq, pub_ns, flags = _HEAD.unpack_from(att)
-    try:
-        src = att[_HEAD.size:].decode()
-    except UnicodeDecodeError:
+    return att[GID_AT:]
+
+
+def unpack(att: bytes | None, key: str = "") -> Meta | None:
+    """The metadata of a message, or None without a valid attachment. `key`: the rig key it came on
+    (names a foreign publisher through the ROS 2 graph)."""
+    if att is None or len(att) != SIZE:
         return None
-    return Meta(src, seq, pub_ns, flags)
+    seq, pub_ns, size, g = _ATT.unpack(att)
+    if size != GID_SIZE:
+        return None
+    hit = _resolved.get(g)
+    if hit is not None:
+        return Meta(hit[0], seq, pub_ns, hit[1], hit[2])
+    if g[:3] == RIG_GID:
+        flags, h = g[3], g[4:12]
+        name = _names.get(h)
+        if name is None:
+            return Meta(UNRESOLVED + h.hex(), seq, pub_ns, flags, h)
+        _resolved[g] = (name, flags, h)
+        return Meta(name, seq, pub_ns, flags, h)
+    resolver = foreign_resolver
+    name = resolver(key, g) if resolver is not None else None
+    if name is None:
+        return Meta(FOREIGN + g[:4].hex(), seq, pub_ns, 0, g)
+    _resolved[g] = (name, 0, g)
+    return Meta(name, seq, pub_ns, 0, g)
+
+
+def _seed() -> None:
+    from rig.services import SUPERVISOR, interfaces
+
+    for name in (*interfaces(), SUPERVISOR, "camera-adapter", "mavlink-adapter", "replay", "operator"):
+        learn(name)
+
+
+_seed()

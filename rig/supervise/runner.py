@@ -120,11 +120,11 @@ def main(argv: list[str] | None = None) -> int:
         if early:
             applied.schedule()
     from rig.runtime.node import Node
-    from rig.runtime.transport import ZenohBus, zenoh_config
+    from rig.runtime.transport import open_bus
     from rig.services import setup_function
 
     setup = setup_function(args.service)
-    bus = ZenohBus(zenoh_config(cfg, service=args.service))
+    bus = open_bus(cfg, service=args.service)
     try:
         if args.standby:
             if realtime:  # affinity, memory lock and the frozen imports now; the policy at the go

@@ -28,7 +28,7 @@ from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY
 from rig.config import dumps
 from rig.runtime import wire
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
-from rig.services import interface, lockstep_order, needed, stop_order
+from rig.services import SUPERVISOR, interface, lockstep_order, needed, stop_order
 from rig.supervise import inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
@@ -86,7 +86,7 @@ class Supervisor:
         stamp = t_ns if t_ns is not None else (0 if self.lockstep else time.time_ns())
         ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
                      text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
-        self.bus.put(EVENTS, codec.encode(ev), wire.pack(b"supervisor", self.events_seq, stamp, 0))
+        self.bus.put(EVENTS, codec.encode(ev), wire.attach(SUPERVISOR, EVENTS, self.events_seq, stamp))
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, *, standby: bool = False) -> Proc:
@@ -216,10 +216,10 @@ class Supervisor:
         return code
 
     def _run_processes(self) -> None:
-        from rig.runtime.transport import ZenohBus, zenoh_config
+        from rig.runtime.transport import open_bus
 
         listen = bool(self.cfg["zenoh"]["listen"])
-        self.bus = ZenohBus(zenoh_config(self.cfg, listen=listen))
+        self.bus = open_bus(self.cfg, listen=listen)
         rt = self.cfg.get("realtime") or {}
         if not self.lockstep and rt.get("enabled", True):
             from rig.runtime import realtime
@@ -354,7 +354,8 @@ class Supervisor:
             return None
         from rig.supervise.topic_watch import start_watch
 
-        return start_watch(self.bus.session, list(self.procs), float(self.cfg["run"]["startup_timeout"]))
+        return start_watch(self.bus.session, list(self.procs), float(self.cfg["run"]["startup_timeout"]),
+                           self.bus.keys.domain)
 
     def _topics_missing(self, watch: Any) -> bool:
         """Report the consumed topics that stayed silent; True when that fails the run."""
@@ -388,7 +389,7 @@ class Supervisor:
         now = time.time_ns()
         res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
                               message=text)
-        self.bus.put(COMMAND_RESULT, codec.encode(res), wire.pack(b"supervisor", self.events_seq, now, 0))
+        self.bus.put(COMMAND_RESULT, codec.encode(res), wire.attach(SUPERVISOR, COMMAND_RESULT, self.events_seq, now))
         self.event("link.changed" if ok else "command.refused", text, level=20 if ok else 30)
 
     def _handle_exit(self, p: Proc) -> None:

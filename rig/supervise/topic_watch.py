@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.topics import BY_KEY
+from rig.runtime.ros2_graph import zenoh_key
 from rig.services import interface, publishers_of, replays_anything
 from rig.tools.discovery import query_service, subscriptions
 
@@ -50,9 +51,10 @@ class TopicWatch:
     _subs: list[Any] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def start(self, session: Any) -> None:
+    def start(self, session: Any, domain: int | None = None) -> None:
+        """Watch on a plain Zenoh session (the contract topics under their ROS 2 keys of `domain`)."""
         for key in self.required:
-            self._subs.append(session.declare_subscriber(key, lambda s, k=key: self._on_sample(k)))
+            self._subs.append(session.declare_subscriber(zenoh_key(key, domain), lambda s, k=key: self._on_sample(k)))
 
     def _on_sample(self, key: str) -> None:
         with self._lock:
@@ -90,10 +92,10 @@ class TopicWatch:
         self._subs.clear()
 
 
-def start_watch(session: Any, services: list[str], timeout_s: float) -> TopicWatch:
+def start_watch(session: Any, services: list[str], timeout_s: float, domain: int | None = None) -> TopicWatch:
     # Observers (no outputs: nothing waits on them) and the replayer do not make a topic required.
     consumers = [s for s in services if not interface(s).observer and not replays_anything(s)]
     required = required_topics(query_subscriptions(session, consumers))
     watch = TopicWatch(required, time.monotonic() + timeout_s)
-    watch.start(session)
+    watch.start(session, domain)
     return watch

@@ -20,6 +20,7 @@ from protocol import messages as m
 from protocol.stamps import to_ns
 from protocol.topics import ALIVE, CAMERA_IMAGE, CONTROLLER_STATUS, DECK_ODOM, EVENTS, FLOW, VEHICLE_ODOM
 from rig.runtime import wire
+from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.discovery import query_service
 
 
@@ -82,11 +83,11 @@ class PhaseWatch:
         self.log: list[tuple[float, str]] = []
         self.failsafe_alarms: list[tuple[float, str]] = []  # (time, alarm) of each failsafe status
         self._cv = threading.Condition()
-        self._sub = session.declare_subscriber(CONTROLLER_STATUS, self._on)
+        self._sub = session.declare_subscriber(zenoh_key(CONTROLLER_STATUS), self._on)
 
     def _on(self, sample: Any) -> None:
         att = sample.attachment
-        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        meta = wire.unpack(att.to_bytes() if att is not None else None, CONTROLLER_STATUS)
         if meta is None or meta.src != "controller":
             return
         try:
@@ -313,11 +314,11 @@ def wait_publishing(session: Any, service: str, after_ns: int, timeout: float) -
 
     def on(sample: Any) -> None:
         att = sample.attachment
-        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        meta = wire.unpack(att.to_bytes() if att is not None else None, topic)
         if meta is not None and meta.src == service and meta.pub_ns > after_ns:
             seen.set()
 
-    sub = session.declare_subscriber(topic, on)
+    sub = session.declare_subscriber(zenoh_key(topic), on)
     try:
         return seen.wait(timeout)
     finally:

@@ -31,6 +31,7 @@ from typing import Any
 from protocol import codec
 from protocol.topics import BY_KEY
 from rig.runtime import wire
+from rig.runtime.ros2_graph import rig_key, zenoh_key
 from rig.runtime.validation import Limits
 from rig.tools.discovery import ParamAnswer, query_params, subscriber_map
 from rig.tools.fuzz_payloads import COMMAND_KEY, SRC, Mutator, built_seed
@@ -46,9 +47,9 @@ def capture(session: Any, topics: Iterable[str], timeout: float = 5.0) -> dict[s
     lock = threading.Lock()
 
     def on_sample(sample: Any) -> None:
-        key = str(sample.key_expr)
+        key = rig_key(str(sample.key_expr))
         att = sample.attachment
-        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        meta = wire.unpack(att.to_bytes() if att is not None else None, key)
         if key not in wanted or meta is None or meta.src == SRC:
             return
         with lock:
@@ -56,7 +57,7 @@ def capture(session: Any, topics: Iterable[str], timeout: float = 5.0) -> dict[s
             if wanted <= got.keys():
                 done.set()
 
-    subs = [session.declare_subscriber(k, on_sample) for k in wanted]
+    subs = [session.declare_subscriber(zenoh_key(k), on_sample) for k in wanted]
     done.wait(timeout)
     for s in subs:
         s.undeclare()
@@ -151,14 +152,13 @@ class Campaign:
         # subscriber decoding 100 MB/s of images on a loaded machine starves its own flight loop).
         self.bytes_per_s = bytes_per_s
         self._pubs: dict[str, Any] = {}
-        self._src = SRC.encode()
 
     def _publisher(self, topic: str) -> Any:
         import zenoh
 
         pub = self._pubs.get(topic)
         if pub is None:
-            pub = self.session.declare_publisher(topic, congestion_control=zenoh.CongestionControl.BLOCK,
+            pub = self.session.declare_publisher(zenoh_key(topic), congestion_control=zenoh.CongestionControl.BLOCK,
                                                  reliability=zenoh.Reliability.RELIABLE)
             self._pubs[topic] = pub
         return pub
@@ -186,7 +186,7 @@ class Campaign:
                     # Only a header whose payload looks like CDR_LE can be duplicated: the runtime may
                     # refuse anything else unread on its receiving thread, before it is recorded as seen.
                     sent_headers.append((hseq, hpub))
-            pub.put(p.data, attachment=wire.pack(self._src, hseq, hpub, 0))
+            pub.put(p.data, attachment=wire.attach(SRC, topic, hseq, hpub))
             res.sent += 1
             res.kinds[p.kind] += 1
             res.predicted[p.reason] += 1  # commands that decode: "refused" (an unknown command)

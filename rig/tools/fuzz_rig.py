@@ -13,6 +13,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.topics import ALIVE, CONTROLLER_STATUS, EVENTS
 from rig.runtime import wire
+from rig.runtime.ros2_graph import rig_key, zenoh_key
 from rig.runtime.validation import Limits
 from rig.tools.discovery import query_params
 from rig.tools.fuzz_campaign import run_campaign
@@ -27,13 +28,13 @@ class FlightWatch:
         self.alarms: list[tuple[float, str]] = []  # (time, alarm) of failsafe statuses
         self.service_events: list[str] = []
         self._lock = threading.Lock()
-        self._subs = [session.declare_subscriber(CONTROLLER_STATUS, self._on_status),
-                      session.declare_subscriber(EVENTS, self._on_event)]
+        self._subs = [session.declare_subscriber(zenoh_key(CONTROLLER_STATUS), self._on_status),
+                      session.declare_subscriber(zenoh_key(EVENTS), self._on_event)]
 
     @staticmethod
     def _src(sample: Any) -> str:
         att = sample.attachment
-        meta = wire.unpack(att.to_bytes() if att is not None else None)
+        meta = wire.unpack(att.to_bytes() if att is not None else None, rig_key(str(sample.key_expr)))
         return meta.src if meta is not None else "?"
 
     def _on_status(self, sample: Any) -> None:

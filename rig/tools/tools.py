@@ -15,7 +15,7 @@ from protocol import messages as m
 from protocol.stamps import to_time
 from protocol.topics import COMMAND_RESULT, GROUND_COMMAND, topic_for
 from rig.runtime import wire
-from rig.runtime.transport import ZenohBus, zenoh_config
+from rig.runtime.transport import open_bus
 
 PHASE_COMMANDS = ("hover", "land", "abort", "resume", "set")
 
@@ -41,7 +41,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
     if command == "link" and (not args or "=" in args[0]):
         print("rig cmd link: expected TOPIC KEY=VALUE...", file=sys.stderr)
         return 2
-    bus = ZenohBus(zenoh_config(cfg, tool=True))
+    bus = open_bus(cfg, tool=True)
     try:
         cid = random.randrange(1, 2**31)
         answers: list[Any] = []
@@ -66,7 +66,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
         while not got.is_set() and time.monotonic() < deadline:
             seq += 1
             if seq == 1 or seq % 10 == 0:
-                bus.put(GROUND_COMMAND, payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
+                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, time.time_ns()))
             got.wait(0.05)
         if command == "link" and answers:
             # The supervisor answers a link command, but in real time each subscriber applies it,
@@ -74,7 +74,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
             # the routes to the services were up. Repeat it a little (they skip a repeated id).
             settle = time.monotonic() + LINK_SETTLE
             while time.monotonic() < settle:
-                bus.put(GROUND_COMMAND, payload, wire.pack(source.encode(), cid, time.time_ns(), 0))
+                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, time.time_ns()))
                 time.sleep(0.1)
         if not answers:
             print(f"rig cmd {command}: no answer within {timeout} s (is a rig running at "
@@ -93,7 +93,7 @@ def echo(cfg: dict[str, Any], topic: str, count: int = 0, timeout: float = 0.0) 
     except KeyError as exc:
         print(f"rig echo: {exc}", file=sys.stderr)
         return 2
-    bus = ZenohBus(zenoh_config(cfg, tool=True))
+    bus = open_bus(cfg, tool=True)
     done = threading.Event()
     n = [0]
     lock = threading.Lock()
@@ -104,7 +104,7 @@ def echo(cfg: dict[str, Any], topic: str, count: int = 0, timeout: float = 0.0) 
         except codec.DecodeError as exc:
             print(json.dumps({"topic": key, "error": str(exc)}), flush=True)
             return
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         with lock:
             if done.is_set():
                 return

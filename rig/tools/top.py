@@ -18,7 +18,7 @@ from typing import Any
 
 from protocol.topics import ALL, LOCKSTEP_ALL
 from rig.runtime import wire
-from rig.runtime.transport import ZenohBus, key_matches, zenoh_config
+from rig.runtime.transport import key_matches, open_bus
 from rig.tools.discovery import ParamAnswer, query_params, subscriber_map
 
 INTERNAL = (LOCKSTEP_ALL,)
@@ -68,7 +68,7 @@ class Monitor:
     def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
         if not self.include_internal and any(key_matches(p, key) for p in INTERNAL):
             return
-        meta = wire.unpack(att)
+        meta = wire.unpack(att, key)
         now = time.time_ns()
         with self._lock:
             st = self.streams.setdefault((key, meta.src if meta else "?"), Stream())
@@ -116,7 +116,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def top(cfg: dict[str, Any], *, once: bool = False, window: float = 2.0, include_internal: bool = False) -> int:
-    bus = ZenohBus(zenoh_config(cfg, tool=True))
+    bus = open_bus(cfg, tool=True)
     try:
         mon = Monitor(bus, window, include_internal)
         if once:

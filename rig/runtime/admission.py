@@ -59,6 +59,8 @@ class RxGate:
     src: str
     own: bool
     echo: bool = False  # the node's own publication
+    # A rig publisher whose name this process has not learnt yet (rig.runtime.wire): named once known.
+    provisional: bool = False
     arrivals: int = 0
     decode: int = 0
     flood: int = 0

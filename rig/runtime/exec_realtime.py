@@ -65,6 +65,8 @@ class RealtimeExecutor:
         node = self.node
         name = wire.publisher_id(att)
         gate = node._gates.get((key, name)) or node._gate(key, name, att)
+        if gate.provisional and name is not None and wire.known(name[4:12]):
+            node._name_gate(gate, key, att)
         if gate.echo:
             return
         if not gate.own:

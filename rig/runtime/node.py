@@ -296,11 +296,19 @@ class Node:
         """Classify a (topic, publisher name) once (rig.runtime.admission); kept for MAX_GATES pairs."""
         meta = wire.unpack(att, key)
         src = meta.src if meta is not None else NO_HEADER
-        gate = RxGate(src, self._admission.own(key, src), echo=src == self.name)
-        # A rig publisher not named yet (its liveliness token is on its way) is classified again.
-        if len(self._gates) < MAX_GATES and not src.startswith(wire.UNRESOLVED):
+        gate = RxGate(src, self._admission.own(key, src), echo=src == self.name,
+                      provisional=src.startswith(wire.UNRESOLVED))
+        if len(self._gates) < MAX_GATES:
             self._gates[(key, name)] = gate
         return gate
+
+    def _name_gate(self, gate: RxGate, key: str, att: bytes | None) -> None:
+        """A provisional gate's publisher, once its liveliness token has named it (rig.runtime.wire)."""
+        meta = wire.unpack(att, key)
+        if meta is None or meta.src.startswith(wire.UNRESOLVED):
+            return
+        gate.src, gate.own, gate.echo = meta.src, self._admission.own(key, meta.src), meta.src == self.name
+        gate.provisional = False
 
     def _traced(self, kind: str, key: str) -> deque[tuple[Any, ...]]:
         assert self._rt_trace is not None

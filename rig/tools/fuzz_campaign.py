@@ -31,7 +31,7 @@ from typing import Any
 from protocol import codec
 from protocol.topics import BY_KEY
 from rig.runtime import wire
-from rig.runtime.ros2_graph import rig_key, zenoh_key
+from rig.runtime.ros2_graph import NAME, rig_key, zenoh_key
 from rig.runtime.validation import Limits
 from rig.tools.discovery import ParamAnswer, query_params, subscriber_map
 from rig.tools.fuzz_payloads import COMMAND_KEY, SRC, Mutator, built_seed
@@ -141,6 +141,8 @@ class Campaign:
     def __init__(self, session: Any, lim: Limits, seed: int = 1, rate_hz: float = 1000.0,
                  bytes_per_s: float = 8e6, burst: int = 0) -> None:
         self.session = session
+        # The fuzzer's name, for the rig's counters (rig.runtime.wire names publishers from tokens).
+        self._name_token = session.liveliness().declare_token(NAME + SRC)
         # burst > 0: after every `burst` payloads, wait until every subscriber has judged them (its
         # counters), so the slowest one never has more than that queued: the campaign then tests the
         # content checks at any machine speed instead of the admission budget (bench/flood.py does).

@@ -22,9 +22,10 @@ def protocol_md() -> str:
         "",
         "Payloads are CDR exactly as ROS 2 writes them (little-endian, encapsulation header "
         "`00 01 00 00`), under rmw_zenoh's key of the topic (`<domain>/<key>/<pkg>::msg::dds_::<Type>_/"
-        "<type hash>`, the type hashes below) with rmw_zenoh's attachment (sequence number, publication "
-        "time, GID; see `rig/runtime/wire.py` and docs/ros2.md). Frames: world NED (`world_ned`, e3 down, "
-        "gravity +g e3), body FRD (`body_frd`), deck (`deck_frd`), camera optical "
+        "<type hash>`, the REP 2016 hashes of `protocol/type_hashes.py`) with rmw_zenoh's attachment "
+        "(sequence number, publication time, GID; see `rig/runtime/wire.py` and docs/ros2.md). "
+        "Frames: world NED (`world_ned`, e3 down, gravity +g e3), body FRD (`body_frd`), deck (`deck_frd`), "
+        "camera optical "
         "(`camera_optical`: x right, y down in the image, z along the body z axis).",
         "",
         "Header stamps are sim time in lockstep (starting at 0) and measurement time (Unix) in real time.",

@@ -272,6 +272,7 @@ class CameraDriver(Node):
         self.info = self.renderer.camera_info()
         self.epoch_ns = time.time_ns()
         self.skipped = 0
+        self.stamps: list[int] = []  # exposure time (ns) of each frame sent
         self.subscribe(VEHICLE_ODOM)
         self.subscribe(DECK_ODOM)
         self.advertise(CAMERA_INFO)
@@ -310,6 +311,7 @@ class CameraDriver(Node):
                      p=np.asarray(info["p"], dtype=np.float64), binning_x=0, binning_y=0, roi=roi)
         self.publish(CAMERA_IMAGE, header=h, height=img.shape[0], width=img.shape[1], encoding="mono8",
                      is_bigendian=0, step=img.shape[1], data=np.ascontiguousarray(img).reshape(-1))
+        self.stamps.append(now)
 
 
 class FlowSensor(Node):

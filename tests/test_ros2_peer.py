@@ -4,7 +4,8 @@ The peer is zenoh-ros2-sdk (PyPI), a pure-Python ROS 2 client over eclipse-zenoh
 token builders, its own REP 2016 hash computation, its own attachment codec and rosbags' CDR decoder.
 The rig's side is plain Zenoh with protocol.ros2_names' keys, tokens and attachments and
 protocol.codec's payloads, on a router listening on its own loopback port (multicast scouting off),
-as the rig's router stands in for rmw_zenohd.
+as the rig's router stands in for rmw_zenohd. These tests check protocol.ros2_names' encodings alone,
+without a rig; tests/test_ros2_drivers.py puts the same peer beside a real real-time rig.
 
 The peer reads message definitions from a local tree (it would otherwise clone ROS 2's interface
 repositories): the protocol/msg files laid out as <pkg>/msg/<Type>.msg.
@@ -15,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import queue
-import shutil
 import threading
 import time
 from collections.abc import Iterator
@@ -25,13 +25,11 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
-from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber, discovery, get_message_class, message_registry
-from zenoh_ros2_sdk.attachment import Attachment
+from zenoh_ros2_sdk import ROS2Publisher, discovery, get_message_class, message_registry
 from zenoh_ros2_sdk.session import ZenohSession
 
 from protocol import codec
 from protocol import ros2_names as rn
-from protocol.definitions import MSG_DIR
 from protocol.messages import (
     Header,
     Image,
@@ -48,8 +46,7 @@ from protocol.messages import (
 )
 from protocol.topics import CAMERA_IMAGE, CAMERA_INFO, FLOW, VEHICLE_IMU, VEHICLE_ODOM
 from tests.conftest import free_port
-
-WAIT = 10.0  # s, bound on every wait for the other side
+from tests.ros2_peer_drivers import WAIT, Received, Recording, message_tree
 
 
 class RigSide:
@@ -114,27 +111,6 @@ class RigSide:
         self.session.close()
 
 
-class Recording(ROS2Subscriber):
-    """The peer's subscriber, keeping each sample's attachment beside the message it decodes."""
-
-    def __init__(self, topic: str, msg_type: str, port: int) -> None:
-        self.received: queue.Queue[tuple[Attachment, Any]] = queue.Queue()
-        self._attachment: Attachment | None = None
-        super().__init__(topic, msg_type, self._on_message, router_port=port)
-
-    def _listener(self, sample: Any) -> None:  # the SDK's hook for every data sample
-        raw = sample.attachment
-        self._attachment = Attachment.from_bytes(raw.to_bytes()) if raw is not None else None
-        super()._listener(sample)
-
-    def _on_message(self, msg: Any) -> None:
-        assert self._attachment is not None, "sample without attachment"
-        self.received.put((self._attachment, msg))
-
-    def take(self, n: int) -> list[tuple[Attachment, Any]]:
-        return [self.received.get(timeout=WAIT) for _ in range(n)]
-
-
 @pytest.fixture
 def rig() -> Iterator[RigSide]:
     side = RigSide()
@@ -145,10 +121,7 @@ def rig() -> Iterator[RigSide]:
 @pytest.fixture
 def peer(tmp_path: Path) -> Iterator[Path]:
     """The SDK's module-level registry and session, reset around each test."""
-    tree = tmp_path / "msgs"
-    for file in MSG_DIR.glob("*/*.msg"):
-        (tree / file.parent.name / "msg").mkdir(parents=True, exist_ok=True)
-        shutil.copy(file, tree / file.parent.name / "msg" / file.name)
+    tree = message_tree(tmp_path / "msgs")
     assert ZenohSession._instance is None
     message_registry._registry = None
     message_registry.get_registry(str(tree))
@@ -184,9 +157,9 @@ def image(i: int) -> Image:
                  is_bigendian=0, step=24, data=pixels)
 
 
-def check_attachments(items: list[tuple[Attachment, Any]], gid: bytes, since_ns: int) -> None:
+def check_attachments(items: list[Received], gid: bytes, since_ns: int) -> None:
     """rmw_zenoh's: sequence numbers 1, 2, ... by one; source timestamps on the wall clock, in order."""
-    attachments = [a for a, _ in items]
+    attachments = [r.attachment for r in items]
     assert [a.sequence_id for a in attachments] == list(range(1, len(items) + 1))
     assert all(a.gid == gid and len(a.gid) == rn.GID_SIZE for a in attachments)
     stamps = [a.timestamp_ns for a in attachments]
@@ -249,7 +222,7 @@ def test_peer_receives_odometry_imu_and_images_with_valid_attachments(rig: RigSi
 
     for key in sent:
         check_attachments(got[key], rig.gid(key), since)
-    for want, (_a, msg) in zip(sent[VEHICLE_ODOM], got[VEHICLE_ODOM], strict=True):
+    for want, msg in zip(sent[VEHICLE_ODOM], [r.msg for r in got[VEHICLE_ODOM]], strict=True):
         assert msg.__msgtype__ == "nav_msgs/msg/Odometry"
         assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (want.header.stamp.sec, 250_000_000)
         assert (msg.header.frame_id, msg.child_frame_id) == ("world_ned", "body_frd")
@@ -260,12 +233,12 @@ def test_peer_receives_odometry_imu_and_images_with_valid_attachments(rig: RigSi
         assert msg.twist.covariance.tolist() == list(want.twist.covariance)
         v = msg.twist.twist.linear
         assert (v.x, v.y, v.z) == (0.5, want.twist.twist.linear.y, -1.0)
-    for want, (_a, msg) in zip(sent[VEHICLE_IMU], got[VEHICLE_IMU], strict=True):
+    for want, msg in zip(sent[VEHICLE_IMU], [r.msg for r in got[VEHICLE_IMU]], strict=True):
         w = msg.angular_velocity
         assert (w.x, w.y, w.z) == (want.angular_velocity.x, -0.002, 0.003)
         assert msg.linear_acceleration.z == -9.81
         assert msg.angular_velocity_covariance.tolist() == [0.2] * 9
-    for want, (_a, msg) in zip(sent[CAMERA_IMAGE], got[CAMERA_IMAGE], strict=True):
+    for want, msg in zip(sent[CAMERA_IMAGE], [r.msg for r in got[CAMERA_IMAGE]], strict=True):
         assert (msg.height, msg.width, msg.encoding, msg.step) == (16, 24, "mono8", 24)
         assert isinstance(msg.data, np.ndarray) and msg.data.tobytes() == want.data
     for sub in subs.values():

@@ -289,7 +289,7 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
     flow = messages(mcap, FLOW)
     sent = dict(sensor.w_sent)
     assert {f.source for f in flow} == {"oracle"} and 0.8 * len(sent) <= len(flow) <= len(sent)
-    assert all(sent[ns_of(f.header.stamp)] == (f.w.x, f.w.y, f.w.z) for f in flow)  # the peer's, unchanged
+    assert all(sent.get(ns_of(f.header.stamp)) == (f.w.x, f.w.y, f.w.z) for f in flow)  # the peer's, unchanged
     used = [s for s in messages(mcap, CONTROLLER_STATUS) if s.phase in ("hover", "landing")]
     assert len(used) > 30
     values = set(sent.values())

@@ -124,6 +124,14 @@ class Recording(ROS2Subscriber):
         assert self._attachment is not None, "sample without attachment"
         self.received.put(Received(self._attachment, msg, time.time_ns()))
 
+    def first(self, pred: Callable[[Any], bool], timeout: float = WAIT) -> Received:
+        """The first sample from now on whose message satisfies `pred`."""
+        deadline = time.monotonic() + timeout
+        while True:
+            r = self.received.get(timeout=max(0.0, deadline - time.monotonic()))
+            if pred(r.msg):
+                return r
+
     def take(self, n: int, timeout: float = WAIT) -> list[Received]:
         deadline = time.monotonic() + timeout
         return [self.received.get(timeout=max(0.0, deadline - time.monotonic())) for _ in range(n)]

@@ -229,10 +229,14 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
         rig.wait_ready(timeout=STARTUP)
         with ros2_peer(tree, port_of(rig)):
             camera = CameraDriver(rig_config(*sets), port_of(rig))
+            echo = Recording(ros2_name(FLOW), type_of(FLOW), port_of(rig))  # `ros2 topic echo /rig/flow`
             try:
                 camera.start()
+                echo.first(lambda f: f.source == "vision" and f.status == 0)  # a flow from the peer's frames
+                sources = {key: by_source(rig, "flow-estimator", key) for key in (CAMERA_IMAGE, CAMERA_INFO)}
                 rig.proc.wait(timeout=FLIGHT)  # the controller ends the run after touchdown
             finally:
+                echo.close()
                 camera.close()
     finally:
         log = rig.close()
@@ -240,22 +244,31 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
     assert camera is not None and camera.timer is not None
     print(f"camera driver: {camera.sent[CAMERA_IMAGE]} frames, {camera.timer.late} late, {camera.skipped} skipped")
     landed(out, log)
+    # The flow estimator took the peer's frames as from "/ros2_camera", the ROS 2 node that owns the GID.
+    assert all(set(src) == {"/ros2_camera"} for src in sources.values()), sources
     mcap = out / "rig.mcap"
     images = messages(mcap, CAMERA_IMAGE)
-    # The recorded images are the peer's. Not every one of them: the SDK's publishers put with Zenoh's
+    # The recorded images are the peer's, nearly all it sent while the rig ran (it goes on during the
+    # shutdown, after the plant's last odometry). Not every one: the SDK's publishers put with Zenoh's
     # CongestionControl.DROP (as rmw_zenoh does for a keep-last history), so a frame meeting a full
-    # transmission queue (a busy receiver) is dropped for that subscriber: a few in a hundred here.
+    # transmission queue (a receiver starved on a busy machine) is dropped for that subscriber.
     sent = set(camera.stamps)
+    during = {t for t in sent if t <= recorded_until(mcap)}
     image_stamps = {ns_of(i.header.stamp) for i in images}
-    assert image_stamps <= sent and len(image_stamps) >= 0.8 * len(sent), (len(image_stamps), len(sent))
+    assert image_stamps <= sent and len(image_stamps) >= 0.8 * len(during), (len(image_stamps), len(during))
     assert {ns_of(i.header.stamp) for i in messages(mcap, CAMERA_INFO)} <= sent
     flow = messages(mcap, FLOW)
     assert {f.source for f in flow} == {"vision"}
     ok = [f for f in flow if f.status == 0]
-    assert len(ok) >= 0.8 * len(flow) and len(flow) >= 0.7 * len(sent), (len(ok), len(flow), len(sent))
+    assert len(ok) >= 0.8 * len(flow) and len(flow) >= 0.7 * len(during), (len(ok), len(flow), len(during))
     assert {ns_of(f.header.stamp) for f in flow} <= sent  # each flow from a pair of the peer's frames
     landing = [f.w.z for f in ok if stamp_s(f) > landing_start(mcap) + 0.5]
     assert 0.3 < float(np.median(landing)) < 0.7  # w_z tracks omega* = 0.5 (eq 25), seen in the peer's images
+
+
+def recorded_until(mcap: Path) -> int:
+    """(ns) the plant's last recorded odometry: the rig ran until then."""
+    return max(ns_of(o.header.stamp) for o in messages(mcap, VEHICLE_ODOM))
 
 
 def landing_start(mcap: Path) -> float:
@@ -274,10 +287,14 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
         assert "camera-renderer" not in rig.pids()
         with ros2_peer(tree, port_of(rig)):
             sensor = FlowSensor(rig_config(*sets), port_of(rig))
+            status = Recording(ros2_name(CONTROLLER_STATUS), type_of(CONTROLLER_STATUS), port_of(rig))
             try:
                 sensor.start()
+                status.first(lambda st: st.phase in ("hover", "landing"))  # flying, on the peer's flow
+                sources = by_source(rig, "controller", FLOW)
                 rig.proc.wait(timeout=FLIGHT)
             finally:
+                status.close()
                 sensor.close()
     finally:
         log = rig.close()
@@ -285,10 +302,12 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
     assert sensor is not None
     print(f"flow sensor: {sensor.sent[FLOW]} samples")
     landed(out, log)
+    assert set(sources) == {"/ros2_flow"}, sources
     mcap = out / "rig.mcap"
     flow = messages(mcap, FLOW)
     sent = dict(sensor.w_sent)
-    assert {f.source for f in flow} == {"oracle"} and 0.8 * len(sent) <= len(flow) <= len(sent)
+    during = [t for t in sent if t <= recorded_until(mcap)]  # it goes on during the shutdown
+    assert {f.source for f in flow} == {"oracle"} and 0.8 * len(during) <= len(flow) <= len(sent)
     assert all(sent.get(ns_of(f.header.stamp)) == (f.w.x, f.w.y, f.w.z) for f in flow)  # the peer's, unchanged
     used = [s for s in messages(mcap, CONTROLLER_STATUS) if s.phase in ("hover", "landing")]
     assert len(used) > 30
@@ -313,6 +332,7 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
                 pilot.start()
                 assert pilot.wait_phase("touchdown", FLIGHT), pilot.phases
                 plant = param(rig, "vehicle-plant")
+                sources = by_source(rig, "vehicle-plant", CONTROL_THRUST)
             finally:
                 pilot.close()
     finally:
@@ -328,6 +348,7 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     # The plant took the peer's commands, all of them, and never fell back on its own failsafe.
     assert plant["params"]["commands"] >= 0.8 * pilot.sent[CONTROL_THRUST], plant["params"]
     assert not any(e.code == "plant.command_timeout" for e in events(out))
+    assert set(sources) == {"/ros2_controller"}, sources
     mcap = out / "rig.mcap"
     thrust = messages(mcap, CONTROL_THRUST)
     assert 0.8 * pilot.sent[CONTROL_THRUST] <= len(thrust) <= pilot.sent[CONTROL_THRUST]
@@ -344,6 +365,13 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     assert 0.35 < fit_decay_rate(t[descent], hh[descent]) < 0.65
     contact = next(c for c in messages(mcap, VEHICLE_CONTACT) if c.in_contact)
     assert stamp_s(contact) > t_land + 2.0  # ln(1.2 / 0.25) / 0.5 = 3.1 s of descent before the final approach
+
+
+def by_source(rig: RigProcess, service: str, key: str) -> dict[str, int]:
+    """Who `service` received `key` from, by the publisher names the rig resolved from the GIDs."""
+    stats = param(rig, service)["stats"][key]
+    assert stats["rejected"] == {} and stats["received"] == stats["delivered"], stats  # all passed validation
+    return dict(stats["by_source"])
 
 
 def param(rig: RigProcess, service: str) -> dict[str, Any]:

@@ -36,6 +36,7 @@ from protocol.topics import (
     CONTROL_THRUST,
     CONTROLLER_STATUS,
     DECK_ODOM,
+    DIAGNOSTICS,
     EVENTS,
     FLOW,
     VEHICLE_CONTACT,
@@ -44,7 +45,7 @@ from protocol.topics import (
     topic,
 )
 from rig.config import load
-from rig.record.analysis import fit_decay_rate, height_series, messages, stamp_s
+from rig.record.analysis import fit_decay_rate, height_series, messages, odom_series, stamp_s
 from rig.services import interface
 from tests.conftest import RigProcess, summary
 from tests.ros2_peer_drivers import (
@@ -63,6 +64,7 @@ from tests.ros2_peer_drivers import (
 
 STARTUP = 120.0  # s, bound on the rig coming up (a few seconds here)
 FLIGHT = 120.0  # s, bound on a landing's run ending (about 8 s here)
+FIRST = 30.0  # s, bound on the first output of the rig fed by a peer driver (under a second here)
 # Still deck, 1.2 m up, a brisk landing: ln(1.2 / 0.25) / 0.5 = 3.1 s of eq 25, then the final approach.
 LANDING = ("deck.vertical=[]", "vehicle.initial_position=[0, 0, -1.2]", "controller.landing.omega_star=0.5",
            "scenario.stop_after_touchdown=0.5")
@@ -232,7 +234,7 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
             echo = Recording(ros2_name(FLOW), type_of(FLOW), port_of(rig))  # `ros2 topic echo /rig/flow`
             try:
                 camera.start()
-                echo.first(lambda f: f.source == "vision" and f.status == 0)  # a flow from the peer's frames
+                echo.first(lambda f: f.source == "vision" and f.status == 0, FIRST)  # from the peer's frames
                 sources = {key: by_source(rig, "flow-estimator", key) for key in (CAMERA_IMAGE, CAMERA_INFO)}
                 rig.proc.wait(timeout=FLIGHT)  # the controller ends the run after touchdown
             finally:
@@ -247,13 +249,16 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
     # The flow estimator took the peer's frames as from "/ros2_camera", the ROS 2 node that owns the GID.
     assert all(set(src) == {"/ros2_camera"} for src in sources.values()), sources
     mcap = out / "rig.mcap"
+    validated(mcap, "flow-estimator", CAMERA_IMAGE)
+    validated(mcap, "flow-estimator", CAMERA_INFO)
     images = messages(mcap, CAMERA_IMAGE)
     # The recorded images are the peer's, nearly all it sent while the rig ran (it goes on during the
     # shutdown, after the plant's last odometry). Not every one: the SDK's publishers put with Zenoh's
     # CongestionControl.DROP (as rmw_zenoh does for a keep-last history), so a frame meeting a full
     # transmission queue (a receiver starved on a busy machine) is dropped for that subscriber.
     sent = set(camera.stamps)
-    during = {t for t in sent if t <= recorded_until(mcap)}
+    until = recorded_until(mcap)
+    during = {t for t in sent if t <= until}
     image_stamps = {ns_of(i.header.stamp) for i in images}
     assert image_stamps <= sent and len(image_stamps) >= 0.8 * len(during), (len(image_stamps), len(during))
     assert {ns_of(i.header.stamp) for i in messages(mcap, CAMERA_INFO)} <= sent
@@ -262,8 +267,19 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
     ok = [f for f in flow if f.status == 0]
     assert len(ok) >= 0.8 * len(flow) and len(flow) >= 0.7 * len(during), (len(ok), len(flow), len(during))
     assert {ns_of(f.header.stamp) for f in flow} <= sent  # each flow from a pair of the peer's frames
-    landing = [f.w.z for f in ok if stamp_s(f) > landing_start(mcap) + 0.5]
-    assert 0.3 < float(np.median(landing)) < 0.7  # w_z tracks omega* = 0.5 (eq 25), seen in the peer's images
+    # What the estimator saw in the peer's frames is the truth: w_z = v_z / h of the odometry in the middle of
+    # each frame pair, while descending above 0.3 m (a fraction of a percent here, beside a CPU hog too). The
+    # descent itself may be slower than omega* when the loop is slow (controller.landing.delay_margin).
+    vehicle, deck = odom_series(messages(mcap, VEHICLE_ODOM)), odom_series(messages(mcap, DECK_ODOM))
+    t_land = landing_start(mcap)
+    landing = [f for f in ok if stamp_s(f) > t_land]
+    t = np.array([stamp_s(f) for f in landing]) - 0.5 / rig_config(*sets)["camera"]["rate_hz"]
+    h = np.interp(t, deck.t, deck.values[:, 2]) - np.interp(t, vehicle.t, vehicle.values[:, 2])
+    w_true = np.interp(t, vehicle.t, vehicle.values[:, 5]) / h
+    err = np.array([f.w.z for f in landing]) - w_true
+    above = h > 0.3
+    assert above.sum() > 30 and np.median(w_true[above]) > 0.1  # descending
+    assert np.median(np.abs(err[above])) < 0.05, np.median(np.abs(err[above]))
 
 
 def recorded_until(mcap: Path) -> int:
@@ -290,7 +306,7 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
             status = Recording(ros2_name(CONTROLLER_STATUS), type_of(CONTROLLER_STATUS), port_of(rig))
             try:
                 sensor.start()
-                status.first(lambda st: st.phase in ("hover", "landing"))  # flying, on the peer's flow
+                status.first(lambda st: st.phase in ("hover", "landing"), FIRST)  # flying on the peer's flow
                 sources = by_source(rig, "controller", FLOW)
                 rig.proc.wait(timeout=FLIGHT)
             finally:
@@ -304,9 +320,11 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
     landed(out, log)
     assert set(sources) == {"/ros2_flow"}, sources
     mcap = out / "rig.mcap"
+    validated(mcap, "controller", FLOW)
     flow = messages(mcap, FLOW)
     sent = dict(sensor.w_sent)
-    during = [t for t in sent if t <= recorded_until(mcap)]  # it goes on during the shutdown
+    until = recorded_until(mcap)
+    during = [t for t in sent if t <= until]  # it goes on during the shutdown
     assert {f.source for f in flow} == {"oracle"} and 0.8 * len(during) <= len(flow) <= len(sent)
     assert all(sent.get(ns_of(f.header.stamp)) == (f.w.x, f.w.y, f.w.z) for f in flow)  # the peer's, unchanged
     used = [s for s in messages(mcap, CONTROLLER_STATUS) if s.phase in ("hover", "landing")]
@@ -350,6 +368,7 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     assert not any(e.code == "plant.command_timeout" for e in events(out))
     assert set(sources) == {"/ros2_controller"}, sources
     mcap = out / "rig.mcap"
+    validated(mcap, "vehicle-plant", CONTROL_THRUST)
     thrust = messages(mcap, CONTROL_THRUST)
     assert 0.8 * pilot.sent[CONTROL_THRUST] <= len(thrust) <= pilot.sent[CONTROL_THRUST]
     # The height as commanded: held in hover, then the exponential decay of eq 25 at omega* = 0.5 until
@@ -370,8 +389,16 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
 def by_source(rig: RigProcess, service: str, key: str) -> dict[str, int]:
     """Who `service` received `key` from, by the publisher names the rig resolved from the GIDs."""
     stats = param(rig, service)["stats"][key]
-    assert stats["rejected"] == {} and stats["received"] == stats["delivered"], stats  # all passed validation
+    assert stats["rejected"] == {}, stats
     return dict(stats["by_source"])
+
+
+def validated(mcap: Path, service: str, key: str) -> int:
+    """How many messages of `key` `service` delivered, from its last recorded rig/diagnostics; none refused."""
+    last = [d for d in messages(mcap, DIAGNOSTICS) if d.service == service][-1]
+    stats = next(t for t in last.topics if t.topic == key)
+    assert stats.rejected == 0 and stats.delivered > 0, stats  # (received may be ahead: in the admission queue)
+    return int(stats.delivered)
 
 
 def param(rig: RigProcess, service: str) -> dict[str, Any]:

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +30,14 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def one(mode: str, in_process: bool, out: Path, trace: bool = False) -> dict[str, Any]:
+def one(mode: str, in_process: bool, out: Path, trace: bool = False, extra: Sequence[str] = ()) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "rig.cli", "up", "--out", str(out), "--set", f"flow.mode={mode}",
            "--set", f'zenoh.endpoint="tcp/127.0.0.1:{_port()}"', "--duration", "30"]
     if in_process:
         cmd.append("--in-process")
     if trace:
         cmd.append("--trace-steps")
+    cmd += extra
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
     total = time.monotonic() - t0

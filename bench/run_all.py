@@ -99,7 +99,9 @@ def table(r: dict[str, Any]) -> str:
          f"{ls['vision']['in_process_rtf']:.1f}x", f"{ls['vision']['ratio']:.2f}", ">= 0.8, >= 5x"),
         ("in-process vision loop against its OpenCV floor (render + LK + fit alone, bench/vision_floor.py)",
          f"loop {vf['loop_rtf_median']:.1f}x, floor {vf['floor_rtf_median']:.1f}x real time "
-         f"({statistics.median(vf['floor_frame_ms']):.2f} ms a frame)", f"{vf['ratio']:.2f}",
+         f"({statistics.median(vf['floor_frame_ms']):.2f} ms a frame); without the sinks (recorder, ground station) "
+         f"{statistics.median(vf['loop_without_sinks_rtf']):.1f}x, {vf['ratio_without_sinks']:.2f}",
+         f"{vf['ratio']:.2f}",
          f">= 0.6; machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s"),
         ("`rig up` overhead beyond the loop, oracle (in-process / distributed)",
          f"{ls['oracle']['in_process_overhead_s']:.2f} / {ls['oracle']['distributed_overhead_s']:.2f} s",

@@ -9,7 +9,8 @@ squares. The frames follow a descent from 2 m towards 0.4 m with a lateral drift
 tracks move as in a landing. floor RTF = (1 / camera rate) / (time per frame).
 
 The loop is `rig up --in-process --set flow.mode=vision` (the default landing, bench/lockstep_rtf.py),
-its RTF the summary's. Goal: loop RTF / floor RTF >= 0.6 (a loop at most 1.7x the floor).
+its RTF the summary's. Goal: loop RTF / floor RTF >= 0.6 (a loop at most 1.7x the floor). The same
+loop without its sinks (`--without recorder,ground-station`) is measured alongside: what the sinks cost.
 
     .venv/bin/python bench/vision_floor.py [--repeat 3]
 """
@@ -34,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 WIDTH, HEIGHT, FOV_DEG, RATE_HZ, N_POINTS = 320, 240, 30.0, 30.0, 210
+SINKS = "recorder,ground-station"  # off the loop's critical path in lockstep, but in its process
 
 
 def floor(n_frames: int = 300) -> dict[str, Any]:
@@ -93,19 +95,26 @@ def run(repeat: int = 3) -> dict[str, Any]:
 
     floors: list[dict[str, Any]] = []
     loops: list[dict[str, Any]] = []
+    bare: list[dict[str, Any]] = []  # the loop without its sinks, to show what they cost
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeat):
-            order = ("floor", "loop") if i % 2 == 0 else ("loop", "floor")
+            order = ("floor", "loop", "bare") if i % 2 == 0 else ("bare", "loop", "floor")
             for what in order:
                 if what == "floor":
                     floors.append(floor())
-                else:
+                elif what == "loop":
                     loops.append(lockstep_rtf.one("vision", True, Path(tmp) / f"loop-{i}"))
+                else:
+                    bare.append(lockstep_rtf.one("vision", True, Path(tmp) / f"bare-{i}",
+                                                 extra=["--without", SINKS]))
     ratios = [lp["rtf"] / fl["floor_rtf"] for fl, lp in zip(floors, loops, strict=True)]
     return {"floor_frame_ms": [round(f["frame_ms"], 3) for f in floors],
             "floor_rtf": [round(f["floor_rtf"], 2) for f in floors],
             "loop_rtf": [round(lp["rtf"], 2) for lp in loops],
             "loop_wall_s": [round(lp["wall_s"], 2) for lp in loops],
+            "loop_without_sinks_rtf": [round(lp["rtf"], 2) for lp in bare],
+            "ratio_without_sinks": statistics.median(lp["rtf"] / fl["floor_rtf"]
+                                                     for fl, lp in zip(floors, bare, strict=True)),
             "ratios": [round(r, 3) for r in ratios], "ratio": statistics.median(ratios),
             "floor_rtf_median": statistics.median(f["floor_rtf"] for f in floors),
             "loop_rtf_median": statistics.median(lp["rtf"] for lp in loops)}

@@ -16,6 +16,7 @@ so that coning motion at 2 rad/s with 400 Hz samples leaves errors of ~1e-7 rad 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -29,12 +30,11 @@ _ARANGE4 = np.arange(4)
 
 def quat_to_matrix(q: Sequence[float] | np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w), body -> world, to a 3x3 rotation matrix (normalised first)."""
-    qa = np.asarray(q, dtype=float)
-    n = float(np.linalg.norm(qa))
+    x, y, z, w = (float(c) for c in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)  # (np.linalg.norm's value, at a fifth of the cost)
     if not n > 0.0:
         raise ValueError("zero quaternion")
-    qa = qa / n
-    return np.array(quaternion_to_rotation((qa[0], qa[1], qa[2], qa[3])), dtype=float)
+    return np.array(quaternion_to_rotation((x / n, y / n, z / n, w / n)), dtype=float)
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:

@@ -73,6 +73,10 @@ class GyroBuffer:
         s = np.asarray(samples, dtype=float).reshape(-1, 4)
         if not len(s):
             return
+        ts = s[:, 0]
+        if (not len(self._s) or ts[0] > self._s[-1, 0]) and bool(np.all(ts[1:] > ts[:-1])):
+            self._s = np.concatenate([self._s, s])  # the usual case: newer samples, in order
+            return
         s = np.vstack([self._s, s])
         s = s[np.argsort(s[:, 0], kind="stable")]
         keep = np.ones(len(s), bool)

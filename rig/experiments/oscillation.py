@@ -33,6 +33,7 @@ the noise realisation.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -174,24 +175,29 @@ class LandingSignals:
     end: float  # (s) end of the segment (touchdown, phase change or end of run)
 
 
-def landing_signals(rec: Path, min_height: float = 0.0) -> LandingSignals | None:
-    """The landing segment of a recording: true h and w_z from odom (and the w_z the controller used).
+SIGNAL_TOPICS = (CONTROLLER_STATUS, VEHICLE_CONTACT, VEHICLE_ODOM, DECK_ODOM)  # what landing_signals reads
+
+
+def landing_signals(rec: Path | Mapping[str, list[Any]], min_height: float = 0.0) -> LandingSignals | None:
+    """The landing segment of a recording (or of its SIGNAL_TOPICS' messages, already read): true h and
+    w_z from odom (and the w_z the controller used).
 
     The segment ends at the first contact, at the end of the landing phase, or at the first sample
     with h <= min_height; None when the run has no landing phase.
     """
-    from rig.record.analysis import height_series, messages, odom_series, stamp_s
+    from rig.record.analysis import height_series, messages_of, odom_series, stamp_s
     from rig.record.summary import landing_window
 
-    status = messages(rec, CONTROLLER_STATUS)
+    got = messages_of(rec, SIGNAL_TOPICS) if isinstance(rec, Path) else rec
+    status = got[CONTROLLER_STATUS]
     win = landing_window(status) if status else None
     if win is None:
         return None
     t0, t1 = win
-    contact = [stamp_s(c) for c in messages(rec, VEHICLE_CONTACT) if c.in_contact]
+    contact = [stamp_s(c) for c in got[VEHICLE_CONTACT] if c.in_contact]
     if contact and contact[0] > t0:
         t1 = min(t1, contact[0])
-    vehicle, deck = messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM)
+    vehicle, deck = got[VEHICLE_ODOM], got[DECK_ODOM]
     hs = height_series(vehicle, deck)
     vs, ds = odom_series(vehicle), odom_series(deck)
     hdot = np.interp(vs.t, ds.t, ds.values[:, 5]) - vs.values[:, 5]  # h' = z_G' - z'
@@ -207,7 +213,7 @@ def landing_signals(rec: Path, min_height: float = 0.0) -> LandingSignals | None
                           float(hs.t[sel][-1]) if sel.any() else t1)
 
 
-def detect_in_recording(rec: Path, settings: DetectorSettings | None = None,
+def detect_in_recording(rec: Path | Mapping[str, list[Any]], settings: DetectorSettings | None = None,
                         min_height: float = 0.0) -> tuple[Onset | None, LandingSignals | None]:
     """detect_onset on the true divergence of the landing segment of a recording."""
     sig = landing_signals(rec, min_height)

@@ -40,7 +40,7 @@ import numpy as np
 
 from protocol.topics import CONTROL_THRUST, CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_ODOM
 from rig.experiments.common import pyplot, write_json
-from rig.experiments.oscillation import DetectorSettings, detect_in_recording
+from rig.experiments.oscillation import SIGNAL_TOPICS, DetectorSettings, detect_in_recording
 from rig.experiments.theory import (
     discrete_onset_height,
     discrete_oscillation_hz,
@@ -176,12 +176,12 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
 
 def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, Any]:
     from protocol.stamps import to_ns
-    from rig.record.analysis import height_series, messages, stamp_s
+    from rig.record.analysis import height_series, messages_of, stamp_s
 
-    rec = run_dir / "rig.mcap"
-    onset, sig = detect_in_recording(rec, DetectorSettings(), min_height=cfg["vehicle"]["gear_height"] + 0.005)
-    thrust = messages(rec, CONTROL_THRUST)
-    status = messages(rec, CONTROLLER_STATUS)
+    got = messages_of(run_dir / "rig.mcap", [*SIGNAL_TOPICS, CONTROL_THRUST])  # one pass over the file
+    onset, sig = detect_in_recording(got, DetectorSettings(), min_height=cfg["vehicle"]["gear_height"] + 0.005)
+    thrust = got[CONTROL_THRUST]
+    status = got[CONTROLLER_STATUS]
     ts = np.array([stamp_s(x) for x in thrust])
     lags = np.array([stamp_s(x) - to_ns(x.input_stamp) / 1e9 for x in thrust if to_ns(x.input_stamp) > 0])
     landing = [s for s in status if s.phase == "landing"]
@@ -192,7 +192,7 @@ def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, 
     online = next((s for s in landing if s.oscillation_detected), None)
     online_h = None
     if online is not None:
-        h = height_series(messages(rec, VEHICLE_ODOM), messages(rec, DECK_ODOM))
+        h = height_series(got[VEHICLE_ODOM], got[DECK_ODOM])
         online_h = float(np.interp(stamp_s(online), h.t, h.values[:, 0]))
     summary = json.loads((run_dir / "summary.json").read_text())
     td = summary.get("touchdown")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,24 +38,70 @@ class Record:
 
 
 def records(path: Path, topics: Iterable[str] | None = None) -> Iterator[Record]:
-    """Every message of `topics` (all when None). A recording cut short (recorder killed: no
-    summary or footer) is read up to its last complete chunk, as `rig mcap recover` would keep it."""
+    """Every message of `topics` (all when None), in file order. A recording cut short (recorder killed:
+    no summary or footer) is read up to its last complete chunk, as `rig mcap recover` would keep it."""
     keys = list(topics) if topics else None
-    wanted = channel_filter(keys) if keys else None
     with open(path, "rb") as f:
         try:
-            reader = make_reader(f)
-            it = reader.iter_messages(topics=wanted, log_time_order=False)
-            first = next(it, None)
+            summary = make_reader(f).get_summary()
         except Exception:  # no footer or a damaged summary: a truncated file
-            first, it = None, None
-        if it is not None:
-            if first is not None:
-                yield Record(channel_key(first[1].topic), first[2].log_time, first[2].sequence, first[2].data)
-                for _schema, channel, message in it:
-                    yield Record(channel_key(channel.topic), message.log_time, message.sequence, message.data)
+            summary = None
+        if summary is not None and summary.chunk_indexes:
+            yield from _records_indexed(f, summary, set(keys) if keys else None)
+            return
+        if summary is not None:  # an unchunked file: the library's linear reader
+            f.seek(0)
+            wanted = channel_filter(keys) if keys else None
+            for _schema, channel, message in make_reader(f).iter_messages(topics=wanted, log_time_order=False):
+                yield Record(channel_key(channel.topic), message.log_time, message.sequence, message.data)
             return
     yield from _records_truncated(path, set(keys) if keys else None)
+
+
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQ")  # channel id, sequence, log time (then publish time, data)
+_OP_MESSAGE = 0x05
+
+
+def _records_indexed(f: Any, summary: Any, wanted: set[str] | None) -> Iterator[Record]:
+    """The chunks the summary indexes, in file order, parsed here rather than by mcap's record
+    classes: the library builds an object per record (every record of a chunk, not only the wanted
+    ones), which made reading a recording back cost more than a short run's loop. Same records in
+    the same order as mcap's iter_messages(log_time_order=False)."""
+    topic_of = {cid: channel_key(ch.topic) for cid, ch in summary.channels.items()}
+    keep = {cid for cid, t in topic_of.items() if wanted is None or t in wanted}
+    for ci in summary.chunk_indexes:
+        if not any(cid in keep for cid in ci.message_index_offsets) and ci.message_index_offsets:
+            continue  # no wanted channel in this chunk
+        f.seek(ci.chunk_start_offset + 9)  # past the chunk record's opcode and length
+        raw = f.read(ci.chunk_length - 9)
+        _start, _end, size, _crc = struct.unpack_from("<QQQI", raw, 0)
+        (clen,) = struct.unpack_from("<I", raw, 28)
+        compression = raw[32:32 + clen].decode()
+        (rlen,) = struct.unpack_from("<Q", raw, 32 + clen)
+        body = memoryview(raw)[40 + clen:40 + clen + rlen]
+        if compression == "zstd":
+            import zstandard
+
+            data = memoryview(zstandard.ZstdDecompressor().decompress(body, max_output_size=size))
+        elif compression == "lz4":
+            import lz4.frame
+
+            data = memoryview(lz4.frame.decompress(body))
+        elif compression == "":
+            data = body
+        else:
+            raise ValueError(f"unsupported chunk compression {compression!r}")
+        off, n = 0, len(data)
+        head, msg_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+        while off < n:
+            op, length = head(data, off)
+            off += 9
+            if op == _OP_MESSAGE:
+                cid, seq, log_ns = msg_head(data, off)
+                if cid in keep:
+                    yield Record(topic_of[cid], log_ns, seq, bytes(data[off + 22:off + length]))
+            off += length
 
 
 def _records_truncated(path: Path, wanted: set[str] | None) -> Iterator[Record]:

@@ -105,6 +105,9 @@ SCHEMA: dict[str, Any] = {
                       "shared by every service; 0 in lockstep.", min=0),
         "supervisor": S("", "Set by the supervisor: its process (boot id, pid, start time); the services it "
                         "starts stop when that process is gone, also behind a command prefix such as sudo."),
+        "fork_start": B(True, "Lockstep, distributed: start each service as a fork of the supervisor, "
+                        "which has imported what they share (rig.supervise.forked), instead of a new "
+                        "interpreter; still one OS process per service."),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
         "missing_topics": S("fail", "Real time: a topic that a running service consumes and that had no "
                             "publisher within run.startup_timeout after start-up (a service left out with "

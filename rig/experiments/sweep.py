@@ -1,8 +1,8 @@
 """latency-sweep: onset height and frequency of the self-induced landing oscillation against the
 injected flow latency, compared with the delay-margin prediction (docs/theory.md, rig.experiments.theory).
 
-Each run is a lockstep rig (in-process, oracle flow with noise flow.noise, stationary deck, no
-disturbance) that hovers briefly at h0 and lands with eq 25 (gain k, set-point omega*, pure eq 25:
+Each run is a lockstep rig (in-process without the ground station, oracle flow with noise flow.noise,
+stationary deck, no disturbance) that hovers briefly at h0 and lands with eq 25 (gain k, set-point omega*, pure eq 25:
 controller.landing.final_height = 0) while rig/flow reaches the controller `latency` ms late. The
 run ends once h is well below the predicted onset (half the smaller of the two predictions, or at
 touchdown), so it covers the onset without flying the limit cycle for long. The offline detector
@@ -50,6 +50,8 @@ from rig.experiments.theory import (
 
 BASE = [
     "deck.vertical=[]", "deck.lateral=[]", "vehicle.disturbance=[0.0, 0.0, 0.0]",
+    # No ground station: nobody watches a sweep's runs live, and each would cost a Rerun log of its own.
+    "services.ground-station.enabled=false",
     "flow.mode=oracle", "scenario.land_at=0.5", "scenario.stop_after_touchdown=0.2",
     "controller.landing.final_height=0.0", "controller.oscillation.enabled=true",
 ]

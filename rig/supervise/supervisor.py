@@ -29,7 +29,7 @@ from rig.config import dumps
 from rig.runtime import wire
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
 from rig.services import SUPERVISOR, interface, lockstep_order, needed, stop_order
-from rig.supervise import inprocess, process_identity, standbys
+from rig.supervise import forked, inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
 
@@ -44,7 +44,7 @@ class RunFailed(RuntimeError):
 @dataclass
 class Proc:
     name: str
-    popen: subprocess.Popen[bytes]
+    popen: subprocess.Popen[bytes] | forked.ForkedProcess
     log_path: Path
     restarts: int = 0
     started: float = field(default_factory=time.monotonic)
@@ -114,7 +114,7 @@ class Supervisor:
         threading.Thread(target=self._watch_exit, args=(popen,), daemon=True, name=f"wait-{name}").start()
         return proc
 
-    def _watch_exit(self, popen: subprocess.Popen[bytes]) -> None:
+    def _watch_exit(self, popen: subprocess.Popen[bytes] | forked.ForkedProcess) -> None:
         if self._rt_priority:
             from rig.runtime import realtime
 
@@ -122,6 +122,30 @@ class Supervisor:
         popen.wait()
         with self._alive_cv:
             self._alive_cv.notify_all()
+
+    def _fork_all(self) -> None:
+        """Lockstep: fork every service without a command prefix (rig.supervise.forked), before the
+        supervisor's Zenoh session and its first thread; the rest are spawned as in real time."""
+        why = forked.why_not()
+        if not why:
+            forked.preload()
+            why = forked.why_not()  # an import that starts a thread rules the fork out too
+        if why:
+            log.info("services spawned, not forked: %s", why)
+            return
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        started = []
+        for name in self.services:
+            if self.cfg["services"].get(name, {}).get("command"):
+                continue
+            proc = forked.fork_service(name, self.out / "config.resolved.json", logs / f"{name}.log")
+            self.procs[name] = Proc(name, proc, logs / f"{name}.log")
+            started.append(proc)
+        for proc in started:  # the threads once every fork is done
+            proc.start_reaper()
+            threading.Thread(target=self._watch_exit, args=(proc,), daemon=True, name=f"wait-{proc.pid}").start()
+        self._write_pids()
 
     def _write_pids(self) -> None:
         pids = {name: p.popen.pid for name, p in self.procs.items()}
@@ -216,10 +240,17 @@ class Supervisor:
         return code
 
     def _run_processes(self) -> None:
-        from rig.runtime.transport import open_bus
+        from rig.runtime.transport import ZenohBus, ros2_domain, zenoh_config
 
+        if self.lockstep and self.cfg["run"]["fork_start"]:
+            self._fork_all()
         listen = bool(self.cfg["zenoh"]["listen"])
-        self.bus = open_bus(self.cfg, listen=listen)
+        zconf = zenoh_config(self.cfg, listen=listen)
+        if listen and not self.cfg["zenoh"]["config"]:
+            # A router with multicast scouting off (zenoh_config) has nobody to scout: Zenoh's default
+            # wait for scouting results at open (scouting/delay, 500 ms) would be dead time.
+            zconf.insert_json5("scouting/delay", "0")
+        self.bus = ZenohBus(zconf, domain=ros2_domain(self.cfg))
         rt = self.cfg.get("realtime") or {}
         if not self.lockstep and rt.get("enabled", True):
             from rig.runtime import realtime
@@ -240,7 +271,8 @@ class Supervisor:
             deadline = time.monotonic() + timeout
             for stage in self._start_stages():
                 for name in stage:
-                    self._spawn(name)
+                    if name not in self.procs:  # (forked)
+                        self._spawn(name)
                 self._wait_alive(list(self.procs), timeout, deadline)
             self.event("rig.up", f"services up: {', '.join(self.services)}")
             self.bus.liveliness_token(READY)  # tools and tests wait for this

@@ -1,0 +1,87 @@
+"""Lockstep services forked by the supervisor (run.fork_start): separate OS processes, supervised
+as spawned ones are, the same stream as in-process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tests.conftest import ROOT, RigProcess, pid_alive, run_rig, summary, topic_digests
+
+ARGS = ("--clock", "lockstep", "--set", "flow.mode=oracle")
+
+
+def _ppid(pid: int) -> int:
+    status = Path(f"/proc/{pid}/status").read_text()
+    return int(next(line.split()[1] for line in status.splitlines() if line.startswith("PPid:")))
+
+
+def test_forked_services_are_children_and_a_killed_one_fails_the_run(tmp_path: Path) -> None:
+    rig = RigProcess(tmp_path / "run", *ARGS, "--set", "scenario.land_at=-1", "--duration", "600")
+    try:
+        rig.wait_ready()
+        pids = rig.pids()
+        assert len(pids) == 6 and len(set(pids.values())) == 6, pids
+        for name, pid in pids.items():
+            assert _ppid(pid) == rig.proc.pid, name
+            # Forked, not a new interpreter: the command line is the supervisor's.
+            assert b"rig.supervise.runner" not in Path(f"/proc/{pid}/cmdline").read_bytes(), name
+            assert os.getsid(pid) == pid, f"{name} is not in a session of its own"
+        os.kill(pids["vehicle-plant"], signal.SIGKILL)
+        code = rig.proc.wait(timeout=60)
+        out = rig.close()
+    finally:
+        for pid in rig.pids().values():
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        rig.close()
+    assert code == 1, out
+    errors = " ".join(summary(tmp_path / "run")["run"]["errors"])
+    assert "vehicle-plant" in errors, errors
+
+
+def test_forked_and_spawned_services_record_the_same_stream(tmp_path: Path) -> None:
+    runs = {}
+    for fork in ("true", "false"):
+        out = tmp_path / fork
+        t0 = time.monotonic()
+        proc = run_rig(out, *ARGS, "--set", f"run.fork_start={fork}", "--duration", "4")
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        runs[fork] = (topic_digests(out / "rig.mcap"), time.monotonic() - t0)
+        logs = "".join(p.read_text() for p in (out / "logs").glob("*.log"))
+        assert "Traceback" not in logs
+        assert summary(out)["run"]["ok"]
+    forked_digests, spawned_digests = runs["true"][0], runs["false"][0]
+    assert forked_digests == spawned_digests
+    assert len(forked_digests) >= 10, forked_digests
+    print(f"rig up (4 s, lockstep): forked {runs['true'][1]:.2f} s, spawned {runs['false'][1]:.2f} s")
+
+
+CHECK = """
+import threading, zenoh
+from rig.supervise import forked
+forked.preload()
+print(repr(forked.why_not()))
+stop = threading.Event()
+th = threading.Thread(target=stop.wait)
+th.start()
+print(repr(forked.why_not()))
+stop.set()
+th.join()
+zenoh.open(zenoh.Config()).close()  # its runtime's threads stay
+print(repr(forked.why_not()))
+"""
+
+
+def test_no_fork_once_a_thread_runs() -> None:
+    # In a fresh interpreter: this one may have opened a Zenoh session already.
+    proc = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    after_preload, with_thread, after_zenoh = proc.stdout.splitlines()
+    assert after_preload == "''"  # what the supervisor imports before forking starts no thread
+    assert "1 threads running" in with_thread
+    assert "native threads running" in after_zenoh

@@ -337,7 +337,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _exit_now(code: int) -> None:
+    """End the program without the interpreter's teardown (a thousand modules, Rerun's runtime: 0.1-0.2 s
+    of a short lockstep run's `rig up`). Only once the command has closed what it opened."""
+    import logging
+    import os
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
+    program = argv is None  # the `rig` program, not a caller in Python
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
     if argv[:1] == ["experiment"]:
@@ -349,7 +362,10 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_experiment(argparse.Namespace(name=argv[1]), argv[2:])
     args = ap.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        if program and args.verb == "up":  # the supervisor has stopped every service and written the summary
+            _exit_now(code)
+        return code
     except ConfigError as exc:
         print(f"rig {args.verb}: {exc}", file=sys.stderr)
         return 2

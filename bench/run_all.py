@@ -46,6 +46,7 @@ def run(quick: bool) -> dict[str, Any]:
     import lockstep_rtf
     import recorder_throughput
     import roundtrip
+    import sweep_time
     import vision_floor
 
     from rig.experiments import flow_accuracy
@@ -59,6 +60,8 @@ def run(quick: bool) -> dict[str, Any]:
     res["lockstep"] = lockstep_rtf.run(1 if quick else 2)
     print("vision loop against its OpenCV floor ...", file=sys.stderr)
     res["vision_floor"] = vision_floor.run(1 if quick else 3)
+    print("latency sweep ...", file=sys.stderr)
+    res["sweep"] = sweep_time.run()
     print("real-time link shaping ...", file=sys.stderr)
     res["links_realtime"] = links_realtime.run(10.0 if quick else 30.0)
     print("real-time chain latency ...", file=sys.stderr)
@@ -106,6 +109,10 @@ def table(r: dict[str, Any]) -> str:
         ("`rig up` overhead beyond the loop, oracle (in-process / distributed)",
          f"{ls['oracle']['in_process_overhead_s']:.2f} / {ls['oracle']['distributed_overhead_s']:.2f} s",
          f"machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s", "<= 1.0 / 1.5 s"),
+        ("`rig experiment latency-sweep --latency 0,33,66,100,150 --runs 3 --jobs 2` (oracle, 15 runs)",
+         f"{r['sweep']['wall_s']:.1f} s (loops {r['sweep']['loops_wall_s']:.1f} s summed)",
+         f"{r['sweep']['ratio_to_before']:.2f} of {r['sweep']['before_s']:.1f} s (0660d85, sum 0.48-0.55 s)",
+         "<= 0.4"),
         ("real-time 50 ms injection on 15 Hz",
          f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",
          f"rate {lk['rate_error_pct']:+.3f} %", "<= 0.5 / 2 ms, 0.5 %"),

@@ -107,7 +107,9 @@ SCHEMA: dict[str, Any] = {
                         "starts stop when that process is gone, also behind a command prefix such as sudo."),
         "fork_start": B(True, "Lockstep, distributed: start each service as a fork of the supervisor, "
                         "which has imported what they share (rig.supervise.forked), instead of a new "
-                        "interpreter; still one OS process per service."),
+                        "interpreter; still one OS process per service. Lockstep, --in-process: the "
+                        "observers (recorder, ground station) in a forked child fed through a pipe, off "
+                        "the loop's interpreter lock (rig.supervise.sink_process)."),
         "stop_timeout": F(3.0, "Seconds between SIGTERM and SIGKILL at shutdown.", min=0.1),
         "missing_topics": S("fail", "Real time: a topic that a running service consumes and that had no "
                             "publisher within run.startup_timeout after start-up (a service left out with "

@@ -85,3 +85,18 @@ def test_no_fork_once_a_thread_runs() -> None:
     assert after_preload == "''"  # what the supervisor imports before forking starts no thread
     assert "1 threads running" in with_thread
     assert "native threads running" in after_zenoh
+
+
+def test_in_process_observers_in_a_child_record_the_same_stream(tmp_path: Path) -> None:
+    digests = {}
+    for fork in ("true", "false"):
+        out = tmp_path / fork
+        proc = run_rig(out, *ARGS, "--in-process", "--set", f"run.fork_start={fork}", "--duration", "4")
+        assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+        in_child = "observers in a child process" in proc.stderr
+        assert in_child == (fork == "true"), proc.stderr[-3000:]
+        assert summary(out)["run"]["ok"]
+        assert (out / "ground.rrd").stat().st_size > 10_000
+        digests[fork] = topic_digests(out / "rig.mcap")
+    assert digests["true"] == digests["false"]
+    assert len(digests["true"]) >= 10, digests["true"]

@@ -1,8 +1,11 @@
 """`rig up --in-process`: every service's node in the supervisor's process, on the in-memory bus
-(rig.runtime.transport.MemoryBus); the lockstep master steps them inline. Same results in lockstep."""
+(rig.runtime.transport.MemoryBus); the lockstep master steps them inline. Same results in lockstep.
+Lockstep: the observers (recorder, ground station) in a forked child fed by that bus
+(rig.supervise.sink_process), where the process can fork (run.fork_start)."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import TYPE_CHECKING, Any
@@ -16,6 +19,8 @@ from rig.services import setup_function, stop_order
 if TYPE_CHECKING:
     from rig.supervise.supervisor import Supervisor
 
+log = logging.getLogger("rig.supervisor")
+
 
 def run_in_process(sup: Supervisor) -> None:
     from rig.runtime.node import Node
@@ -26,8 +31,11 @@ def run_in_process(sup: Supervisor) -> None:
     nodes: dict[str, Node] = {}
     threads: list[threading.Thread] = []
     node_stop = threading.Event()
+    sink = _start_sink(sup, hub)
     try:
         for name in sup.services:
+            if sink is not None and name in sink.names:
+                continue
             lock = sup.lockstep and name in sup.participants
             node = Node(name, sup.cfg, MemoryBus(hub), lockstep=lock)
             setup_function(name)(node)
@@ -55,6 +63,28 @@ def run_in_process(sup: Supervisor) -> None:
             th.join(5.0)
         for name in stop_order(list(nodes)):
             nodes[name].close()
+        if sink is not None:
+            problem = sink.close(float(sup.cfg["run"]["stop_timeout"]) + 60.0)
+            if problem:
+                sup.failed.append(problem)
+
+
+def _start_sink(sup: Supervisor, hub: Any) -> Any:
+    """Lockstep: the observers in a child process (rig.supervise.sink_process), where a fork is safe."""
+    if not (sup.lockstep and sup.cfg["run"]["fork_start"]):
+        return None
+    from rig.services import interface
+    from rig.supervise import forked, sink_process
+
+    names = [n for n in sup.services if interface(n).observer and n not in sup.participants]
+    why = forked.why_not()
+    if not names or why:
+        if names:
+            log.info("observers in the supervisor's process, not forked: %s", why)
+        return None
+    sink = sink_process.start(names, sup.cfg, hub)
+    log.info("observers in a child process (pid %d): %s", sink.pid, ", ".join(names))
+    return sink
 
 def wait_in_process_realtime(sup: Supervisor, nodes: dict[str, Any]) -> None:
     stop_requested = threading.Event()

@@ -184,6 +184,7 @@ def test_the_rig_decodes_what_rclpy_serializes(recorded: list[dict[str, str]], d
     """Fast CDR leaves alignment padding unwritten (the rig writes zeros), so the bytes are compared by
     length and by what they decode to."""
     for request, answer in zip(recorded, decoded[:-1], strict=True):
+        assert "cdr" in answer, (request["topic"], answer)
         ours, theirs = bytes.fromhex(request["cdr"]), bytes.fromhex(answer["cdr"])
         assert len(theirs) == len(ours), request["topic"]
         assert same(plain(codec.decode(request["type"], theirs)), plain(codec.decode(request["type"], ours)))

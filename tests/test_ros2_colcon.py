@@ -100,13 +100,14 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, str]]:
     with open(out / "rig.mcap", "rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
             assert schema is not None and channel.message_encoding == "cdr"
-            by_topic.setdefault(channel.topic, []).append((schema.name, message.data))
+            # the ROS 2 name (/rig/flow) whether the recording names its channels with the slash or not
+            by_topic.setdefault("/" + channel.topic.lstrip("/"), []).append((schema.name, message.data))
     return [{"topic": topic, "type": msgs[i][0], "cdr": msgs[i][1].hex()}
             for topic, msgs in sorted(by_topic.items()) for i in sorted({0, len(msgs) // 2, len(msgs) - 1})]
 
 
 def truncated_flow(recorded: list[dict[str, str]]) -> dict[str, str]:
-    flow = next(r for r in recorded if r["topic"] == "rig/flow")
+    flow = next(r for r in recorded if r["topic"] == "/rig/flow")
     return flow | {"cdr": flow["cdr"][: len(flow["cdr"]) // 4 * 2]}  # half of its bytes
 
 
@@ -169,14 +170,14 @@ def _snake(name: str) -> str:
 def test_rclpy_decodes_every_recorded_topic_as_the_rig_does(
         recorded: list[dict[str, str]], decoded: list[dict[str, Any]]) -> None:
     types = {r["topic"]: r["type"] for r in recorded}
-    assert types["rig/flow"] == "rig_msgs/msg/OpticalFlow"
-    assert types["rig/camera/image"] == "sensor_msgs/msg/Image"
-    assert types["rig/vehicle/odom"] == "nav_msgs/msg/Odometry"
+    assert types["/rig/flow"] == "rig_msgs/msg/OpticalFlow"
+    assert types["/rig/camera/image"] == "sensor_msgs/msg/Image"
+    assert types["/rig/vehicle/odom"] == "nav_msgs/msg/Odometry"
     for request, answer in zip(recorded, decoded[:-1], strict=True):
         assert "error" not in answer, (request["topic"], answer)
         ours = plain(codec.decode(request["type"], bytes.fromhex(request["cdr"])))
         assert same(answer["message"], ours), (request["topic"], answer["message"], ours)
-    flows = [a["message"] for r, a in zip(recorded, decoded[:-1], strict=True) if r["topic"] == "rig/flow"]
+    flows = [a["message"] for r, a in zip(recorded, decoded[:-1], strict=True) if r["topic"] == "/rig/flow"]
     assert any(f["n_points"] > 0 and f["w"]["z"] != 0.0 for f in flows)  # real fits, not default messages
 
 

@@ -9,7 +9,7 @@ DEBS := iproute2 tmux openssl cmake g++ make
 ROS2ENV := .ros2env
 ROS2STAMP := $(ROS2ENV)/.installed
 
-.PHONY: setup run test test-faults test-ros2 ros2-env lint bench docs clean system-deps
+.PHONY: setup run test test-faults test-ros2 ros2-env ros2-build lint bench docs clean system-deps
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -33,9 +33,13 @@ $(ROS2STAMP): ros2/requirements.txt ros2/fix_wheel_cmake_paths.py
 	$(ROS2ENV)/bin/python ros2/fix_wheel_cmake_paths.py
 	@touch $(ROS2STAMP)
 
+# colcon build of ros2/rig_msgs, once per definition (cached in the ROS venv): set-up, not test time.
+ros2-build: $(ROS2STAMP) system-deps $(STAMP)
+	$(BIN)/python -m tests.ros2_build $(ROS2ENV)
+
 setup: $(STAMP) system-deps
 
-ros2-env: $(ROS2STAMP) system-deps
+ros2-env: ros2-build
 
 run: setup
 	$(BIN)/rig up --out $(OUT)

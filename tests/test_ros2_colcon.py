@@ -13,12 +13,9 @@ an idle machine) before the payloads are decoded with it.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
-import shutil
 import subprocess
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +24,8 @@ from mcap.reader import make_reader
 
 from protocol import codec, ros2_names
 from tests.conftest import ROOT, run_rig
+from tests.ros2_build import PACKAGE, build, ros_environ
 
-PACKAGE = ROOT / "ros2" / "rig_msgs"
-REQUIREMENTS = ROOT / "ros2" / "requirements.txt"
 DECODER = ROOT / "tests" / "ros2_decode.py"
 ENV_VAR = "RIG_ROS2_ENV"
 
@@ -47,47 +43,14 @@ def ros2_env() -> Path:
     return env
 
 
-def build_key() -> str:
-    """Hash of what the build depends on: the package's definitions and build files, the ROS wheels."""
-    digest = hashlib.sha256()
-    files = [*sorted((PACKAGE / "msg").glob("*.msg")), PACKAGE / "package.xml", PACKAGE / "CMakeLists.txt"]
-    files.append(REQUIREMENTS)
-    for path in files:
-        digest.update(f"{path.relative_to(ROOT)}\0".encode() + path.read_bytes() + b"\0")
-    return digest.hexdigest()[:16]
-
-
-def ros_environ(env: Path, **extra: str) -> dict[str, str]:
-    """This process's environment without the project venv's Python settings, with the ROS venv first."""
-    environ = {k: v for k, v in os.environ.items()
-               if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
-    environ["PATH"] = f"{env / 'bin'}:{environ.get('PATH', '/usr/bin:/bin')}"
-    return environ | extra
-
-
 @pytest.fixture(scope="module")
 def install(ros2_env: Path) -> Path:
-    """The install prefix of rig_msgs, as `colcon build` in a workspace holding ros2/rig_msgs makes it."""
-    cache = ros2_env / "rig_msgs-builds" / build_key()
-    prefix = cache / "install" / "rig_msgs"
-    if prefix.is_dir():
-        return prefix
-    work = ros2_env / "rig_msgs-builds" / f"work-{uuid.uuid4().hex[:8]}"
+    """The install prefix of rig_msgs, as `colcon build` in a workspace holding ros2/rig_msgs makes it
+    (tests/ros2_build.py: made by `make ros2-env`, built here when a definition changed)."""
     try:
-        shutil.copytree(PACKAGE, work / "src" / "rig_msgs")
-        python = ros2_env / "bin" / "python3"
-        proc = subprocess.run(
-            [str(ros2_env / "bin" / "colcon"), "build", "--cmake-args", f"-DPython3_EXECUTABLE={python}"],
-            cwd=work, capture_output=True, text=True, timeout=1800,
-            env=ros_environ(ros2_env, AMENT_PREFIX_PATH=str(ros2_env), CMAKE_PREFIX_PATH=str(ros2_env)))
-        logs = sorted(work.glob("log/latest_build/rig_msgs/std*.log"))
-        log = "".join(p.read_text(errors="replace") for p in logs)
-        assert proc.returncode == 0, f"colcon build:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}\n{log[-4000:]}"
-        cache.mkdir(parents=True, exist_ok=True)
-        (work / "install").rename(cache / "install")
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return prefix
+        return build(ros2_env)
+    except RuntimeError as exc:
+        pytest.fail(str(exc))
 
 
 @pytest.fixture(scope="module")

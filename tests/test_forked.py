@@ -100,3 +100,23 @@ def test_in_process_observers_in_a_child_record_the_same_stream(tmp_path: Path) 
         digests[fork] = topic_digests(out / "rig.mcap")
     assert digests["true"] == digests["false"]
     assert len(digests["true"]) >= 10, digests["true"]
+
+
+PARENT = """
+import sys
+from pathlib import Path
+from rig.config import load
+from rig.supervise.supervisor import Supervisor
+cfg = load(None, ["flow.mode=oracle", "run.duration=2.0"])
+code = Supervisor(cfg, Path(sys.argv[1]), in_process=True).run()
+print(code, "rerun" in sys.modules)
+"""
+
+
+def test_in_process_parent_never_imports_rerun(tmp_path: Path) -> None:
+    # Rerun's import starts threads: in the parent it would be in every later fork, and on the loop's path.
+    proc = subprocess.run([sys.executable, "-c", PARENT, str(tmp_path / "run")], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split() == ["0", "False"], proc.stdout + proc.stderr[-2000:]
+    assert (tmp_path / "run" / "ground.rrd").stat().st_size > 10_000

@@ -111,25 +111,23 @@ def start(names: list[str], cfg: dict[str, Any], hub: Any) -> SinkProcess:
     """Fork the child that runs the observers `names`, and feed it everything published on `hub`.
     Only where rig.supervise.forked.why_not() allows a fork, before any other node exists."""
     from rig.runtime.transport import MemoryBus
-    from rig.services import setup_function
 
-    setups = {n: setup_function(n) for n in names}  # imported by the parent: what the child shares
     rfd, wfd = os.pipe()
     pid = os.fork()
     if pid == 0:  # pragma: no cover - the child (the tests see its outputs)
         os.close(wfd)
-        _child(names, cfg, rfd, setups)
+        _child(names, cfg, rfd)
     os.close(rfd)
     sink = SinkProcess(names, pid, wfd)
     MemoryBus(hub).subscribe(ALL, sink.on_data)
     return sink
 
 
-def _child(names: list[str], cfg: dict[str, Any], rfd: int, setups: dict[str, Any]) -> None:
+def _child(names: list[str], cfg: dict[str, Any], rfd: int) -> None:
     """Never returns (os._exit: the supervisor's stack above is not the child's)."""
     from rig.runtime.node import Node
     from rig.runtime.transport import MemoryBus, MemoryHub
-    from rig.services import stop_order
+    from rig.services import setup_function, stop_order
 
     code = 1
     try:
@@ -141,7 +139,7 @@ def _child(names: list[str], cfg: dict[str, Any], rfd: int, setups: dict[str, An
         nodes = {}
         for name in names:
             node = Node(name, cfg, MemoryBus(hub), lockstep=False)
-            setups[name](node)
+            setup_function(name)(node)  # its node module imported here (Rerun's starts threads: never in the parent)
             node.start()
             nodes[name] = node
         stops = {name: threading.Event() for name in names}

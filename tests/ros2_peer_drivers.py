@@ -381,6 +381,7 @@ class FlightController(Node):
         self.phases: list[tuple[float, str]] = []  # (t, phase) at each change
         self.changed = threading.Condition()
         self.status: list[Any] = []  # services.controller.outputs.ControllerStatus of each step
+        self.events: list[tuple[float, str]] = []  # (t, code) of the controller's events
         self.subscribe(FLOW, self.on_flow)
         self.subscribe(VEHICLE_IMU, self.on_imu)
         self.subscribe(DECK_INFO, self.on_deck_info)
@@ -426,6 +427,8 @@ class FlightController(Node):
         with self.lock:
             now = time.time_ns()
             out = self.ctl.step(self.t(now))
+            events = [*out.events, *self.ctl.pop_events()]
+        self.events.extend((e.time, e.code) for e in events)
         st = out.status
         if not self.phases or self.phases[-1][1] != st.phase:
             with self.changed:

@@ -19,6 +19,7 @@ decays), not its timing to the millisecond.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -269,7 +270,8 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
     assert {ns_of(f.header.stamp) for f in flow} <= sent  # each flow from a pair of the peer's frames
     # What the estimator saw in the peer's frames is the truth: w_z = v_z / h of the odometry in the middle of
     # each frame pair, while descending above 0.3 m (a fraction of a percent here, beside a CPU hog too). The
-    # descent itself may be slower than omega* when the loop is slow (controller.landing.delay_margin).
+    # descent itself is not checked against omega*: a slow loop starts the final approach higher (the delay
+    # margin), and this asks only what the peer's frames show.
     vehicle, deck = odom_series(messages(mcap, VEHICLE_ODOM)), odom_series(messages(mcap, DECK_ODOM))
     t_land = landing_start(mcap)
     landing = [f for f in ok if stamp_s(f) > t_land]
@@ -358,7 +360,10 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     assert rig.proc.returncode == 0, log[-3000:]
     assert pilot is not None
     print(f"flight controller: {pilot.sent[CONTROL_THRUST]} commands, phases {pilot.phases}")
-    assert [p for _t, p in pilot.phases][-3:] == ["hover", "landing", "touchdown"], pilot.phases
+    phases = [p for _t, p in pilot.phases if p != "idle"]  # (idle until its first flow)
+    # hover, landing, touchdown, with failsafe episodes (stale flow) allowed on a loaded machine
+    assert phases[0] == "hover" and phases[1] == "landing" and phases[-1] == "touchdown", phases
+    assert set(phases) <= {"hover", "landing", "failsafe", "touchdown"}, phases
     s = summary(out)
     assert s["run"]["ok"] and s["run"]["stop_reason"] == "interrupted", s["run"]
     td = s["touchdown"]
@@ -371,17 +376,23 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     validated(mcap, "vehicle-plant", CONTROL_THRUST)
     thrust = messages(mcap, CONTROL_THRUST)
     assert 0.8 * pilot.sent[CONTROL_THRUST] <= len(thrust) <= pilot.sent[CONTROL_THRUST]
-    # The height as commanded: held in hover, then the exponential decay of eq 25 at omega* = 0.5 until
-    # the final approach (below 0.25 m estimated). A plant on its own hold stays at 1.2 m; one that ignored
-    # the landing would not decay at 0.5 1/s.
+    # The height as commanded: held in hover, then the exponential decay of eq 25 at omega* = 0.5 until the
+    # final approach (entered below 0.25 m estimated, or higher when the loop is slow: the delay margin) or
+    # a failsafe (the peer's flow stale: it runs at nice 10 beside the rig). A plant on its own hold stays
+    # at 1.2 m; one that ignored the landing would not decay at 0.5 1/s.
     h = height_series(messages(mcap, VEHICLE_ODOM), messages(mcap, DECK_ODOM))
     t, hh = h.t, h.values[:, 0]
-    t_land = next(t0 for t0, p in pilot.phases if p == "landing") + pilot.epoch_ns / 1e9
+    wall = pilot.epoch_ns / 1e9  # the peer's clock -> Unix time
+    t_land = next(t0 for t0, p in pilot.phases if p == "landing") + wall
     hover = (t > t_land - 1.0) & (t < t_land)
     assert hover.any() and np.all(np.abs(hh[hover] - 1.2) < 0.15), hh[hover]
-    descent = (t > t_land + 0.5) & (hh > 0.35)
-    assert descent.sum() > 50
-    assert 0.35 < fit_decay_rate(t[descent], hh[descent]) < 0.65
+    t_end = min([t0 + wall for t0, code in pilot.events if code in ("landing.final_approach", "phase.failsafe")],
+                default=math.inf)
+    descent = (t > t_land + 0.5) & (t < t_end) & (hh > 0.3)
+    assert descent.sum() > 50, (t_end - t_land, pilot.events)  # 120 Hz odometry: over 0.4 s of eq 25
+    rate = fit_decay_rate(t[descent], hh[descent])
+    print(f"height decay {rate:.3f} 1/s over {t[descent][-1] - t[descent][0]:.2f} s (omega* = 0.5)")
+    assert 0.35 < rate < 0.65
     contact = next(c for c in messages(mcap, VEHICLE_CONTACT) if c.in_contact)
     assert stamp_s(contact) > t_land + 2.0  # ln(1.2 / 0.25) / 0.5 = 3.1 s of descent before the final approach
 

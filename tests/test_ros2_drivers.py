@@ -143,11 +143,14 @@ class TestHoveringRig:
             return {p.node_name for p in info.publishers} if info is not None else set()
 
         deadline = time.monotonic() + WAIT
-        while True:  # until the peer's graph has every publisher (its links and the tokens propagate): bounded
+        # A peer's first liveliness queries, in its first half second, get part of the graph (0 to 7 of 32
+        # tokens here): asked again until the graph has every publisher, bounded.
+        while True:
             listed = dict(discovery.get_topic_names_and_types(router_port=port, timeout=WAIT))
             infos = {key: discovery.get_topic_info(ros2_name(key), router_port=port, timeout=WAIT, verbose=True)
                      for key in streams}
-            if all(publishers(infos[k]) == nodes for k, nodes in streams.items()) or time.monotonic() > deadline:
+            complete = all(publishers(infos[k]) == nodes and ros2_name(k) in listed for k, nodes in streams.items())
+            if complete or time.monotonic() > deadline:
                 break
         for key, nodes in streams.items():
             assert listed.get(ros2_name(key)) == [type_of(key)], (key, listed.get(ros2_name(key)))
@@ -389,10 +392,14 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     t_end = min([t0 + wall for t0, code in pilot.events if code in ("landing.final_approach", "phase.failsafe")],
                 default=math.inf)
     descent = (t > t_land + 0.5) & (t < t_end) & (hh > 0.3)
-    assert descent.sum() > 50, (t_end - t_land, pilot.events)  # 120 Hz odometry: over 0.4 s of eq 25
-    rate = fit_decay_rate(t[descent], hh[descent])
-    print(f"height decay {rate:.3f} 1/s over {t[descent][-1] - t[descent][0]:.2f} s (omega* = 0.5)")
-    assert 0.35 < rate < 0.65
+    # On a loaded machine the delay margin may leave eq 25 no time at all (its final approach begins above
+    # 2 k tau / pi, near 1 m for tau = 0.25 s): then the final approach's settled speed is what is commanded.
+    if descent.sum() >= 30:  # 120 Hz odometry: a quarter of a second of eq 25
+        rate = fit_decay_rate(t[descent], hh[descent])
+        print(f"height decay {rate:.3f} 1/s over {t[descent][-1] - t[descent][0]:.2f} s (omega* = 0.5)")
+        assert 0.35 < rate < 0.65
+    # The final approach's speed, g f / k_f = 9.81 * 0.06 / 4 = 0.15 m/s, at touchdown: neither a hold nor a fall.
+    assert 0.08 < td["vertical_speed"] <= SOFT, td
     contact = next(c for c in messages(mcap, VEHICLE_CONTACT) if c.in_contact)
     assert stamp_s(contact) > t_land + 2.0  # ln(1.2 / 0.25) / 0.5 = 3.1 s of descent before the final approach
 

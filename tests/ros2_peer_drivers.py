@@ -19,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -366,18 +366,22 @@ class FlowSensor(Node):
 class FlightController(Node):
     """A flight controller's ROS 2 node: the rig's Controller (hover eq 8, landing eq 25, phases) on
     /rig/flow, /rig/vehicle/imu, /rig/deck/info and /rig/vehicle/contact, publishing
-    rig_msgs/ThrustCommand on /rig/control/thrust at controller.rate_hz. Its clock: seconds since it
-    started (land_at counts from there)."""
+    rig_msgs/ThrustCommand on /rig/control/thrust at controller.rate_hz. Its clock: seconds since its
+    first step; it ignores its inputs until then. It commands the landing itself after `land_after` s
+    of hover (scenario.land_at is not used: a starved peer may take seconds to step first)."""
 
-    def __init__(self, cfg: dict[str, Any], port: int, name: str = "ros2_controller") -> None:
+    def __init__(self, cfg: dict[str, Any], port: int, land_after: float, name: str = "ros2_controller") -> None:
         from services.controller.controller import Controller
         from services.controller.node import controller_config
 
         super().__init__(name, port)
         self.rate_hz = float(cfg["controller"]["rate_hz"])
-        self.ctl = Controller(controller_config(cfg))
+        self.ctl = Controller(replace(controller_config(cfg), land_at=None))
+        self.land_after = land_after
+        self.hover_since: float | None = None
+        self.land_sent = False
         self.lock = threading.Lock()  # the Controller is called from the SDK's threads and the timer's
-        self.epoch_ns = time.time_ns()
+        self.epoch_ns = 0  # set by the first step
         self.phases: list[tuple[float, str]] = []  # (t, phase) at each change
         self.changed = threading.Condition()
         self.status: list[Any] = []  # services.controller.outputs.ControllerStatus of each step
@@ -393,22 +397,28 @@ class FlightController(Node):
 
     def on_flow(self, msg: Any) -> None:
         with self.lock:
+            if not self.epoch_ns:
+                return
             self.ctl.on_flow(self.t(), (msg.w.x, msg.w.y, msg.w.z), float(msg.quality), int(msg.status),
                              self.t(ns_of(msg.header.stamp)))
 
     def on_imu(self, msg: Any) -> None:
         a, q = msg.linear_acceleration, msg.orientation
         with self.lock:
+            if not self.epoch_ns:
+                return
             self.ctl.on_imu(self.t(), self.t(ns_of(msg.header.stamp)), (a.x, a.y, a.z), (q.x, q.y, q.z, q.w))
 
     def on_deck_info(self, msg: Any) -> None:
         with self.lock:
-            self.ctl.set_deck_bound(float(msg.max_vertical_acceleration), self.t())
+            if self.epoch_ns:
+                self.ctl.set_deck_bound(float(msg.max_vertical_acceleration), self.t())
 
     def on_contact(self, msg: Any) -> None:
         if msg.in_contact:
             with self.lock:
-                self.ctl.on_contact(self.t())
+                if self.epoch_ns:
+                    self.ctl.on_contact(self.t())
 
     @property
     def phase(self) -> str:
@@ -426,7 +436,15 @@ class FlightController(Node):
     def step(self) -> None:
         with self.lock:
             now = time.time_ns()
-            out = self.ctl.step(self.t(now))
+            if not self.epoch_ns:
+                self.epoch_ns = now
+            t = self.t(now)
+            if str(self.ctl.phase) == "hover" and not self.land_sent:
+                if self.hover_since is None:
+                    self.hover_since = t
+                elif t - self.hover_since >= self.land_after:
+                    self.land_sent = self.ctl.command("land", {}, t)[0]  # (refused without healthy flow)
+            out = self.ctl.step(t)
             events = [*out.events, *self.ctl.pop_events()]
         self.events.extend((e.time, e.code) for e in events)
         st = out.status

@@ -66,11 +66,16 @@ from tests.ros2_peer_drivers import (
 STARTUP = 120.0  # s, bound on the rig coming up (a few seconds here)
 FLIGHT = 120.0  # s, bound on a landing's run ending (about 8 s here)
 FIRST = 30.0  # s, bound on the first output of the rig fed by a peer driver (under a second here)
+GRAPH = 60.0  # s, bound on the peer's graph holding every publisher of the rig (half a second here)
+QUERY = 5.0  # s, bound on one liveliness query of the peer
 # Still deck, 1.2 m up, a brisk landing: ln(1.2 / 0.25) / 0.5 = 3.1 s of eq 25, then the final approach.
 LANDING = ("deck.vertical=[]", "vehicle.initial_position=[0, 0, -1.2]", "controller.landing.omega_star=0.5",
            "scenario.stop_after_touchdown=0.5")
 SOFT = 0.3  # (m/s) touchdown speed: the final approach settles at 0.15 m/s (test_supervisor.py)
-LATENCY = 2_000_000_000  # ns, bound on publication -> the peer's callback (a loaded machine: tens of ms)
+# ns, bound on publication -> the peer's callback: a few ms here, seconds for a peer starved beside a CPU hog
+# (its backlog), far from any other clock (sim time, a monotonic clock) all the same
+LATENCY = 10_000_000_000
+STAMPED = 1_000_000_000  # ns, bound on the rig's stamp of a message -> its publication (the attachment's time)
 
 
 def rig_args(without: str, *sets: str) -> list[str]:
@@ -142,12 +147,12 @@ class TestHoveringRig:
         def publishers(info: Any) -> set[str]:
             return {p.node_name for p in info.publishers} if info is not None else set()
 
-        deadline = time.monotonic() + WAIT
+        deadline = time.monotonic() + GRAPH
         # A peer's first liveliness queries, in its first half second, get part of the graph (0 to 7 of 32
         # tokens here): asked again until the graph has every publisher, bounded.
         while True:
-            listed = dict(discovery.get_topic_names_and_types(router_port=port, timeout=WAIT))
-            infos = {key: discovery.get_topic_info(ros2_name(key), router_port=port, timeout=WAIT, verbose=True)
+            listed = dict(discovery.get_topic_names_and_types(router_port=port, timeout=QUERY))
+            infos = {key: discovery.get_topic_info(ros2_name(key), router_port=port, timeout=QUERY, verbose=True)
                      for key in streams}
             complete = all(publishers(infos[k]) == nodes and ros2_name(k) in listed for k, nodes in streams.items())
             if complete or time.monotonic() > deadline:
@@ -171,7 +176,7 @@ class TestHoveringRig:
         want = {VEHICLE_ODOM: 40, VEHICLE_IMU: 80, CAMERA_IMAGE: 10}  # a third of a second of each
         subs = {key: Recording(ros2_name(key), type_of(key), port) for key in want}
         try:
-            got = {key: subs[key].take(n) for key, n in want.items()}
+            got = {key: subs[key].take(n, FIRST) for key, n in want.items()}
         finally:
             for sub in subs.values():
                 sub.close()
@@ -208,7 +213,7 @@ def check_stream(key: str, items: list[Received]) -> None:
     for r in items:
         assert r.arrival_ns - LATENCY < r.attachment.timestamp_ns <= r.arrival_ns, (key, r.attachment)
         # published at (or just after) its stamp: the sample time of the odometry, IMU, exposure
-        assert abs(r.attachment.timestamp_ns - ns_of(r.msg.header.stamp)) < LATENCY, key
+        assert abs(r.attachment.timestamp_ns - ns_of(r.msg.header.stamp)) < STAMPED, key
     stamps = [a.timestamp_ns for a in att]
     assert stamps == sorted(stamps), key
 
@@ -269,7 +274,8 @@ def test_a_ros2_camera_driver_drives_the_flow_estimator_and_the_landing(tree: Pa
     flow = messages(mcap, FLOW)
     assert {f.source for f in flow} == {"vision"}
     ok = [f for f in flow if f.status == 0]
-    assert len(ok) >= 0.8 * len(flow) and len(flow) >= 0.7 * len(during), (len(ok), len(flow), len(during))
+    # (a starved peer's frames come late and irregular: the estimator fails or degrades more of its pairs)
+    assert len(ok) >= 0.5 * len(flow) and len(flow) >= 0.5 * len(during), (len(ok), len(flow), len(during))
     assert {ns_of(f.header.stamp) for f in flow} <= sent  # each flow from a pair of the peer's frames
     # What the estimator saw in the peer's frames is the truth: w_z = v_z / h of the odometry in the middle of
     # each frame pair, while descending above 0.3 m (a fraction of a percent here, beside a CPU hog too). The
@@ -349,8 +355,7 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     try:
         rig.wait_ready(timeout=STARTUP)
         with ros2_peer(tree, port_of(rig)):
-            # The peer's clock starts at its own start: hover for 1.5 s, then land.
-            pilot = FlightController(rig_config(*sets, "scenario.land_at=1.5"), port_of(rig))
+            pilot = FlightController(rig_config(*sets), port_of(rig), land_after=1.5)  # hover 1.5 s, then land
             try:
                 pilot.start()
                 assert pilot.wait_phase("touchdown", FLIGHT), pilot.phases

@@ -51,7 +51,9 @@ from rig.experiments.theory import (
 BASE = [
     "deck.vertical=[]", "deck.lateral=[]", "vehicle.disturbance=[0.0, 0.0, 0.0]",
     # No ground station: nobody watches a sweep's runs live, and each would cost a Rerun log of its own.
-    "services.ground-station.enabled=false",
+    # The recorder in the run's process (run.fork_start off): the workers keep every core busy already,
+    # so a child per run for it (rig.supervise.sink_process) would only compete with them.
+    "services.ground-station.enabled=false", "run.fork_start=false",
     "flow.mode=oracle", "scenario.land_at=0.5", "scenario.stop_after_touchdown=0.2",
     "controller.landing.final_height=0.0", "controller.oscillation.enabled=true",
 ]
@@ -162,13 +164,15 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
     if run_dir.exists():  # the recorder never overwrites rig.mcap: start from an empty folder
         shutil.rmtree(run_dir)
     cfg = spec.config()
-    code = Supervisor(cfg, run_dir, in_process=True).run()
+    sup = Supervisor(cfg, run_dir, in_process=True)
+    sup.read_back = (*SIGNAL_TOPICS, CONTROL_THRUST)  # read with the summary's topics, in one pass
+    code = sup.run()
     from rig.record.summary import apply_verdict
 
     summary = apply_verdict(run_dir / "summary.json")  # a hard landing is a row of the table, not a failure
     if code != 0:
         raise RuntimeError(f"run {spec.name} failed: {summary.get('run', {}).get('errors')}")
-    row = analyse_run(run_dir, spec, cfg)
+    row = analyse_run(run_dir, spec, cfg, sup.messages or None)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text())
     summary["sweep"] = {"spec": asdict(spec), "row": row}
@@ -176,11 +180,14 @@ def run_one(spec: RunSpec, out: str) -> dict[str, Any]:
     return row
 
 
-def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any]) -> dict[str, Any]:
+def analyse_run(run_dir: Path, spec: RunSpec, cfg: dict[str, Any],
+                got: dict[str, list[Any]] | None = None) -> dict[str, Any]:
+    """got: the messages of SIGNAL_TOPICS and CONTROL_THRUST, when read already."""
     from protocol.stamps import to_ns
     from rig.record.analysis import height_series, messages_of, stamp_s
 
-    got = messages_of(run_dir / "rig.mcap", [*SIGNAL_TOPICS, CONTROL_THRUST])  # one pass over the file
+    if got is None:
+        got = messages_of(run_dir / "rig.mcap", [*SIGNAL_TOPICS, CONTROL_THRUST])  # one pass over the file
     onset, sig = detect_in_recording(got, DetectorSettings(), min_height=cfg["vehicle"]["gear_height"] + 0.005)
     thrust = got[CONTROL_THRUST]
     status = got[CONTROLLER_STATUS]
@@ -341,8 +348,12 @@ def run_specs(specs: list[RunSpec], out: Path, jobs: int, resume: bool = False,
             if progress:
                 progress(_describe(rows[-1]))
         return rows
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(todo)),
-                                mp_context=multiprocessing.get_context("spawn")) as pool:
+    from rig.supervise.forked import why_not
+
+    # Forked workers start with this process's imports (half a second each); only from a process without
+    # threads (rig.supervise.forked), else new interpreters.
+    ctx = multiprocessing.get_context("spawn" if why_not() else "fork")
+    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx) as pool:
         futures = [pool.submit(run_one, spec, str(out)) for spec in todo]
         for fut in cf.as_completed(futures):
             rows.append(fut.result())

@@ -27,7 +27,11 @@ def landing_window(status: list[Any]) -> tuple[float, float] | None:
     return t0, (t1 if t1 is not None else stamp_s(status[-1]))
 
 
-def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
+SUMMARY_TOPICS = (VEHICLE_ODOM, DECK_ODOM, CONTROLLER_STATUS, VEHICLE_CONTACT, FLOW)  # what summarize reads
+
+
+def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | None = None) -> dict[str, Any]:
+    """got: the SUMMARY_TOPICS' messages when the caller has read them already (messages_of)."""
     if not mcap_path.exists():
         return {"error": f"no recording at {mcap_path}"}
     epoch = cfg["run"].get("epoch_ns", 0) / 1e9  # report scenario time (0 at the start of the run)
@@ -35,9 +39,8 @@ def summarize(mcap_path: Path, cfg: dict[str, Any]) -> dict[str, Any]:
     # away (the recorder keeps every payload on the wire) do not make a touchdown or a phase.
     lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
 
-    # One pass over the file for every topic the summary reads.
-    got = messages_of(mcap_path, [VEHICLE_ODOM, DECK_ODOM, CONTROLLER_STATUS,
-                                  VEHICLE_CONTACT, FLOW])
+    if got is None:  # one pass over the file for every topic the summary reads
+        got = messages_of(mcap_path, SUMMARY_TOPICS)
 
     def read(topic: str) -> list[Any]:
         return [x for x in got[topic] if lo <= stamp_s(x) <= hi]

@@ -76,6 +76,9 @@ class Supervisor:
         self._standby_ready: set[str] = set()
         self._standby_failures: dict[str, int] = {}
         self._rt_priority = 0  # real time: the supervisor's SCHED_FIFO priority (realtime.supervisor_priority)
+        # Topics a caller reads back after the run: read with the summary's, in one pass, into messages.
+        self.read_back: tuple[str, ...] = ()
+        self.messages: dict[str, list[Any]] = {}
 
     # ------------------------------------------------------------------ events
     def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
@@ -218,9 +221,14 @@ class Supervisor:
         code = 1 if self.failed else 0
         summary_path = self.out / "summary.json"
         try:
-            from rig.record.summary import summarize
+            from rig.record.summary import SUMMARY_TOPICS, summarize
 
-            summary = summarize(self.out / "rig.mcap", self.cfg)
+            mcap = self.out / "rig.mcap"
+            if mcap.exists() and self.read_back:  # one pass for the summary and the caller
+                from rig.record.analysis import messages_of
+
+                self.messages = messages_of(mcap, {*SUMMARY_TOPICS, *self.read_back})
+            summary = summarize(mcap, self.cfg, self.messages or None)
         except Exception as exc:  # a broken recording must still leave a summary saying so
             log.exception("summary failed")
             summary = {"error": f"summary failed: {exc}"}
@@ -236,7 +244,11 @@ class Supervisor:
         from rig.record import rosbag2_metadata
 
         # Again here: a killed recorder wrote none, a restarted one listed only what it saw at its close.
-        rosbag2_metadata.write_quietly(self.out)
+        # (Not when the recorder wrote it after every recording's last change: the same file again.)
+        meta = self.out / rosbag2_metadata.FILENAME
+        done = meta.stat().st_mtime_ns if meta.exists() else -1
+        if any(p.stat().st_mtime_ns >= done for p in rosbag2_metadata.recordings(self.out)) or done < 0:
+            rosbag2_metadata.write_quietly(self.out)
         return code
 
     def _run_processes(self) -> None:

@@ -185,7 +185,7 @@ def flooder(endpoint: str, count: int = 0) -> None:
     import zenoh
 
     from rig.runtime import wire
-    from rig.runtime.ros2_graph import zenoh_key
+    from rig.runtime.ros2_graph import NAME, zenoh_key
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
@@ -199,6 +199,9 @@ def flooder(endpoint: str, count: int = 0) -> None:
     threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
     with zenoh.open(conf) as session:
         pub = session.declare_publisher(zenoh_key(TOPIC))
+        # Each intruder under its name in the rig's counters: a rig GID names its publisher through these
+        # tokens (rig.runtime.wire); an unannounced one would be counted as rig:<hash>.
+        _tokens = [session.liveliness().declare_token(NAME + name) for name in names.values()]
         print("ready", flush=True)
         while not done.is_set() and not (count and min(seqs.values()) >= count):
             for kind, payload in payloads:

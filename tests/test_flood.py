@@ -14,6 +14,7 @@ import json
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,8 @@ from protocol import codec
 from protocol import messages as m
 from rig.config import defaults
 from rig.record.recorder import McapRecorder
-from rig.runtime.ros2_graph import rig_key, zenoh_keys
+from rig.runtime import wire
+from rig.runtime.ros2_graph import Graph, KeyMap, rig_key, zenoh_keys
 from rig.runtime.transport import zenoh_config
 from tests.conftest import ROOT, endpoint
 from tests.test_recorder_rejected import decode_all, read_file_order
@@ -78,6 +80,7 @@ def test_a_flood_does_not_starve_the_genuine_stream_nor_the_timers(tmp_path: Pat
     cfg["zenoh"]["endpoint"] = ep
     rec = McapRecorder(tmp_path / "rig.mcap", cfg)
     with zenoh.open(zenoh_config(cfg, listen=True)) as session:
+        _graph = Graph(session, KeyMap(0))  # the names of the publishers the recorder writes down, as a bus learns them
         for zkey in zenoh_keys("rig/**"):
             session.declare_subscriber(
                 zkey, lambda s: rec.write(rig_key(str(s.key_expr)), s.payload.to_bytes(),
@@ -117,12 +120,17 @@ def test_a_flood_does_not_starve_the_genuine_stream_nor_the_timers(tmp_path: Pat
     # Every payload that arrived is accounted for, with a reason its kind allows.
     for kind in KINDS:
         src = f"intruder-{kind}"
-        arrived = res["by_source"].get(src, 0)
-        reasons = res["rejected_by_source"].get(src, {})
+        # Its first payloads may be counted under its provisional name, the GID's name hash, until its
+        # name token reaches the subscriber (rig.runtime.wire): both are this publisher's.
+        spellings = (src, wire.UNRESOLVED + wire.name_hash(src).hex())
+        arrived = sum(res["by_source"].get(n, 0) for n in spellings)
+        reasons = dict(sum((Counter(res["rejected_by_source"].get(n, {})) for n in spellings), Counter()))
+        pending = sum(res["pending"].get(n, 0) for n in spellings)
+        assert res["by_source"].get(src, 0) > 0, kind  # named
         assert arrived > 0, kind
         assert set(reasons) <= ALLOWED[kind], (kind, reasons)
         assert sum(reasons.get(r, 0) for r in OWN_REASONS[kind]) > 0, (kind, reasons)
-        assert sum(reasons.values()) + res["pending"].get(src, 0) == arrived, (kind, reasons, arrived)
+        assert sum(reasons.values()) + pending == arrived, (kind, reasons, arrived)
     # The recording: typed rig/flow holds only what decodes (both libraries decode every typed message),
     # the rest is in rig/rejected byte for byte, with its publisher and the reason.
     decoded = decode_all(tmp_path / "rig.mcap")
@@ -130,8 +138,9 @@ def test_a_flood_does_not_starve_the_genuine_stream_nor_the_timers(tmp_path: Pat
     assert sources <= {"genuine", "foreign"} and "genuine" in sources
     rejected = [codec.decode(m.Rejected, d) for _t, d in read_file_order(tmp_path / "rig.mcap")["rig/rejected"]]
     by_kind: dict[str, int] = {}
+    provisional = {wire.UNRESOLVED + wire.name_hash(f"intruder-{k}").hex(): f"intruder-{k}" for k in KINDS}
     for r in rejected:
-        kind = r.publisher.removeprefix("intruder-")
+        kind = provisional.get(r.publisher, r.publisher).removeprefix("intruder-")
         assert kind in ("random", "empty", "truncated", "huge-string"), r.publisher
         assert r.topic == "rig/flow" and r.reason == "decode" and r.type == "rig_msgs/msg/OpticalFlow"
         by_kind[kind] = by_kind.get(kind, 0) + 1

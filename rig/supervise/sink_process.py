@@ -30,6 +30,8 @@ from typing import Any
 from protocol.topics import ALL
 
 QUEUE_BYTES = 64 << 20  # what the parent holds for a child that has not read it yet
+BATCH_BYTES = 256 << 10  # the writer is woken when this much is queued ...
+TICK_S = 0.02  # ... or after this long
 FRAME = struct.Struct("<HII")  # key length, payload length, attachment length (NO_ATT: None)
 NO_ATT = 0xFFFFFFFF
 
@@ -62,13 +64,16 @@ class SinkProcess:
                 return  # the child is gone: its exit code says so (close)
             self._q.append(frame)
             self._bytes += len(frame)
-            self._cv.notify_all()
+            if self._bytes >= BATCH_BYTES:  # else the writer's next tick: a wake-up per message would hand
+                self._cv.notify_all()  # the interpreter lock back and forth with the loop's thread
 
     def _write_loop(self) -> None:
         while True:
             with self._cv:
-                while not self._q and not self._closed:
-                    self._cv.wait()
+                while not self._closed and self._bytes < BATCH_BYTES:
+                    self._cv.wait(TICK_S)
+                    if self._q:
+                        break
                 if not self._q:
                     break
                 batch = b"".join(self._q)

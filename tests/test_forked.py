@@ -120,3 +120,20 @@ def test_in_process_parent_never_imports_rerun(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.split() == ["0", "False"], proc.stdout + proc.stderr[-2000:]
     assert (tmp_path / "run" / "ground.rrd").stat().st_size > 10_000
+
+
+def test_signals_to_a_forked_process_that_ended_are_no_error() -> None:
+    # A service that ends on its own while the stop signals everyone: the stop must go on (it raised
+    # ProcessLookupError once, between the reap and the return code, and left the rest running).
+    from rig.supervise.forked import ForkedProcess
+
+    pid = os.fork()
+    if pid == 0:
+        os._exit(3)
+    proc = ForkedProcess(pid, ["x"])
+    proc.send_signal(0)  # alive or a zombie: still ours, no error
+    proc.start_reaper()
+    assert proc.wait(30) == 3
+    proc.send_signal(signal.SIGTERM)  # reaped: nothing sent (the pid may belong to another process now)
+    proc.kill()
+    assert proc.poll() == 3

@@ -16,6 +16,7 @@ by the supervisor, so the ground station imports Rerun in its child.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import io
 import logging
 import os
@@ -66,14 +67,19 @@ class ForkedProcess:
         self.args = args
         self.returncode: int | None = None
         self._done = threading.Event()
+        self._lock = threading.Lock()
 
     def start_reaper(self) -> None:
         """The thread that waits for the exit (once no more forks follow: see the module docstring)."""
         threading.Thread(target=self._reap, daemon=True, name=f"reap-{self.pid}").start()
 
     def _reap(self) -> None:
-        _, status = os.waitpid(self.pid, 0)
-        self.returncode = os.waitstatus_to_exitcode(status)
+        # Wait for the exit without reaping (the zombie keeps the pid ours), then reap and set the
+        # return code under the lock that send_signal takes: a signal never goes to a reused pid.
+        os.waitid(os.P_PID, self.pid, os.WEXITED | os.WNOWAIT)
+        with self._lock:
+            _, status = os.waitpid(self.pid, 0)
+            self.returncode = os.waitstatus_to_exitcode(status)
         self._done.set()
 
     def poll(self) -> int | None:
@@ -86,8 +92,10 @@ class ForkedProcess:
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
-        if self.returncode is None:  # not reaped: the pid is still ours
-            os.kill(self.pid, sig)
+        with self._lock:
+            if self.returncode is None:  # not reaped: the pid is still ours (alive or a zombie)
+                with contextlib.suppress(ProcessLookupError):  # as subprocess.Popen
+                    os.kill(self.pid, sig)
 
     def terminate(self) -> None:
         self.send_signal(signal.SIGTERM)

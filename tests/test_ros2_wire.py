@@ -134,7 +134,7 @@ def test_a_node_is_a_ros2_node_and_its_messages_travel_under_rmw_zenoh_keys() ->
             node.subscribe("rig/vehicle/imu", lambda msg: None)
             pub = node.publisher(FLOW)
             node.start()
-            tokens = _tokens(router, 5, want=3)
+            tokens = _tokens(router, 5, want={("NN", None), ("MP", "/rig/flow"), ("MS", "/rig/vehicle/imu")})
             deadline = time.monotonic() + WAIT
             while not heard.is_set():
                 pub.publish(m.OpticalFlow(header=m.Header(), quality=1.0, source="test"))
@@ -165,19 +165,21 @@ def test_a_node_is_a_ros2_node_and_its_messages_travel_under_rmw_zenoh_keys() ->
 _TOKEN_KEYS: dict[int, str] = {}
 
 
-def _tokens(session: zenoh.Session, domain: int, want: int) -> list[rn.Entity]:
+def _tokens(session: zenoh.Session, domain: int, want: set[tuple[str, str | None]]) -> list[rn.Entity]:
+    """The domain's liveliness tokens, asked again until they hold every (kind, topic) of `want`: the
+    node's tokens reach the router one by one."""
     deadline = time.monotonic() + WAIT
     while True:
         replies = session.liveliness().get(rn.token_selector(domain), timeout=1.0)
-        keys = [str(r.ok.key_expr) for r in replies if r.ok is not None]
-        if len(keys) >= want or time.monotonic() > deadline:
-            break
-    entities = []
-    for k in keys:
-        e = rn.parse_token(k)
-        _TOKEN_KEYS[id(e)] = k
-        entities.append(e)
-    return entities
+        entities = []
+        for r in replies:
+            if r.ok is None:
+                continue
+            e = rn.parse_token(str(r.ok.key_expr))
+            _TOKEN_KEYS[id(e)] = str(r.ok.key_expr)
+            entities.append(e)
+        if want <= {(e.kind, e.topic) for e in entities} or time.monotonic() > deadline:
+            return entities
 
 
 def _token_keys(entities: list[rn.Entity]) -> list[str]:

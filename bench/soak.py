@@ -37,6 +37,7 @@ from protocol.topics import BY_KEY
 from rig.record.channel_names import channel_key
 from rig.runtime import wire
 from rig.runtime.ros2_graph import rig_key, zenoh_keys
+from rig.services import publishers_of
 
 SHARED_SOURCE = {"rig/events": (m.Event, "source"), "rig/diagnostics": (m.InputStats, "service"),
                  "rig/links": (m.LinkState, "owner"), "rig/ground/command_result": (m.CommandResult, "source")}
@@ -92,7 +93,8 @@ def seq_gaps(mcap: Path) -> dict[str, Any]:
                 except codec.DecodeError:
                     src = "?"
             else:
-                src = BY_KEY[topic].publisher if topic in BY_KEY else "?"
+                declared = publishers_of(topic) if topic in BY_KEY else frozenset()
+                src = next(iter(declared)) if len(declared) == 1 else "?"
             seqs[(topic, src)].append(msg.sequence)
     streams = {}
     for (topic, src), s in sorted(seqs.items()):

@@ -4,8 +4,8 @@ deserializer (rmw_fastrtps) into the generated classes (rig_msgs/OpticalFlow, se
 nav_msgs/Odometry, ...): every field equal to protocol.codec's decoding, and rclpy's serialization of
 the decoded message decoded back by protocol.codec to the same message.
 
-The ROS venv is $RIG_ROS2_ENV (make test sets it, and then a missing venv fails), else .ros2env when
-present, else these tests skip. The build is cached in that venv under the hash of the package's
+The ROS venv is $RIG_ROS2_ENV (make test sets it), else .ros2env; a missing venv fails the tests
+(they never skip: `make ros2-env` makes it). The build is cached in that venv under the hash of the package's
 definitions and ros2/requirements.txt: a changed definition is built again (about a minute of CPU on
 an idle machine) before the payloads are decoded with it.
 """
@@ -37,9 +37,7 @@ def ros2_env() -> Path:
     named = os.environ.get(ENV_VAR)
     env = ROOT / (named or ".ros2env")
     if not (env / ".installed").is_file():
-        if named:
-            pytest.fail(f"{ENV_VAR}={named}: no ROS 2 venv there (`make ros2-env` makes it)")
-        pytest.skip("no ROS 2 venv at .ros2env (`make ros2-env` makes it)")
+        pytest.fail(f"no ROS 2 venv at {env}: run `make ros2-env` (make test makes it)")
     return env
 
 

@@ -12,6 +12,8 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+import os
 import threading
 from collections.abc import Iterable
 from typing import Any
@@ -160,18 +162,23 @@ class Graph:
 RIG_ENCLAVE = "/flowdeck_rig"
 
 
+@functools.cache
+def _keymap(domain: int) -> KeyMap:
+    return KeyMap(domain)
+
+
+def _keys(domain: int | None) -> KeyMap:
+    return _keymap(rn.domain_id(os.environ) if domain is None else domain)
+
+
 def zenoh_key(key: str, domain: int | None = None) -> str:
     """The Zenoh key of a rig key, for a tool on a plain Zenoh session (a bus translates itself)."""
-    import os
-
-    return KeyMap(rn.domain_id(os.environ) if domain is None else domain).zenoh_key(key)
+    return _keys(domain).zenoh_key(key)
 
 
 def zenoh_keys(pattern: str, domain: int | None = None) -> list[str]:
     """The Zenoh key expressions of a rig key expression (see KeyMap.patterns)."""
-    import os
-
-    return KeyMap(rn.domain_id(os.environ) if domain is None else domain).patterns(pattern)
+    return _keys(domain).patterns(pattern)
 
 
 def rig_key(zkey: str) -> str:

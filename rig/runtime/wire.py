@@ -125,9 +125,9 @@ def unpack(att: bytes | None, key: str = "") -> Meta | None:
 
 
 def _seed() -> None:
-    from rig.services import SUPERVISOR, interfaces
+    from rig.runtime.admission import ADAPTERS, RIG_PUBLISHERS
 
-    for name in (*interfaces(), SUPERVISOR, "camera-adapter", "mavlink-adapter", "replay", "operator"):
+    for name in (*RIG_PUBLISHERS, *ADAPTERS, "operator"):
         learn(name)
 
 

@@ -82,10 +82,12 @@ class Participant:
 class ZenohStepper:
     """Sends steps over the bus and waits for acknowledgements."""
 
-    def __init__(self, bus: Any, timeout: float, alive: Callable[[str], bool] | None = None) -> None:
+    def __init__(self, bus: Any, timeout: float, dead: Callable[[], str | None] | None = None) -> None:
         self.bus = bus
         self.timeout = timeout
-        self.alive = alive
+        # Which participant's process has ended, if any: a step waits on the others' data too (the
+        # oracle estimator on the plant's odometry), so any death ends the wait, not only the stepped one's.
+        self.dead = dead
         self._acks: dict[str, Any] = {}
         self._ack_ns: dict[str, int] = {}
         self._cv = threading.Condition()
@@ -126,9 +128,11 @@ class ZenohStepper:
                 if now > deadline:
                     raise LockstepError(f"{name} did not acknowledge step {step.step} "
                                         f"(t = {step.time_ns / 1e9:.6f} s) within {self.timeout} s")
-                if self.alive is not None and not self.alive(name):
-                    raise LockstepError(f"{name} died during step {step.step} "
-                                        f"(t = {step.time_ns / 1e9:.6f} s)")
+                gone = self.dead() if self.dead is not None else None
+                if gone is not None:
+                    waiting = "" if gone == name else f", while {name} was stepped"
+                    raise LockstepError(f"{gone} died during step {step.step} "
+                                        f"(t = {step.time_ns / 1e9:.6f} s){waiting}")
                 if retry_s is not None and now - last_send > retry_s:
                     self._cv.release()
                     try:

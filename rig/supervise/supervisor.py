@@ -193,9 +193,13 @@ class Supervisor:
                     raise RunFailed(f"services not up after {timeout} s: {', '.join(missing)}")
                 self._alive_cv.wait(min(left, 0.05))
 
-    def process_alive(self, name: str) -> bool:
-        p = self.procs.get(name)
-        return p is None or p.popen.poll() is None
+    def dead_participant(self) -> str | None:
+        """The first lockstep participant whose process has ended (None while all run)."""
+        for name in self.participants:
+            p = self.procs.get(name)
+            if p is not None and p.popen.poll() is not None:
+                return name
+        return None
 
     # ------------------------------------------------------------------ run
     def run(self) -> int:
@@ -290,7 +294,7 @@ class Supervisor:
             self.bus.liveliness_token(READY)  # tools and tests wait for this
             if self.lockstep:
                 stepper = ZenohStepper(self.bus, float(self.cfg["lockstep"]["ack_timeout"]),
-                                       alive=self.process_alive)
+                                       dead=self.dead_participant)
                 master = Master(self.cfg, self.participants, stepper, self.bus)
                 watcher = threading.Thread(target=self._watch_lockstep, daemon=True)
                 watcher.start()

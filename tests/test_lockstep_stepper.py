@@ -1,0 +1,70 @@
+"""The distributed master's stepper (ZenohStepper) over a real Zenoh session."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+
+from protocol import codec
+from protocol import messages as m
+from rig.config import defaults
+from rig.runtime.lockstep import LockstepError, ZenohStepper
+from rig.runtime.node import ACK_KEY, STEP_KEY
+from rig.runtime.transport import ZenohBus, zenoh_config
+from tests.conftest import endpoint
+
+
+def _router(ep: str) -> zenoh.Session:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
+
+
+def test_a_death_elsewhere_ends_the_wait_for_an_ack_and_names_the_dead_service() -> None:
+    # The oracle estimator, stepped, waits for the plant's odometry: a killed plant means it never
+    # acknowledges. The wait must end on the plant's death, not at the ack timeout (30 s).
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = ep = endpoint()
+    deaths: list[str | None] = [None, None, "vehicle-plant"]
+
+    def dead() -> str | None:
+        return deaths.pop(0) if len(deaths) > 1 else deaths[0]
+
+    with _router(ep):
+        bus = ZenohBus(zenoh_config(cfg), domain=0)
+        try:
+            stepper = ZenohStepper(bus, timeout=30.0, dead=dead)
+            t0 = time.monotonic()
+            with pytest.raises(LockstepError) as err:
+                stepper.step("flow-estimator", m.LockstepStep(step=7, time_ns=10**8, services=["flow-estimator"]))
+            waited = time.monotonic() - t0
+        finally:
+            bus.close()
+    assert "vehicle-plant died during step 7" in str(err.value)
+    assert "while flow-estimator was stepped" in str(err.value)
+    assert waited < 10.0, waited  # polled every 50 ms; 30 s would be the timeout
+
+
+def test_an_ack_ends_the_wait() -> None:
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = ep = endpoint()
+    with _router(ep):
+        bus = ZenohBus(zenoh_config(cfg), domain=0)
+        try:
+            stepper = ZenohStepper(bus, timeout=30.0, dead=lambda: None)
+
+            def on_step(key: str, payload: bytes, att: bytes | None) -> None:
+                step = codec.decode(m.LockstepStep, payload)
+                bus.put(ACK_KEY + "controller", codec.encode(m.LockstepAck(service="controller", step=step.step)))
+
+            bus.subscribe(STEP_KEY + "controller", on_step)
+            ack = stepper.step("controller", m.LockstepStep(step=3, time_ns=0, services=["controller"]),
+                               retry_s=0.2)
+        finally:
+            bus.close()
+    assert ack.service == "controller" and ack.step == 3

@@ -1,12 +1,13 @@
 """Writes protocol/message_classes.py: one dataclass per message type of protocol/msg, as static code
 that editors and type checkers read (protocol.messages re-exports it), and protocol/type_hashes.py: the
 REP 2016 hash of each type, computed by rosbags (a process of the rig then needs neither rosbags nor the
-computation to name its topics on the ROS 2 graph). Run after changing a .msg file:
+computation to name its topics on the ROS 2 graph), and protocol/codec_generated.py: the codec's
+encoders and decoders as static source (protocol.codec renders it). Run after changing a .msg file:
 
     .venv/bin/python -m protocol.generate      (or `rig docs`, which regenerates the docs too)
 
-tests/test_message_classes.py and tests/test_ros2_names.py fail when a checked-in file differs from
-what this renders."""
+tests/test_message_classes.py, tests/test_ros2_names.py and tests/test_codec_generated.py fail when a
+checked-in file differs from what this renders."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from protocol.definitions import FIXED, FieldDef, MessageDef
 
 TARGET = Path(__file__).with_name("message_classes.py")
 HASHES_TARGET = Path(__file__).with_name("type_hashes.py")
+CODEC_TARGET = Path(__file__).with_name("codec_generated.py")
 _SCALAR = {"bool": "bool", "float32": "float", "float64": "float", "string": "str"}
 _ZERO = {"bool": "False", "int": "0", "float": "0.0", "str": '""'}
 
@@ -121,8 +123,15 @@ def render_hashes() -> str:
         "HASHES: dict[str, str] = {", *(f"    {n!r}: {h!r}," for n, h in sorted(hashes.items())), "}", ""])
 
 
+def render_codec() -> str:
+    from protocol import codec
+
+    return codec.render_module()
+
+
 def main() -> int:
-    for target, text in ((TARGET, render()), (HASHES_TARGET, render_hashes())):
+    for target, render_ in ((TARGET, render), (HASHES_TARGET, render_hashes), (CODEC_TARGET, render_codec)):
+        text = render_()  # the codec's last: it renders from the classes written just before
         if target.exists() and target.read_text() == text:
             print(f"{target} is current")
             continue

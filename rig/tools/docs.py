@@ -127,9 +127,10 @@ def write_docs(root: Path) -> list[Path]:
         p = docs / name
         p.write_text(text)
         out.append(p)
-    from protocol import generate  # the static message classes, from the same .msg files
+    from protocol import generate  # the static message classes and codec, from the same .msg files
 
-    classes = root / "protocol" / generate.TARGET.name
-    classes.write_text(generate.render())
-    out.append(classes)
+    for target, render in ((generate.TARGET, generate.render), (generate.CODEC_TARGET, generate.render_codec)):
+        path = root / "protocol" / target.name
+        path.write_text(render())
+        out.append(path)
     return out

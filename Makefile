@@ -9,7 +9,7 @@ DEBS := iproute2 tmux openssl cmake g++ make
 ROS2ENV := .ros2env
 ROS2STAMP := $(ROS2ENV)/.installed
 
-.PHONY: setup run test test-faults test-ros2 ros2-env ros2-build lint bench docs clean system-deps
+.PHONY: setup run test test-faults test-ros2 ros2-env ros2-build lint bench docs clean system-deps bytecode
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -37,7 +37,12 @@ $(ROS2STAMP): ros2/requirements.txt ros2/fix_wheel_cmake_paths.py
 ros2-build: $(ROS2STAMP) system-deps $(STAMP)
 	$(BIN)/python -m tests.ros2_build $(ROS2ENV)
 
-setup: $(STAMP) system-deps
+# The rig's own modules byte-compiled ahead (skips what is current): an environment with
+# PYTHONDONTWRITEBYTECODE=1 otherwise compiles them from source in every process it starts.
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q -j 0 protocol rig services >/dev/null
+
+setup: $(STAMP) system-deps bytecode
 
 ros2-env: ros2-build
 

@@ -28,7 +28,7 @@ from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY
 from rig.config import dumps
 from rig.runtime import wire
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
-from rig.services import SUPERVISOR, interface, lockstep_order, needed, stop_order
+from rig.services import SUPERVISOR, interface, interfaces, lockstep_order, needed, stop_order
 from rig.supervise import forked, inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
@@ -492,14 +492,13 @@ class Supervisor:
             if sb.popen.poll() is None:
                 sb.popen.send_signal(signal.SIGTERM)
         # Real time: one at a time in the declared stop order (the controller first: no more commands).
-        # Lockstep: once the master has stopped stepping nobody publishes, so all at once, and those
-        # of the last stop rank (the recorder: it records the rest) after them.
+        # Lockstep: once the master has stopped stepping nobody publishes, so all at once, and the
+        # observers (the recorder records what the others say as they stop; the ground station) after them.
         names = stop_order(list(self.procs))
         waves = [[n] for n in names]
         if self.lockstep and names:
-            last = interface(names[-1]).stop_rank
-            waves = [[n for n in names if interface(n).stop_rank != last],
-                     [n for n in names if interface(n).stop_rank == last]]
+            watch = {n for n in names if n in interfaces() and interface(n).observer}
+            waves = [w for w in ([n for n in names if n not in watch], [n for n in names if n in watch]) if w]
         for wave in waves:
             live = [self.procs[n] for n in wave if self.procs[n].popen.poll() is None]
             for p in live:

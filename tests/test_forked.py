@@ -3,6 +3,7 @@ as spawned ones are, the same stream as in-process."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -111,6 +112,45 @@ cfg = load(None, ["flow.mode=oracle", "run.duration=2.0"])
 code = Supervisor(cfg, Path(sys.argv[1]), in_process=True).run()
 print(code, "rerun" in sys.modules)
 """
+
+
+READ_BACK = """
+import json, sys
+from pathlib import Path
+from rig.config import load
+from rig.record import analysis
+from rig.record.summary import SUMMARY_TOPICS, summarize
+from rig.supervise.supervisor import Supervisor
+messages_of, reads = analysis.messages_of, []
+analysis.messages_of = lambda *a: reads.append(a) or messages_of(*a)
+cfg = load(None, ["flow.mode=oracle", "run.duration=3.0"])
+out = Path(sys.argv[1])
+sup = Supervisor(cfg, out, in_process=True)
+sup.read_back = ("rig/control/thrust", "rig/vehicle/imu")
+assert sup.run() == 0
+assert not reads, "the recording was read back"
+topics = sorted({*SUMMARY_TOPICS, *sup.read_back})
+from_file = messages_of(out / "rig.mcap", topics)
+assert sorted(sup.messages) == topics, sorted(sup.messages)
+for t in topics:
+    assert sup.messages[t] == from_file[t], t
+written = json.loads((out / "summary.json").read_text())
+again = json.loads(json.dumps(summarize(out / "rig.mcap", json.loads((out / "config.resolved.json").read_text())),
+                              sort_keys=True, default=str))
+written.pop("run")
+assert written == again
+print(json.dumps({t: len(v) for t, v in sup.messages.items()}))
+"""
+
+
+def test_in_process_read_back_from_the_bus_is_what_the_recording_holds(tmp_path: Path) -> None:
+    # With the observers in a child, the parent takes the summary's messages (and a caller's) from its
+    # bus while the child writes rig.mcap: the same messages in the same order as read from the file.
+    proc = subprocess.run([sys.executable, "-c", READ_BACK, str(tmp_path / "run")], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    counts = json.loads(proc.stdout.splitlines()[-1])
+    assert counts["rig/vehicle/odom"] > 300 and counts["rig/control/thrust"] > 30, counts
 
 
 def test_in_process_parent_never_imports_rerun(tmp_path: Path) -> None:

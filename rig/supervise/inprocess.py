@@ -32,6 +32,7 @@ def run_in_process(sup: Supervisor) -> None:
     threads: list[threading.Thread] = []
     node_stop = threading.Event()
     sink = _start_sink(sup, hub)
+    feed = _ReadBack.start(sup, hub) if sink is not None else None
     try:
         for name in sup.services:
             if sink is not None and name in sink.names:
@@ -63,10 +64,58 @@ def run_in_process(sup: Supervisor) -> None:
             th.join(5.0)
         for name in stop_order(list(nodes)):
             nodes[name].close()
+        if feed is not None:  # decoded here while the child writes out its backlog
+            sup.messages = feed.messages()
         if sink is not None:
             problem = sink.close(float(sup.cfg["run"]["stop_timeout"]) + 60.0)
             if problem:
                 sup.failed.append(problem)
+
+
+class _ReadBack:
+    """What the summary and the caller (Supervisor.read_back) read from the recording, taken from the
+    bus as it is published: with the recorder in a child, the parent decodes it while the child
+    finishes rig.mcap, instead of reading the file after. Per topic in the recording's order (log
+    time, publisher, sequence number); what does not decode is left out, as messages_of does."""
+
+    def __init__(self, topics: list[str]) -> None:
+        self.topics = topics
+        self.got: dict[str, list[tuple[bytes, bytes | None]]] = {t: [] for t in topics}
+
+    @classmethod
+    def start(cls, sup: Supervisor, hub: Any) -> _ReadBack | None:
+        from rig.record.summary import SUMMARY_TOPICS
+        from rig.runtime.transport import MemoryBus, key_matches
+
+        topics = sorted({*SUMMARY_TOPICS, *sup.read_back})
+        rc = sup.cfg["recorder"]
+        if "recorder" not in sup.services or any(key_matches(p, t) for p in rc["exclude"] for t in topics):
+            return None  # the recording is not all of it: read the file
+        feed = cls(topics)
+        bus = MemoryBus(hub)
+        for topic in topics:
+            bus.subscribe(topic, lambda key, payload, att, rows=feed.got[topic]: rows.append((payload, att)))
+        return feed
+
+    def messages(self) -> dict[str, list[Any]]:
+        from protocol.topics import topic_for
+        from rig.runtime import wire
+
+        out: dict[str, list[Any]] = {}
+        for topic, rows in self.got.items():
+            cls = m.message_class(topic_for(topic).type)
+            keyed = []
+            for i, (_payload, att) in enumerate(rows):
+                meta = wire.unpack(att, topic)
+                keyed.append(((max(meta.pub_ns, 0), meta.src, meta.seq) if meta is not None else (0, "", 0), i))
+            decoded = []
+            for _key, i in sorted(keyed):
+                try:
+                    decoded.append(codec.decode(cls, rows[i][0]))
+                except codec.DecodeError:
+                    continue
+            out[topic] = decoded
+        return out
 
 
 def _start_sink(sup: Supervisor, hub: Any) -> Any:

@@ -228,7 +228,7 @@ class Supervisor:
             from rig.record.summary import SUMMARY_TOPICS, summarize
 
             mcap = self.out / "rig.mcap"
-            if mcap.exists() and self.read_back:  # one pass for the summary and the caller
+            if mcap.exists() and self.read_back and not self.messages:  # one pass for the summary and the caller
                 from rig.record.analysis import messages_of
 
                 self.messages = messages_of(mcap, {*SUMMARY_TOPICS, *self.read_back})

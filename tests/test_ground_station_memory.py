@@ -31,7 +31,7 @@ from rig.runtime.node import Node
 from rig.runtime.transport import MemoryBus, MemoryHub
 from rig.services import setup_function as service_setup
 from rig.tools.view import rerun_executable
-from services.ground_station import node as ground_station_node
+from services.ground_station import live as ground_station_live
 from services.ground_station.recording import FOOTER_MAX_S, open_recording
 from tests.conftest import ROOT, rig_env
 
@@ -57,6 +57,19 @@ class GroundStation:
         service_setup("ground-station")(self.node)
         self.node.start()
         self.seq = 0
+
+    def go_live(self) -> None:
+        """Wait for the service's opener thread to open the Rerun recording and queue the switch to
+        live logging for the executor (services.ground_station.node), and run what it queued: the
+        test has no executor thread, so it stands in for one."""
+        rt = self.node._realtime_exec()
+        with rt._cv:
+            assert rt._cv.wait_for(lambda: bool(rt._heap), timeout=60), "Rerun was not opened in 60 s"
+            actions = [entry[-1] for entry in sorted(rt._heap, key=lambda e: e[:3])]
+            rt._heap.clear()
+        for action in actions:
+            action.fn()  # type: ignore[union-attr]
+        assert self.node._param_getter()["where"] != "opening"
 
     def deliver(self, topic: str, msg: Any) -> None:
         self.seq += 1
@@ -106,8 +119,9 @@ def measure_long_run(out: Path, seconds: float = 8.0) -> dict[str, Any]:
         streams.append(rec)
         return rec, where
 
-    ground_station_node.open_recording = keep
+    ground_station_live.open_recording = keep
     gs = GroundStation(out, duration=600.0)
+    gs.go_live()
     t0 = time.monotonic()
     due = t0
     warm = None
@@ -153,6 +167,7 @@ def test_a_long_run_streams_the_ground_rrd_without_per_chunk_memory(tmp_path: Pa
 def test_a_short_run_keeps_the_rrd_footer(tmp_path: Path) -> None:
     assert defaults()["run"]["duration"] <= FOOTER_MAX_S  # the default run is a short one
     gs = GroundStation(tmp_path, duration=FOOTER_MAX_S)
+    gs.go_live()
     try:
         for _ in range(20):
             gs.step()

@@ -5,9 +5,7 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 from services.ground_station import scene
-
-SIM_TIME = "sim_time"  # scenario time (s) from the header stamps
-WALL_TIME = "wall_time"  # Unix time at which the ground station received the message
+from services.ground_station.timelines import SIM_TIME
 
 
 def blueprint() -> rrb.Blueprint:

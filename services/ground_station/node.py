@@ -1,132 +1,87 @@
 """ground-station node: logs the rig to Rerun (DIR/ground.rrd always, a live viewer by ground.viewer).
 
 Not a lockstep participant: it runs on the real-time executor in both clock modes and only
-watches. It must not slow the rig, so it subscribes only to what it draws and logs the heavy
-streams decimated by header stamp (images at ground.image_rate_hz, odometry at ground.pose_rate_hz;
-decoding costs microseconds, logging is what costs). Timelines: `sim_time` (scenario time from
-the header stamps) and `wall_time` (when the ground station received the message).
+watches. It must not slow the rig: it subscribes only to what it draws (services.ground_station.live
+logs it, decimated).
+
+Rerun's import and the recording's set-up take about half a second of CPU. They run in a thread of
+their own after the subscriptions are declared, so the ground station is up (its liveliness token,
+which the supervisor waits for before the first lockstep step) without them; what arrives meanwhile
+waits in a bounded backlog and is logged, in arrival order, once the recording is open. A recording
+that cannot be opened ends the service with the error, as a failed set-up does.
 """
 
 from __future__ import annotations
 
-import time
+import threading
 from collections import deque
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from protocol.service_api import ServiceNode
-from protocol.stamps import to_ns
-from protocol.topics import (
-    CAMERA_IMAGE,
-    CAMERA_INFO,
-    COMMAND_RESULT,
-    CONTROLLER_STATUS,
-    DECK_ODOM,
-    EVENTS,
-    FLOW_TRACKS,
-    VEHICLE_ODOM,
-)
-from services.ground_station.blueprint import SIM_TIME, WALL_TIME
-from services.ground_station.recording import open_recording, writes_footer
-from services.ground_station.scene import Logged, Scene
+from services.ground_station.timelines import KEYS
 
-PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong to
+BACKLOG_MAX = 50_000  # messages held while Rerun opens (a few seconds of a fast lockstep run)
 
 
 def setup(node: ServiceNode) -> None:
-    cfg = node.cfg
-    g = cfg["ground"]
-    out = Path(cfg["run"]["out"] or ".")
-    rec, where = open_recording(cfg, out / "ground.rrd")
-    node.log.info("ground station: %s (recording %s, %s)", where, out / "ground.rrd",
-                  "with an RRD footer" if writes_footer(cfg) else "streamed without an RRD footer (long run)")
-    scene = Scene(cfg)
-    # Scenario time 0: sim time 0 in lockstep, run.epoch_ns in real time. (The node itself runs on
-    # the wall clock either way, so node.epoch_ns is not the scenario origin in lockstep.)
-    epoch = int(cfg["run"]["epoch_ns"]) if cfg["run"]["clock"] == "realtime" else 0
     counts: dict[str, int] = {}
+    backlog: deque[tuple[str, Any]] = deque()
+    state: dict[str, Any] = {"live": None, "error": None, "dropped": 0}
 
-    for path, archetype in scene.static():
-        rec.log(path, archetype, static=True)
-    rec.set_time(SIM_TIME, duration=0.0)
-    rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns(), "ns"))
-    for path, archetype in scene.initial():
-        rec.log(path, archetype)
-
-    def log_at(stamp_ns: int, items: Logged) -> None:
-        if not items:
-            return
-        rec.set_time(SIM_TIME, duration=np.timedelta64(stamp_ns - epoch, "ns"))
-        rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns(), "ns"))
-        for path, archetype in items:
-            rec.log(path, archetype)
-
-    def handler(key: str, mapping: Callable[[Any], Logged]) -> Callable[[Any], None]:
+    def arrive(key: str) -> Any:
         def on_msg(msg: Any) -> None:
-            try:
-                log_at(to_ns(msg.header.stamp), mapping(msg))
-            except Exception as exc:  # a message it cannot draw must not take the ground station down
-                node.reject(key, "display", str(exc))
+            live = state["live"]
+            if live is not None:
+                live.handlers[key](msg)
                 return
-            counts[key] = counts.get(key, 0) + 1
+            if len(backlog) >= BACKLOG_MAX:  # oldest first: what a late viewer misses least
+                backlog.popleft()
+                state["dropped"] += 1
+            backlog.append((key, msg))
 
         return on_msg
 
-    # Tracks are drawn on the image of the same stamp: images are decimated, tracks wait for theirs.
-    image_stamps: deque[int] = deque(maxlen=PENDING_TRACKS)
-    pending: dict[int, Any] = {}
+    for key in KEYS:
+        node.subscribe(key, arrive(key))
 
-    def on_image(msg: Any) -> Logged:
-        stamp = to_ns(msg.header.stamp)
-        image_stamps.append(stamp)
-        items = scene.image(msg)
-        waiting = pending.pop(stamp, None)
-        if waiting is not None:
-            items += scene.tracks(waiting)
-        return items
+    def open_in_thread() -> None:
+        from services.ground_station.live import open_live
 
-    def on_tracks(msg: Any) -> Logged:
-        stamp = to_ns(msg.header.stamp)
-        if stamp in image_stamps:
-            return scene.tracks(msg)
-        pending[stamp] = msg
-        while len(pending) > PENDING_TRACKS:
-            del pending[min(pending)]
-        return []
+        try:
+            state["opened"] = open_live(node, counts)
+        except BaseException as exc:
+            state["error"] = exc
+        node.call_soon(go_live)
 
-    def every(rate_hz: float, mapping: Callable[[Any], Logged]) -> Callable[[Any], Logged]:
-        """Keep a message when a full period of sim time has passed since the last kept one."""
-        period = 1e9 / float(rate_hz) * 0.995  # slack: a 30 Hz stream at 10 Hz keeps every third
-        last: list[int | None] = [None]
+    def go_live() -> None:  # on the executor's thread, so in order with the callbacks
+        if state["live"] is not None:
+            return
+        if state["error"] is not None:
+            raise RuntimeError(f"ground station: the Rerun recording could not be opened: {state['error']}") \
+                from state["error"]
+        live = state["opened"]
+        while backlog:
+            key, msg = backlog.popleft()
+            live.handlers[key](msg)
+        state["live"] = live
+        if state["dropped"]:
+            node.log.warning("ground station: %d messages dropped while Rerun opened (backlog bound %d)",
+                             state["dropped"], BACKLOG_MAX)
 
-        def keep(msg: Any) -> Logged:
-            stamp = to_ns(msg.header.stamp)
-            if last[0] is not None and 0 <= stamp - last[0] < period:
-                return []
-            last[0] = stamp
-            return mapping(msg)
-
-        return keep
-
-    for key, mapping in (
-        (DECK_ODOM, every(g["pose_rate_hz"], scene.deck_odom)),
-        (VEHICLE_ODOM, every(g["pose_rate_hz"], scene.vehicle_odom)),
-        (CAMERA_INFO, scene.camera_info),
-        (CAMERA_IMAGE, every(g["image_rate_hz"], on_image)),
-        (FLOW_TRACKS, on_tracks),
-        (CONTROLLER_STATUS, scene.status),
-        (EVENTS, scene.event),
-        (COMMAND_RESULT, scene.command_result),
-    ):
-        node.subscribe(key, handler(key, mapping))
+    opener = threading.Thread(target=open_in_thread, daemon=True, name="rerun-open")
+    opener.start()
 
     def close() -> None:
-        rec.flush(timeout_sec=5.0)
-        rec.disconnect()
+        opener.join(60.0)
+        if state["error"] is None and "opened" in state:
+            go_live()  # what is still in the backlog, when the executor stopped before it ran
+            state["live"].rec.flush(timeout_sec=5.0)
+            state["live"].rec.disconnect()
 
     node.on_shutdown(close)
-    node.on_params(lambda: {"viewer": g["viewer"], "where": where, "rrd": str(out / "ground.rrd"),
-                            "logged": dict(counts)})
+    g = node.cfg["ground"]
+    rrd = str(Path(node.cfg["run"]["out"] or ".") / "ground.rrd")
+    node.on_params(lambda: {"viewer": g["viewer"], "rrd": rrd,
+                            "where": state["live"].where if state["live"] is not None else "opening",
+                            "logged": dict(counts), "backlog": len(backlog), "dropped": state["dropped"]})

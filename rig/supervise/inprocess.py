@@ -94,8 +94,11 @@ class _ReadBack:
         feed = cls(topics)
         bus = MemoryBus(hub)
         for topic in topics:
-            bus.subscribe(topic, lambda key, payload, att, rows=feed.got[topic]: rows.append((payload, att)))
+            bus.subscribe(topic, feed.on_data)
         return feed
+
+    def on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
+        self.got[key].append((payload, att))
 
     def messages(self) -> dict[str, list[Any]]:
         from protocol.topics import topic_for

@@ -9,7 +9,9 @@ the resolved config, package versions and the seed. log_time and publish_time ar
 publication time carried by the runtime header (sim time in lockstep).
 
 Every payload is decoded with its topic's schema before it is written (rosbags' rule included: at
-most 3 bytes after the message). One that does not decode, or whose topic is not in the table, goes
+most 3 bytes after the message), except those the in-process runtime encoded itself from a typed
+message of the topic's type (rig.runtime.wire.Encoded: the in-memory bus only; anything from Zenoh,
+a pipe or a raw publication is checked). One that does not decode, or whose topic is not in the table, goes
 raw into the `rig/rejected` channel (rig_msgs/Rejected: topic, publisher, seq, reason), so the typed
 channels hold only messages every ROS 2 reader decodes, and nothing is lost.
 
@@ -200,7 +202,12 @@ class McapRecorder:
         src = meta.src if meta is not None else ""
         log_time = min(max(pub_ns, 0), 2**64 - 1)
         msgtype = self._msgtype(key)
-        bad = check_payload(msgtype, payload) if msgtype is not None else ("unknown-topic", "")
+        if msgtype is None:
+            bad: tuple[str, str] | None = ("unknown-topic", "")
+        elif type(payload) is wire.Encoded:
+            bad = None  # encoded in this process from a message of the topic's type (Publisher.publish)
+        else:
+            bad = check_payload(msgtype, payload)
         channel_key, data = key, payload
         if bad is not None:  # decoded here, outside the lock (the check is the costly part)
             channel_key = REJECTED

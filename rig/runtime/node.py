@@ -68,11 +68,14 @@ class Publisher:
         self.seq = 0
         self._gid = wire.gid(node.name, key, wire.MANAGED if node.lockstep else 0)
         self.msgtype = topic_for(key).type
+        # In-memory bus: a payload encoded here from the topic's own class is marked (wire.Encoded).
+        self._marked = m.message_class(self.msgtype) if getattr(node.bus, "in_memory", False) else None
 
     def publish(self, msg: Any) -> None:
         if msg.__msgtype__ != self.msgtype:
             raise TypeError(f"{self.key} carries {self.msgtype}, not {msg.__msgtype__}")
-        self.publish_raw(codec.encode(msg))
+        payload = codec.encode(msg)
+        self.publish_raw(wire.Encoded(payload) if msg.__class__ is self._marked else payload)
 
     def publish_raw(self, payload: bytes) -> None:
         node = self.node

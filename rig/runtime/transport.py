@@ -86,6 +86,7 @@ class ZenohBus:
     # Subscriber callbacks run on Zenoh's threads, which hold no node's lock: a node may run a due
     # delivery right there (see Node._on_data).
     direct_delivery = True
+    in_memory = False  # payloads cross a process boundary (see MemoryBus)
 
     def __init__(self, conf: zenoh.Config, domain: int | None = None) -> None:
         """domain: the ROS 2 domain id of the contract topics' keys (rig.runtime.ros2_graph); None:
@@ -227,6 +228,9 @@ class MemoryBus:
     # put() calls subscribers in the publisher's thread, inside the publisher's own callback: running
     # them there would take two nodes' locks in either order. Deliveries go through the executor.
     direct_delivery = False
+    # Payloads stay in this process: a publisher marks what it encoded from a typed message
+    # (rig.runtime.wire.Encoded) and the in-process recorder trusts those.
+    in_memory = True
 
     def __init__(self, hub: MemoryHub) -> None:
         self.hub = hub

@@ -38,6 +38,15 @@ UNRESOLVED = "rig:"  # prefix of a rig publisher whose name this process has not
 FOREIGN = "ros2:"  # prefix of a foreign publisher the ROS 2 graph does not name
 
 
+class Encoded(bytes):
+    """A payload that this process's runtime encoded from a typed message of the topic's type
+    (rig.runtime.node.Publisher.publish, on the in-memory bus): it decodes by construction, so the
+    in-process recorder writes it without its check. Only made in this process: whatever arrives over
+    Zenoh, through a pipe or from publish_raw is plain bytes, and checked."""
+
+    __slots__ = ()
+
+
 class Meta(NamedTuple):  # a tuple: built for every message received, at a third of a dataclass's cost
     src: str
     seq: int

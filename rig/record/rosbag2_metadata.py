@@ -29,6 +29,8 @@ given with the bag's exactly (player.cpp L366-375).
 
 from __future__ import annotations
 
+import copy
+import functools
 import io
 import logging
 import re
@@ -67,7 +69,92 @@ _LIVELINESS = {Liveliness.SYSTEM_DEFAULT: "system_default", Liveliness.AUTOMATIC
 
 
 def _dump(data: Any, nested_lists: bool = True) -> str:
-    """Block YAML in yaml-cpp's layout: rosbag2's key order, lists inside a mapping indented by 2."""
+    """Block YAML in yaml-cpp's layout: rosbag2's key order, lists inside a mapping indented by 2.
+    The rig's documents (names, types, counts) take a direct emitter with ruamel.yaml's output
+    (tests/test_rosbag2_metadata_emit.py); anything it is not sure of goes to ruamel.yaml (about
+    3 ms a document: a latency sweep writes a dozen per run)."""
+    lines: list[str] = []
+    if _emit(data, 0, nested_lists, lines):
+        return "\n".join(lines) + "\n"
+    return _dump_ruamel(data, nested_lists)
+
+
+class _Unsure(Exception):
+    pass
+
+
+_PLAIN = re.compile(r"[A-Za-z_/][A-Za-z0-9_./-]*")
+_RESOLVED = {"y", "yes", "n", "no", "true", "false", "on", "off", "null"}  # YAML 1.1 and 1.2 words
+
+
+def _scalar(v: Any) -> str:
+    if v is None:
+        return "~"
+    if v is True or v is False:
+        return "true" if v else "false"
+    if type(v) is int:
+        return str(v)
+    if type(v) is list and not v:
+        return "[]"
+    if type(v) is dict and not v:
+        return "{}"
+    if type(v) is str:
+        if v == "":
+            return "''"
+        if _PLAIN.fullmatch(v) and v.lower() not in _RESOLVED:
+            return v
+    raise _Unsure
+
+
+def _block(v: Any) -> bool:
+    return (type(v) is dict or type(v) is list) and len(v) > 0
+
+
+def _emit(data: Any, indent: int, nested_lists: bool, out: list[str]) -> bool:
+    """Lines of `data` (a dict, or with nested_lists=False a list of dicts) into `out`; False when
+    something in it needs ruamel.yaml."""
+    try:
+        if type(data) is dict and data:
+            _mapping(data, indent, "", out)
+        elif type(data) is list and data and not nested_lists:
+            _sequence(data, indent, indent + 2, out)
+        else:
+            return False
+    except _Unsure:
+        return False
+    return True
+
+
+def _mapping(d: dict[Any, Any], indent: int, first: str, out: list[str]) -> None:
+    """A block mapping at `indent`; its first line starts with `first` (a sequence's dash) if given."""
+    pad = " " * indent
+    for k, v in d.items():
+        if type(k) is not str or not _PLAIN.fullmatch(k):
+            raise _Unsure
+        lead, first = first or pad, ""
+        if type(v) is dict and v:
+            out.append(f"{lead}{k}:")
+            _mapping(v, indent + 2, "", out)
+        elif type(v) is list and v:
+            out.append(f"{lead}{k}:")
+            _sequence(v, indent + 2, indent + 4, out)
+        else:
+            out.append(f"{lead}{k}: {_scalar(v)}")
+
+
+def _sequence(items: list[Any], dash_at: int, content_at: int, out: list[str]) -> None:
+    """A block sequence: dashes at column dash_at, an item's mapping at content_at (= dash_at + 2)."""
+    head = " " * dash_at + "- "
+    for v in items:
+        if type(v) is dict and v:
+            _mapping(v, content_at, head, out)
+        elif _block(v):
+            raise _Unsure  # a list in a list: ruamel.yaml's layout of those is its own
+        else:
+            out.append(f"{head}{_scalar(v)}")
+
+
+def _dump_ruamel(data: Any, nested_lists: bool) -> str:
     y = YAML()  # round trip: keeps the key order
     y.default_flow_style = False
     y.width = 4096
@@ -181,9 +268,15 @@ def file_stats(path: Path) -> FileStats:
     return stats
 
 
+@functools.lru_cache(maxsize=64)
+def _parsed(text: str) -> Any:
+    """A channel's offered_qos_profiles (the rig's topics share a handful of them)."""
+    return YAML(typ="safe").load(text)
+
+
 def _topic_metadata(t: _Topic) -> dict[str, Any]:
     qos = t.metadata.get("offered_qos_profiles")
-    profiles = YAML(typ="safe").load(qos) if qos else [qos_profile(topic_qos(channel_key(t.name)))]
+    profiles = copy.deepcopy(_parsed(qos)) if qos else [qos_profile(topic_qos(channel_key(t.name)))]
     digest = t.metadata.get("topic_type_hash")
     if digest is None:  # a recording from before the channels carried it
         digest = _hash_or_empty(t.type)

@@ -13,6 +13,7 @@ with the message definitions read from a local tree, the protocol/msg files laid
 
 from __future__ import annotations
 
+import math
 import queue
 import shutil
 import threading
@@ -326,7 +327,9 @@ class FlowSensor(Node):
     """An optical-flow sensor's ROS 2 driver: rig_msgs/OpticalFlow on /rig/flow at flow.rate_hz, the oracle
     flow w = (v - v_deck) / h of the odometry (eqs 7, 23), stamped with the vehicle sample's time."""
 
-    def __init__(self, cfg: dict[str, Any], port: int, name: str = "ros2_flow") -> None:
+    def __init__(self, cfg: dict[str, Any], port: int, name: str = "ros2_flow", bad_every: int = 0) -> None:
+        """bad_every > 0: every bad_every-th flow carries a non-finite w_x (a sensor's glitch), which the
+        rig must refuse, count and record like any other publisher's."""
         from services.flow_estimator.oracle import OracleFlow
 
         super().__init__(name, port)
@@ -334,6 +337,8 @@ class FlowSensor(Node):
         self.oracle = OracleFlow(float(cfg["flow"]["noise"]), int(cfg["run"]["seed"]))
         self.prev_ns: int | None = None
         self.w_sent: list[tuple[int, tuple[float, float, float]]] = []
+        self.bad_every = bad_every
+        self.bad_sent: list[int] = []  # stamps (ns) of the glitches
         self.subscribe(VEHICLE_ODOM)
         self.subscribe(DECK_ODOM)
         self.advertise(FLOW)
@@ -354,12 +359,18 @@ class FlowSensor(Node):
         p, v = veh.pose.pose.position, veh.twist.twist.linear
         sample = self.oracle.measure((p.x, p.y, p.z), (v.x, v.y, v.z), deck_z, (dv.x, dv.y, dv.z))
         w = sample.w if sample is not None else (0.0, 0.0, 0.0)
+        bad = self.bad_every > 0 and (len(self.w_sent) + len(self.bad_sent)) % self.bad_every == self.bad_every - 1
+        if bad:
+            w = (math.nan, w[1], w[2])
         ok, failed = 0, 2  # rig_msgs/OpticalFlow STATUS_OK, STATUS_FAILED
         self.publish(FLOW, header=header(t_ns, "world_ned"), stamp_prev=stamp_of(self.prev_ns or t_ns),
                      w=vector3(w), w_body=vector3((0.0, 0.0, 0.0)), n_points=0, n_tracked=0,
                      quality=1.0 if sample is not None else 0.0, residual=0.0,
                      status=ok if sample is not None else failed, source="oracle")
-        self.w_sent.append((t_ns, w))
+        if bad:
+            self.bad_sent.append(t_ns)
+        else:
+            self.w_sent.append((t_ns, w))
         self.prev_ns = t_ns
 
 

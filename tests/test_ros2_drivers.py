@@ -305,9 +305,14 @@ def landing_start(mcap: Path) -> float:
     return next(stamp_s(s) for s in messages(mcap, CONTROLLER_STATUS) if s.phase == "landing")
 
 
+BAD_EVERY = 25  # the flow sensor's glitches: one flow in 25 with a non-finite w_x
+
+
 def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) -> None:
     """--without flow-estimator: the peer's rig_msgs/OpticalFlow (the oracle flow of the odometry it
-    subscribes to) is the controller's only flow, and it lands on it."""
+    subscribes to) is the controller's only flow, and it lands on it. Its glitches (a non-finite w_x,
+    one flow in BAD_EVERY) are refused by the controller's validation, counted against the ROS 2 node
+    and recorded, like any publisher's."""
     out = tmp_path / "run"
     sets = (*LANDING, "scenario.land_at=2.0", 'flow.mode="oracle"')  # oracle: no camera needed
     rig = RigProcess(out, *rig_args("flow-estimator,ground-station", *sets))
@@ -316,12 +321,12 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
         rig.wait_ready(timeout=STARTUP)
         assert "camera-renderer" not in rig.pids()
         with ros2_peer(tree, port_of(rig)):
-            sensor = FlowSensor(rig_config(*sets), port_of(rig))
+            sensor = FlowSensor(rig_config(*sets), port_of(rig), bad_every=BAD_EVERY)
             status = Recording(ros2_name(CONTROLLER_STATUS), type_of(CONTROLLER_STATUS), port_of(rig))
             try:
                 sensor.start()
                 status.first(lambda st: st.phase in ("hover", "landing"), FIRST)  # flying on the peer's flow
-                sources = by_source(rig, "controller", FLOW)
+                sources = by_source(rig, "controller", FLOW, refused_ok=True)
                 rig.proc.wait(timeout=FLIGHT)
             finally:
                 status.close()
@@ -334,16 +339,26 @@ def test_a_ros2_flow_sensor_drives_the_controller(tree: Path, tmp_path: Path) ->
     landed(out, log)
     assert set(sources) == {"/ros2_flow"}, sources
     mcap = out / "rig.mcap"
-    validated(mcap, "controller", FLOW)
+    until = recorded_until(mcap)
+    # The glitches: refused as non-finite, every one counted against the ROS 2 node, none delivered.
+    bad = [t for t in sensor.bad_sent if t <= until]
+    assert len(bad) >= 3, sensor.bad_sent
+    last = [d for d in messages(mcap, DIAGNOSTICS) if d.service == "controller"][-1]
+    stats = next(t for t in last.topics if t.topic == FLOW)
+    assert {(r.reason, r.count) for r in stats.reasons} == {("non-finite", stats.rejected)}, stats
+    assert 0.8 * len(bad) <= stats.rejected <= len(sensor.bad_sent), (stats, len(bad))
+    # Recorded like any other: the good flows and the glitches, each as the peer sent it.
     flow = messages(mcap, FLOW)
     sent = dict(sensor.w_sent)
-    until = recorded_until(mcap)
+    glitch = [f for f in flow if math.isnan(f.w.x)]
+    good = [f for f in flow if not math.isnan(f.w.x)]
+    assert {ns_of(f.header.stamp) for f in glitch} <= set(sensor.bad_sent) and len(glitch) >= 0.8 * len(bad)
     during = [t for t in sent if t <= until]  # it goes on during the shutdown
-    assert {f.source for f in flow} == {"oracle"} and 0.8 * len(during) <= len(flow) <= len(sent)
-    assert all(sent.get(ns_of(f.header.stamp)) == (f.w.x, f.w.y, f.w.z) for f in flow)  # the peer's, unchanged
+    assert {f.source for f in flow} == {"oracle"} and 0.8 * len(during) <= len(good) <= len(sent)
+    assert all(sent.get(ns_of(f.header.stamp)) == (f.w.x, f.w.y, f.w.z) for f in good)  # the peer's, unchanged
     used = [s for s in messages(mcap, CONTROLLER_STATUS) if s.phase in ("hover", "landing")]
     assert len(used) > 30
-    values = set(sent.values())
+    values = set(sent.values())  # never a glitch's
     assert all((s.w_measured.x, s.w_measured.y, s.w_measured.z) in values for s in used)
 
 
@@ -415,10 +430,11 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     assert stamp_s(contact) > t_land + 2.0  # ln(1.2 / 0.25) / 0.5 = 3.1 s of descent before the final approach
 
 
-def by_source(rig: RigProcess, service: str, key: str) -> dict[str, int]:
-    """Who `service` received `key` from, by the publisher names the rig resolved from the GIDs."""
+def by_source(rig: RigProcess, service: str, key: str, refused_ok: bool = False) -> dict[str, int]:
+    """Who `service` received `key` from, by the publisher names the rig resolved from the GIDs; none
+    refused, unless refused_ok (then only as non-finite)."""
     stats = param(rig, service)["stats"][key]
-    assert stats["rejected"] == {}, stats
+    assert set(stats["rejected"]) <= ({"non-finite"} if refused_ok else set()), stats
     return dict(stats["by_source"])
 
 

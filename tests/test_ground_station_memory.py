@@ -59,17 +59,19 @@ class GroundStation:
         self.seq = 0
 
     def go_live(self) -> None:
-        """Wait for the service's opener thread to open the Rerun recording and queue the switch to
-        live logging for the executor (services.ground_station.node), and run what it queued: the
-        test has no executor thread, so it stands in for one."""
+        """Run what the service queued for its executor (services.ground_station.node: start the
+        thread that opens the Rerun recording; once open, switch to live logging) until it is live:
+        the test has no executor thread, so it stands in for one."""
         rt = self.node._realtime_exec()
-        with rt._cv:
-            assert rt._cv.wait_for(lambda: bool(rt._heap), timeout=60), "Rerun was not opened in 60 s"
-            actions = [entry[-1] for entry in sorted(rt._heap, key=lambda e: e[:3])]
-            rt._heap.clear()
-        for action in actions:
-            action.fn()  # type: ignore[union-attr]
-        assert self.node._param_getter()["where"] != "opening"
+        deadline = time.monotonic() + 60.0
+        while self.node._param_getter()["where"] == "opening":
+            with rt._cv:
+                left = deadline - time.monotonic()
+                assert rt._cv.wait_for(lambda: bool(rt._heap), timeout=max(left, 0.0)), "Rerun not open in 60 s"
+                actions = [entry[-1] for entry in sorted(rt._heap, key=lambda e: e[:3])]
+                rt._heap.clear()
+            for action in actions:
+                action.fn()  # type: ignore[union-attr]
 
     def deliver(self, topic: str, msg: Any) -> None:
         self.seq += 1

@@ -66,8 +66,13 @@ def zenoh_config(cfg: dict[str, Any], *, listen: bool = False, endpoint: str | N
             # Peers listen on an ephemeral loopback port so that gossip can link them directly.
             host = ep.split("/", 1)[1].rsplit(":", 1)[0] if "/" in ep else "127.0.0.1"
             conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{host}:0"]))
-        # Keep retrying the rig endpoint at start: services may come up before the supervisor listens.
+        # Keep retrying the rig endpoint at start: services may come up before the supervisor listens
+        # (lockstep forks them before its router opens); without a deployment file, every 50 ms at
+        # first instead of Zenoh's 1 s (a late first link held the start-up back by half a second).
         conf.insert_json5("connect/timeout_ms", "-1")
+        if not path:
+            conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 50, "period_max_ms": 1000,
+                                                            "period_increase_factor": 2}))
     return conf
 
 

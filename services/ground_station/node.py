@@ -69,10 +69,14 @@ def setup(node: ServiceNode) -> None:
             node.log.warning("ground station: %d messages dropped while Rerun opened (backlog bound %d)",
                              state["dropped"], BACKLOG_MAX)
 
+    # Started by the executor once the node is up: Rerun's import holds the interpreter lock for most
+    # of half a second, and the node's start (a liveliness token per endpoint) would wait on it.
     opener = threading.Thread(target=open_in_thread, daemon=True, name="rerun-open")
-    opener.start()
+    node.call_soon(opener.start)
 
     def close() -> None:
+        if opener.ident is None:  # the executor never ran: open now, to log what arrived
+            opener.start()
         opener.join(60.0)
         if state["error"] is None and "opened" in state:
             go_live()  # what is still in the backlog, when the executor stopped before it ran

@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,7 +62,12 @@ def run(quick: bool) -> dict[str, Any]:
     print("vision loop against its OpenCV floor ...", file=sys.stderr)
     res["vision_floor"] = vision_floor.run(1 if quick else 3)
     print("latency sweep ...", file=sys.stderr)
-    res["sweep"] = sweep_time.run()
+    try:  # side by side with the code before the issue-18 work, when this is a git checkout holding it
+        res["sweep"] = sweep_time.compare(sweep_time.BEFORE_REV, 1 if quick else 2)
+    except (subprocess.CalledProcessError, FileNotFoundError) as exc:
+        print(f"  latency sweep: {sweep_time.BEFORE_REV} not at hand ({exc}); against its recorded time",
+              file=sys.stderr)
+        res["sweep"] = sweep_time.run()
     print("real-time link shaping ...", file=sys.stderr)
     res["links_realtime"] = links_realtime.run(10.0 if quick else 30.0)
     print("real-time chain latency ...", file=sys.stderr)
@@ -111,7 +117,8 @@ def table(r: dict[str, Any]) -> str:
          f"machine: sum(range(3e7)) {r['machine']['sum_range_3e7_s']:.2f} s", "<= 1.0 / 1.5 s"),
         ("`rig experiment latency-sweep --latency 0,33,66,100,150 --runs 3 --jobs 2` (oracle, 15 runs)",
          f"{r['sweep']['wall_s']:.1f} s (loops {r['sweep']['loops_wall_s']:.1f} s summed)",
-         f"{r['sweep']['ratio_to_before']:.2f} of {r['sweep']['before_s']:.1f} s (0660d85, sum 0.48-0.55 s)",
+         f"{r['sweep']['ratio_to_before']:.2f} of {r['sweep']['before_s']:.1f} s (0660d85, "
+         + ("timed side by side)" if r['sweep'].get('side_by_side') else "as recorded, sum 0.48-0.55 s)"),
          "<= 0.4"),
         ("real-time 50 ms injection on 15 Hz",
          f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",

@@ -2,8 +2,14 @@
 --runs 3 --jobs 2` (15 lockstep runs, oracle flow, in-process, two workers), with the machine's
 sum(range(3e7)) time before and after it.
 
-    .venv/bin/python bench/sweep_time.py [--root DIR]   (DIR: another checkout, to time its code side by side)
-Goal (issue 18): at most 0.4 of the time it took before (37.4 s at 0660d85, sum(range(3e7)) 0.48-0.55 s).
+    .venv/bin/python bench/sweep_time.py [--root DIR] [--before REV] [--pairs N]
+
+--root DIR: time the code of another checkout. --before REV: also time commit REV (default 0660d85,
+the code before the issue-18 work), extracted with `git archive` into a temporary folder, in N
+alternated pairs with this tree, and give the ratio of the medians. Goal (issue 18): at most 0.4 of
+the time it took before (37.4 s at 0660d85 when the issue was worked on, sum(range(3e7)) 0.48-0.55 s).
+The before tree runs with this tree's venv, and (as at the time, where PYTHONDONTWRITEBYTECODE is set)
+without byte-compiled modules.
 """
 
 from __future__ import annotations
@@ -43,10 +49,43 @@ def run(root: Path = ROOT) -> dict[str, Any]:
             "ratio_to_before": wall / BEFORE_S, "sum_range_3e7_s": [before, yardstick()]}
 
 
+BEFORE_REV = "0660d85"
+
+
+def extract(rev: str, into: Path) -> Path:
+    """The tree of commit `rev` of this repository, in `into` (git archive)."""
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev], capture_output=True,
+                             check=True, timeout=120).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True, timeout=120)
+    return into
+
+
+def compare(rev: str = BEFORE_REV, pairs: int = 1) -> dict[str, Any]:
+    """This tree and commit `rev`, alternated in `pairs` pairs: the medians and their ratio."""
+    import statistics
+
+    with tempfile.TemporaryDirectory() as tmp:
+        before_root = extract(rev, Path(tmp))
+        now, then = [], []
+        for i in range(pairs):
+            order = [(now, ROOT), (then, before_root)] if i % 2 == 0 else [(then, before_root), (now, ROOT)]
+            for into, root in order:
+                into.append(run(root))
+    after_s = statistics.median(r["wall_s"] for r in now)
+    before_s = statistics.median(r["wall_s"] for r in then)
+    loops_s = statistics.median(r["loops_wall_s"] for r in now)
+    return {"wall_s": after_s, "runs": now[0]["runs"], "loops_wall_s": loops_s,
+            "before_rev": rev, "before_s": before_s, "ratio_to_before": after_s / before_s, "side_by_side": True,
+            "after_runs": now, "before_runs": then}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", type=Path, default=ROOT)
-    print(json.dumps(run(ap.parse_args().root), indent=2))
+    ap.add_argument("--before", metavar="REV", help=f"also time commit REV side by side (e.g. {BEFORE_REV})")
+    ap.add_argument("--pairs", type=int, default=1, help="alternated pairs with --before (default 1)")
+    args = ap.parse_args()
+    print(json.dumps(compare(args.before, args.pairs) if args.before else run(args.root), indent=2))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,15 @@
 
 The runs: the default scenario (vision flow), fig1, an oracle-flow landing and a latency-shaped
 landing (flow 66 ms late at the controller, at 15 Hz). Each digest is sha256 over the topic's
-payloads in publication order. Lockstep runs are deterministic, so equal code gives equal digests.
+payloads in publication order. Lockstep runs are deterministic, so equal code gives equal digests
+on one machine. Across machines the vision run's may differ: OpenCV picks its SIMD code (AVX2,
+AVX-512) by CPU, and the rendered images' rounding with it (bench/golden/before-issue-16.json
+was recorded on an earlier machine). Record the baseline again on the machine at hand from its
+commit, with the golden.py of that time:
+
+    git archive 58157eb | tar -x -C /tmp/base && git show 6e45e2b:bench/golden.py > /tmp/base/bench/golden.py
+    (cd /tmp/base && /path/to/.venv/bin/python bench/golden.py --out /tmp/gold-base --json /tmp/base.json)
+    python bench/golden.py --out runs/golden --compare /tmp/base.json
 """
 
 from __future__ import annotations

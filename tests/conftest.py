@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,6 +26,15 @@ def free_port() -> int:
 
 def endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def zenoh_router(ep: str) -> zenoh.Session:
+    """A Zenoh router listening on `ep`, multicast scouting off (the supervisor's part in a test)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    conf.insert_json5("listen/endpoints", json.dumps([ep]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)
 
 
 def rig_env() -> dict[str, str]:

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import json
 import time
 
 import pytest
-import zenoh
 
 from protocol import codec
 from protocol import messages as m
@@ -14,15 +12,7 @@ from rig.config import defaults
 from rig.runtime.lockstep import LockstepError, ZenohStepper
 from rig.runtime.node import ACK_KEY, STEP_KEY
 from rig.runtime.transport import ZenohBus, zenoh_config
-from tests.conftest import endpoint
-
-
-def _router(ep: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+from tests.conftest import endpoint, zenoh_router
 
 
 def test_a_death_elsewhere_ends_the_wait_for_an_ack_and_names_the_dead_service() -> None:
@@ -35,7 +25,7 @@ def test_a_death_elsewhere_ends_the_wait_for_an_ack_and_names_the_dead_service()
     def dead() -> str | None:
         return deaths.pop(0) if len(deaths) > 1 else deaths[0]
 
-    with _router(ep):
+    with zenoh_router(ep):
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
             stepper = ZenohStepper(bus, timeout=30.0, dead=dead)
@@ -53,7 +43,7 @@ def test_a_death_elsewhere_ends_the_wait_for_an_ack_and_names_the_dead_service()
 def test_an_ack_ends_the_wait() -> None:
     cfg = defaults()
     cfg["zenoh"]["endpoint"] = ep = endpoint()
-    with _router(ep):
+    with zenoh_router(ep):
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
             stepper = ZenohStepper(bus, timeout=30.0, dead=lambda: None)

@@ -7,7 +7,6 @@ peer driving a rig is in tests/test_ros2_drivers.py.
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 
@@ -27,7 +26,7 @@ from rig.runtime.node import Node
 from rig.runtime.ros2_graph import RIG_ENCLAVE, KeyMap, contract_type, rig_key, zenoh_key
 from rig.runtime.transport import ZenohBus, open_bus, ros2_domain, zenoh_config
 from rig.services import is_runtime_topic
-from tests.conftest import endpoint
+from tests.conftest import endpoint, zenoh_router
 
 WAIT = 10.0  # s, bound on every wait for the other side
 
@@ -102,14 +101,6 @@ def test_names_resolve_from_the_gid_foreign_ones_through_the_graph() -> None:
 
 
 # ---------------------------------------------------------------- on a real Zenoh session
-def _router(ep: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", json.dumps([ep]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
-
-
 def test_a_node_is_a_ros2_node_and_its_messages_travel_under_rmw_zenoh_keys() -> None:
     cfg = defaults()
     cfg["zenoh"]["endpoint"] = ep = endpoint()
@@ -122,7 +113,7 @@ def test_a_node_is_a_ros2_node_and_its_messages_travel_under_rmw_zenoh_keys() ->
         got.append((str(sample.key_expr), bytes(sample.attachment.to_bytes()) if sample.attachment else b""))
         heard.set()
 
-    with _router(ep) as router:
+    with zenoh_router(ep) as router:
         router.declare_subscriber(rn.data_key(5, "/rig/flow", "rig_msgs/msg/OpticalFlow"), on_sample)
         other_domain: list[str] = []
         router.declare_subscriber("0/rig/**", lambda s: other_domain.append(str(s.key_expr)))
@@ -190,7 +181,7 @@ def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_it
     """The receiving side: a ROS 2 node's GID is not the rig's; the graph names it."""
     cfg = defaults()
     cfg["zenoh"]["endpoint"] = ep = endpoint()
-    with _router(ep) as router:
+    with zenoh_router(ep) as router:
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
             seen: list[wire.Meta | None] = []

@@ -150,8 +150,16 @@ class TestHoveringRig:
         def subscribers(info: Any) -> set[str]:
             return {s.node_name for s in info.subscribers} if info is not None else set()
 
-        # The subscribers' side too: the flow estimator reads the images, the controller the flow.
-        readers = {CAMERA_IMAGE: "flow_estimator", FLOW: "controller"}
+        # The subscribers' side too: every declared input of a running service (the flow estimator reads
+        # the images, the controller the flow, ...), and the recorder every stream (its raw rig/** input).
+        readers: dict[str, set[str]] = {}
+        for name in running:
+            for i in interface(name).inputs:
+                if not i.raw and applies(i.when, cfg) and i.topic in streams:
+                    readers.setdefault(i.topic, set()).add(name.replace("-", "_"))
+        for key in streams:
+            readers.setdefault(key, set()).add("recorder")
+        assert {"flow_estimator"} <= readers[CAMERA_IMAGE] and {"controller"} <= readers[FLOW], readers
         deadline = time.monotonic() + GRAPH
         # A peer's first liveliness queries, in its first half second, get part of the graph (0 to 7 of 32
         # tokens here): asked again until the graph has every endpoint, bounded.
@@ -160,11 +168,11 @@ class TestHoveringRig:
             infos = {key: discovery.get_topic_info(ros2_name(key), router_port=port, timeout=QUERY, verbose=True)
                      for key in streams}
             complete = (all(publishers(infos[k]) == nodes and ros2_name(k) in listed for k, nodes in streams.items())
-                        and all(node in subscribers(infos[k]) for k, node in readers.items()))
+                        and all(subscribers(infos[k]) == nodes for k, nodes in readers.items()))
             if complete or time.monotonic() > deadline:
                 break
-        for key, node in readers.items():
-            assert node in subscribers(infos[key]), (key, infos[key])
+        for key, nodes in readers.items():
+            assert subscribers(infos[key]) == nodes, (key, infos[key])
         for key, nodes in streams.items():
             assert listed.get(ros2_name(key)) == [type_of(key)], (key, listed.get(ros2_name(key)))
             assert publishers(infos[key]) == nodes, (key, infos[key])

@@ -57,3 +57,13 @@ def declared_outputs(decl: ServiceInterface, cfg: Mapping[str, Any]) -> list[str
     """The concrete topics `decl` publishes in this configuration (what the ROS 2 graph shows)."""
     return [o.topic for o in decl.outputs if o.topic != ANY_TOPIC and "*" not in o.topic
             and (o.when is None or applies(o.when, cfg))]
+
+
+def raw_inputs(decl: ServiceInterface, cfg: Mapping[str, Any]) -> list[str]:
+    """The table's topics that `decl` reads off the bus itself in this configuration (raw inputs, a key
+    expression for the recorder): its subscriptions on the ROS 2 graph."""
+    from protocol.topics import TOPICS
+    from rig.runtime.transport import key_matches
+
+    patterns = [i.topic for i in decl.inputs if i.raw and (i.when is None or applies(i.when, cfg))]
+    return [t.key for t in TOPICS if "*" not in t.key and any(key_matches(p, t.key) for p in patterns)]

@@ -28,7 +28,7 @@ from protocol.topics import ALIVE, DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, P
 from rig import services
 from rig.runtime import operator_commands, param_answer, wire
 from rig.runtime.admission import NO_HEADER, Admission, RxGate
-from rig.runtime.declared import check_input, check_output, declared_outputs
+from rig.runtime.declared import check_input, check_output, declared_outputs, raw_inputs
 from rig.runtime.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
 from rig.runtime.exec_realtime import RealtimeExecutor
 from rig.runtime.links import LinkTable
@@ -363,7 +363,8 @@ class Node:
             self.publisher(DIAGNOSTICS)
             self._timer(self._stats_rate, self._publish_diagnostics)
         self.bus.liveliness_token(f"{ALIVE}{self.name}")
-        self.bus.ros2_node(self.name, [*declared_outputs(self.interface, self.cfg), *self._pubs], self._subs)
+        self.bus.ros2_node(self.name, [*declared_outputs(self.interface, self.cfg), *self._pubs],
+                           [*self._subs, *raw_inputs(self.interface, self.cfg)])
         self._running = True
 
     def _publish_links(self) -> None:

@@ -42,6 +42,7 @@ class RealtimeExecutor:
         self._order = itertools.count()
         self.exec_lock = threading.RLock()  # callbacks run one at a time, in any thread
         self.running = False  # run() is on: a due message may be delivered on the receiving thread
+        self._timers_started = False  # the first run() put them on the heap
         self.timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # fired - due, ns
 
     # ---------------------------------------------------------------- the heap
@@ -111,11 +112,14 @@ class RealtimeExecutor:
 
     # ---------------------------------------------------------------- the executor thread
     def run(self, stop: threading.Event, until_ns: int | None = None) -> None:
-        """Run the timers and the queued actions until `stop`, or the first action due after until_ns."""
-        now = time.time_ns()
-        for tm in self.node._timers:
-            tm.start_at(now)
-            self._push_timer(tm)
+        """Run the timers and the queued actions until `stop`, or until the first action is due after
+        until_ns: that one stays queued, and a later run goes on from it (the timers keep their phase)."""
+        if not self._timers_started:
+            now = time.time_ns()
+            for tm in self.node._timers:
+                tm.start_at(now)
+                self._push_timer(tm)
+            self._timers_started = True
         self.running = True
         try:
             self._loop(stop, until_ns)
@@ -144,6 +148,8 @@ class RealtimeExecutor:
                 if not self._heap:
                     continue
                 due = self._heap[0][0]
+                if until_ns is not None and due > until_ns:
+                    return  # left queued for the next run
             # Spin the last stretch (at most SPIN_S, on the monotonic clock too, so that a step of the
             # wall clock cannot make a SCHED_FIFO thread spin): condition waits overshoot by ~0.1 ms.
             spin_end = time.perf_counter_ns() + int(SPIN_S * 1e9)
@@ -151,8 +157,6 @@ class RealtimeExecutor:
                 pass
             with self._cv:
                 _due, _rank, _n, action = heapq.heappop(self._heap)
-            if until_ns is not None and due > until_ns:
-                return
             with self.exec_lock:
                 node._now = max(node._now, due)
                 match action:

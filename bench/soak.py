@@ -7,7 +7,7 @@ Checks, from the recording and from the processes:
   reliable delivery; the publisher of a shared topic from the payload: Event.source,
   InputStats.service, LinkState.owner);
 - no memory growth beyond 10 %: RSS of every service process (/proc/PID/status) every 10 s, the
-  sample after the first minute (warm-up) against the last;
+  sample after the first minute (warm-up; a third of a shorter soak) against the last;
 - no latency growth: publication -> arrival at a subscriber (this bench's own Zenoh session, wire
   header publication time) per topic, and the control loop's flow age (ControllerStatus.flow_age:
   exposure of the image the command used -> command), first minute against last minute;
@@ -156,7 +156,9 @@ def main() -> int:
         latency[topic] = {"first_minute": stats_ms(first), "last_minute": stats_ms(last)}
     memory = {}
     for name, samples in rss.items():
-        warm = next((kb for t, kb in samples if t >= 60.0), samples[0][1])
+        # After the first minute, or the first third of a shorter soak (the ground station opens Rerun
+        # after it is up: its first samples are from before).
+        warm = next((kb for t, kb in samples if t >= min(60.0, span / 3)), samples[0][1])
         memory[name] = {"start_kb": samples[0][1], "after_1_min_kb": warm, "end_kb": samples[-1][1],
                         "growth_after_warmup": round(samples[-1][1] / warm - 1.0, 4),
                         "max_kb": max(kb for _, kb in samples)}
@@ -209,7 +211,7 @@ def main() -> int:
     (out / "soak.json").write_text(json.dumps(report, indent=2))
     print(f"\nsoak {span:.0f} s: {report['messages']} messages recorded, "
           f"{sum(g['gaps'] for g in gaps.values())} sequence gaps in {len(gaps)} streams")
-    print("| service | RSS start | after 1 min | end | growth after warm-up |\n|---|---|---|---|---|")
+    print("| service | RSS start | after warm-up | end | growth after warm-up |\n|---|---|---|---|---|")
     for name, mem in sorted(memory.items()):
         print(f"| {name} | {mem['start_kb'] / 1024:.0f} MB | {mem['after_1_min_kb'] / 1024:.0f} MB | "
               f"{mem['end_kb'] / 1024:.0f} MB | {100 * mem['growth_after_warmup']:+.1f} % |")

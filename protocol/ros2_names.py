@@ -409,6 +409,15 @@ class Attachment(NamedTuple):
     gid: bytes  # 16 bytes
 
 
+def entity_gid(token: str) -> bytes:
+    """The GID rmw_zenoh_cpp gives the entity of liveliness token `token`: XXH3-128 of the key's
+    text, its low then its high 64 bits, each in the machine's (little-endian) byte order
+    (liveliness_utils.cpp, Entity::Entity)."""
+    import xxhash
+
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(GID_SIZE, "little")
+
+
 def pack_attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -> bytes:
     if len(gid) != GID_SIZE:
         raise ValueError(f"GID must be {GID_SIZE} bytes, got {len(gid)}")

@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+import xxhash
 import zenoh
 from zenoh_ros2_sdk import discovery
 from zenoh_ros2_sdk.attachment import Attachment
@@ -218,3 +219,55 @@ def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_it
             bus.close()
     assert [(s.src, s.seq) for s in seen if s is not None] == [
         ("/lab/flow_board", 1), ("/lab/flow_board", 2), ("/lab/flow_board", 3), ("flow-bench", 1)]
+
+
+def test_rmw_zenoh_cpp_gids_are_xxh3_128_of_the_token_low_half_first() -> None:
+    token = rn.endpoint_token(rn.NodeId(0, "a1b2", 1, "flow_board", "/lab"), 2, "MP", "/rig/flow",
+                              "rig_msgs/msg/OpticalFlow")
+    canonical = xxhash.xxh3_128_digest(token.encode())  # xxHash's canonical form: high 64 bits first, big-endian
+    gid = rn.entity_gid(token)
+    assert len(gid) == 16
+    assert gid[:8] == canonical[8:][::-1] and gid[8:] == canonical[:8][::-1]  # memcpy of low64, high64 (LE)
+
+
+def test_two_ros2_publishers_of_one_topic_are_each_named_by_their_gid() -> None:
+    """With more than one ROS 2 node publishing a topic, a sample's GID (rmw_zenoh_cpp's: the hash of
+    its publisher's token) names its node; a GID of no token falls back to ros2:<hex>."""
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = ep = endpoint()
+    with zenoh_router(ep) as router:
+        bus = ZenohBus(zenoh_config(cfg), domain=0)
+        try:
+            seen: list[wire.Meta | None] = []
+            arrived = threading.Event()
+
+            def on_data(key: str, payload: bytes, att: bytes | None) -> None:
+                seen.append(wire.unpack(att, key))
+                arrived.set()
+
+            bus.subscribe(FLOW, on_data)
+            zid = str(router.info.zid())
+            boards = [rn.NodeId(0, zid, 1, "flow_board", "/lab"), rn.NodeId(0, zid, 3, "flow_bench", "/")]
+            keep, gids = [], []
+            for i, node in enumerate(boards):
+                mp = rn.endpoint_token(node, 10 + i, "MP", "/rig/flow", "rig_msgs/msg/OpticalFlow")
+                keep += [router.liveliness().declare_token(rn.node_token(node)), router.liveliness().declare_token(mp)]
+                gids.append(rn.entity_gid(mp))
+            deadline = time.monotonic() + WAIT
+            while bus.graph.foreign_publisher(FLOW, gids[1]) != "/flow_bench":
+                assert time.monotonic() < deadline, "the graph never saw both ROS 2 publishers"
+                time.sleep(0.01)  # polling the graph's view; it has no wait
+            assert bus.graph.foreign_publisher(FLOW, b"\x00" * 16) is None  # two candidates: no guess
+            payload = codec.encode(m.OpticalFlow(header=m.Header(), quality=1.0, source="board"))
+            unknown = b"\xee" * 16  # (wire caches names by GID in the process: one no other test uses)
+            for seq, gid in ((1, gids[0]), (1, gids[1]), (2, gids[0]), (1, unknown)):
+                router.put(zenoh_key(FLOW), payload,
+                           attachment=Attachment(sequence_id=seq, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
+            while len(seen) < 4:
+                assert arrived.wait(WAIT)
+                arrived.clear()
+            del keep
+        finally:
+            bus.close()
+    assert [(s.src, s.seq) for s in seen if s is not None] == [
+        ("/lab/flow_board", 1), ("/flow_bench", 1), ("/lab/flow_board", 2), ("ros2:" + "ee" * 4, 1)]

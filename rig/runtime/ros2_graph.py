@@ -81,6 +81,7 @@ class Graph:
         self.keys = keys
         self._lock = threading.Lock()
         self._tokens: dict[str, rn.Entity] = {}
+        self._by_gid: dict[bytes, rn.Entity] = {}  # foreign publishers by rmw_zenoh_cpp's GID of their token
         self._keep: list[Any] = []
         self._next_id = 0
         self._zid = str(session.info.zid())
@@ -98,21 +99,29 @@ class Graph:
         key = str(sample.key_expr)
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
-                self._tokens.pop(key, None)
+                e = self._tokens.pop(key, None)
+                if e is not None:
+                    self._by_gid.pop(rn.entity_gid(key), None)
                 return
             with contextlib.suppress(ValueError):  # not an entity we understand: not one we can name
-                self._tokens[key] = rn.parse_token(key)
+                e = self._tokens[key] = rn.parse_token(key)
+                if e.kind == "MP" and not self._is_rig(e):
+                    self._by_gid[rn.entity_gid(key)] = e
 
     def foreign_publisher(self, key: str, gid: bytes) -> str | None:
-        """The fully qualified name of the single non-rig ROS 2 node publishing `key`, if one."""
+        """The fully qualified name of the ROS 2 node that publishes `key` with `gid`: the one whose
+        publisher token hashes to it (rmw_zenoh_cpp's GIDs), else the single non-rig ROS 2 node
+        publishing `key` (an implementation with GIDs of its own), else None."""
         topic = "/" + key
         with self._lock:
+            e = self._by_gid.get(gid)
+            if e is not None and e.topic == topic:
+                return _qualified(e.node.namespace, e.node.name)
             nodes = {(e.node.namespace, e.node.name) for e in self._tokens.values()
                      if e.kind == "MP" and e.topic == topic and not self._is_rig(e)}
         if len(nodes) != 1:
             return None
-        ns, name = nodes.pop()
-        return (ns.rstrip("/") + "/" + name) if ns != "/" else "/" + name
+        return _qualified(*nodes.pop())
 
     @staticmethod
     def _is_rig(e: rn.Entity) -> bool:
@@ -155,6 +164,10 @@ class Graph:
             with contextlib.suppress(Exception):  # the session may already be closing
                 obj.undeclare()
         self._keep.clear()
+
+
+def _qualified(namespace: str, name: str) -> str:
+    return (namespace.rstrip("/") + "/" + name) if namespace != "/" else "/" + name
 
 
 # The enclave of the rig's ROS 2 nodes: tells the rig's own endpoints from foreign ones in the graph

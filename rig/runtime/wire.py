@@ -15,8 +15,8 @@ The publisher's name is resolved from the 8-byte hash: every registered service'
 here, a process learns the names it publishes under, and a Zenoh bus learns the others from the
 rig's liveliness tokens (rig.runtime.transport). Lockstep never needs the name: the master names a
 message by (topic, publisher, seq) and the receiver compares hashes. A GID that is not the rig's (a
-ROS 2 node's) resolves through `foreign_resolver` (the bus's ROS 2 graph) to "/<node>", else to
-"ros2:<first 8 hex digits>".
+ROS 2 node's) resolves through `foreign_resolver` (the bus's ROS 2 graph: the publisher token that
+hashes to it, else the topic's one ROS 2 publisher) to "/<node>", else to "ros2:<first 8 hex digits>".
 """
 
 from __future__ import annotations

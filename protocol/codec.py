@@ -672,16 +672,13 @@ def _decoder_source(cls: type[Any]) -> tuple[str, str, dict[str, object]]:
 
 
 def _build_encoder(cls: type[Any]) -> Callable[[Any], bytes]:
-    return _compile(*_source_args(_encoder_source(cls)))
+    name, source, ns = _encoder_source(cls)
+    return _compile(source, name, ns)
 
 
 def _build_decoder(cls: type[Any]) -> Callable[[Any], Any]:
-    return _compile(*_source_args(_decoder_source(cls)))
-
-
-def _source_args(parts: tuple[str, str, dict[str, object]]) -> tuple[str, str, dict[str, object]]:
-    name, source, ns = parts
-    return source, name, ns
+    name, source, ns = _decoder_source(cls)
+    return _compile(source, name, ns)
 
 
 # --- the same functions as a module (protocol/codec_generated.py, written by protocol.generate) ----------

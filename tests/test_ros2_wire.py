@@ -178,6 +178,24 @@ def _token_keys(entities: list[rn.Entity]) -> list[str]:
     return [_TOKEN_KEYS[id(e)] for e in entities]
 
 
+class _FlowHeard:
+    """What a rig bus hears on rig/flow: each message's metadata as the runtime names its publisher."""
+
+    def __init__(self, bus: ZenohBus) -> None:
+        self.seen: list[wire.Meta | None] = []
+        self._arrived = threading.Event()
+        bus.subscribe(FLOW, self._on_data)
+
+    def _on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
+        self.seen.append(wire.unpack(att, key))
+        self._arrived.set()
+
+    def wait_for(self, n: int) -> None:
+        while len(self.seen) < n:
+            assert self._arrived.wait(WAIT)
+            self._arrived.clear()
+
+
 def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_its_token() -> None:
     """The receiving side: a ROS 2 node's GID is not the rig's; the graph names it."""
     cfg = defaults()
@@ -185,14 +203,7 @@ def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_it
     with zenoh_router(ep) as router:
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
-            seen: list[wire.Meta | None] = []
-            arrived = threading.Event()
-
-            def on_data(key: str, payload: bytes, att: bytes | None) -> None:
-                seen.append(wire.unpack(att, key))
-                arrived.set()
-
-            bus.subscribe(FLOW, on_data)
+            heard = _FlowHeard(bus)
             node = rn.NodeId(0, str(router.info.zid()), 1, "flow_board", "/lab")
             keep = [router.liveliness().declare_token(rn.node_token(node)),
                     router.liveliness().declare_token(rn.endpoint_token(node, 2, "MP", "/rig/flow",
@@ -212,12 +223,10 @@ def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_it
                 router.put(zenoh_key(FLOW), payload,
                            attachment=Attachment(sequence_id=i, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
             router.put(zenoh_key(FLOW), payload, attachment=wire.attach("flow-bench", FLOW, 1, 0))
-            while len(seen) < 4:
-                assert arrived.wait(WAIT)
-                arrived.clear()
+            heard.wait_for(4)
         finally:
             bus.close()
-    assert [(s.src, s.seq) for s in seen if s is not None] == [
+    assert [(s.src, s.seq) for s in heard.seen if s is not None] == [
         ("/lab/flow_board", 1), ("/lab/flow_board", 2), ("/lab/flow_board", 3), ("flow-bench", 1)]
 
 
@@ -238,14 +247,7 @@ def test_two_ros2_publishers_of_one_topic_are_each_named_by_their_gid() -> None:
     with zenoh_router(ep) as router:
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
-            seen: list[wire.Meta | None] = []
-            arrived = threading.Event()
-
-            def on_data(key: str, payload: bytes, att: bytes | None) -> None:
-                seen.append(wire.unpack(att, key))
-                arrived.set()
-
-            bus.subscribe(FLOW, on_data)
+            heard = _FlowHeard(bus)
             zid = str(router.info.zid())
             boards = [rn.NodeId(0, zid, 1, "flow_board", "/lab"), rn.NodeId(0, zid, 3, "flow_bench", "/")]
             keep, gids = [], []
@@ -263,11 +265,9 @@ def test_two_ros2_publishers_of_one_topic_are_each_named_by_their_gid() -> None:
             for seq, gid in ((1, gids[0]), (1, gids[1]), (2, gids[0]), (1, unknown)):
                 router.put(zenoh_key(FLOW), payload,
                            attachment=Attachment(sequence_id=seq, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
-            while len(seen) < 4:
-                assert arrived.wait(WAIT)
-                arrived.clear()
+            heard.wait_for(4)
             del keep
         finally:
             bus.close()
-    assert [(s.src, s.seq) for s in seen if s is not None] == [
+    assert [(s.src, s.seq) for s in heard.seen if s is not None] == [
         ("/lab/flow_board", 1), ("/flow_bench", 1), ("/lab/flow_board", 2), ("ros2:" + "ee" * 4, 1)]

@@ -100,7 +100,7 @@ class Graph:
         with self._lock:
             if sample.kind == zenoh.SampleKind.DELETE:
                 e = self._tokens.pop(key, None)
-                if e is not None:
+                if e is not None and e.kind == "MP":
                     self._by_gid.pop(rn.entity_gid(key), None)
                 return
             with contextlib.suppress(ValueError):  # not an entity we understand: not one we can name

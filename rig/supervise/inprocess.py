@@ -79,7 +79,6 @@ class _ReadBack:
     time, publisher, sequence number); what does not decode is left out, as messages_of does."""
 
     def __init__(self, topics: list[str]) -> None:
-        self.topics = topics
         self.got: dict[str, list[tuple[bytes, bytes | None]]] = {t: [] for t in topics}
 
     @classmethod

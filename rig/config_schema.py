@@ -179,8 +179,8 @@ SCHEMA: dict[str, Any] = {
         "mass": F(0.85, "Mass m (kg); the paper's X4-flyer is 0.85 kg.", min=1e-3),
         "gravity": F(9.81, "Gravity g (m/s^2).", min=0.0),
         "inertia": V((0.0082, 0.0082, 0.0149), "Diagonal inertia (kg m^2)."),
-        "step_hz": F(960.0, "Fixed internal integration rate (Hz), >= 500; a multiple of the publication "
-                     "rates keeps every event on the integration grid.", min=500.0),
+        "step_hz": F(240.0, "Fixed internal integration rate (Hz), >= 100; a multiple of the publication "
+                     "rates keeps every event on the integration grid (240: the IMU's rate).", min=100.0),
         "odom_rate_hz": F(120.0, "Rate of rig/vehicle/odom (Hz).", min=1.0),
         "imu_rate_hz": F(240.0, "Rate of rig/vehicle/imu (Hz).", min=1.0),
         "initial_position": V((0.0, 0.0, -2.0), "Initial position (m, world NED; z = -2 is 2 m up)."),

@@ -12,7 +12,7 @@ from services.vehicle_plant.contact import first_crossing
 from services.vehicle_plant.disturbance import Disturbance, DisturbanceParams
 from services.vehicle_plant.dynamics import Plant
 from services.vehicle_plant.imu import Imu, ImuParams
-from services.vehicle_plant.params import PlantParams, limit_thrust_vector
+from services.vehicle_plant.params import MIN_STEP_HZ, PlantParams, limit_thrust_vector
 
 M, G = 0.85, 9.81
 MG = M * G
@@ -106,10 +106,10 @@ def test_set_command_integrates_to_its_time_first() -> None:
 
 def test_params_refuse_slow_step_and_unstable_gain() -> None:
     with pytest.raises(ValueError):
-        PlantParams(step_hz=400.0)
+        PlantParams(step_hz=MIN_STEP_HZ / 2)
     with pytest.raises(ValueError):
-        PlantParams(step_hz=500.0, attitude_wn=2000.0)
-    PlantParams(step_hz=500.0)
+        PlantParams(step_hz=240.0, attitude_wn=600.0)
+    PlantParams(step_hz=MIN_STEP_HZ)
 
 
 def test_thrust_limits_and_tilt() -> None:
@@ -206,6 +206,26 @@ def test_rk4_convergence_order() -> None:
     assert 12.0 < e2 / e3 < 20.0
 
 
+def test_default_step_is_within_a_micrometre_of_the_converged_solution() -> None:
+    """The default step (240 Hz, the IMU's rate) against 32 kHz: a tumbling start under the attitude
+    loop, a disturbance and a new thrust vector every 1/15 s for 2.7 s. The IMU's noise is orders above."""
+    def run(hz: float | None) -> tuple[float, ...]:
+        params = PlantParams() if hz is None else PlantParams(step_hz=hz)
+        plant = Plant(params, Disturbance.constant((0.2, 0.0, -0.5)), (0, 0, -10.0),
+                      initial_quaternion=(0.2, -0.1, 0.0, 1.0), initial_omega=(1.0, -2.0, 0.5))  # fmt: skip
+        for k in range(40):
+            plant.set_command((1.5 * math.sin(k / 3), -math.cos(k / 5), MG + 0.5 * math.sin(k / 2)), 0.3, 0.0)
+            s = plant.advance_to((k + 1) / 15)
+        return (*s.position, *s.velocity, *s.quaternion, *s.omega)
+
+    ref, got = run(32000.0), run(None)
+    assert PlantParams().step_hz == 240.0
+    assert max(abs(a - b) for a, b in zip(got[0:3], ref[0:3], strict=True)) < 1e-6  # m
+    assert max(abs(a - b) for a, b in zip(got[3:6], ref[3:6], strict=True)) < 1e-6  # m/s
+    assert max(abs(a - b) for a, b in zip(got[10:13], ref[10:13], strict=True)) < 1e-5  # rad/s
+    assert max(abs(a - b) for a, b in zip(got, ref, strict=True)) > 0.0  # (a different step, not the same one)
+
+
 def test_torque_limit_slows_attitude() -> None:
     u = (2.0, 0.0, MG)
     fast = Plant(PlantParams(), None, (0, 0, -10.0))
@@ -226,7 +246,7 @@ def test_first_crossing_of_hermite_gap() -> None:
     assert first_crossing(0.0, 1.0, 1.0, 1.0) == 0.0
 
 
-@pytest.mark.parametrize("hz", [500.0, 1000.0])
+@pytest.mark.parametrize("hz", [240.0, 500.0, 1000.0])
 def test_no_tunnelling_at_10_m_s(hz: float) -> None:
     z0, v0, gear = -1.0, 10.0, 0.05
     plant = Plant(PlantParams(step_hz=hz, hold_until_first_command=False, gear_height=gear), None,

@@ -13,7 +13,7 @@ from protocol.schema_fields import schema_field
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-MIN_STEP_HZ = 500.0
+MIN_STEP_HZ = 100.0
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,7 @@ class PlantParams:
     mass: float = schema_field("vehicle", 0.85)  # kg, identified on the CEA X4-flyer (Section V)
     gravity: float = schema_field("vehicle", 9.81)  # m/s^2
     inertia: Vec3 = schema_field("vehicle", (0.0082, 0.0082, 0.0149))  # kg m^2, principal axes = body axes
-    step_hz: float = schema_field("vehicle", 960.0)  # internal RK4 rate, >= 500
+    step_hz: float = schema_field("vehicle", 240.0)  # internal RK4 rate, >= MIN_STEP_HZ
     model: Literal["rigid", "translational"] = schema_field("vehicle", "rigid")
     thrust_min: float = schema_field("vehicle", 0.0)  # N
     thrust_max: float = schema_field("vehicle", 20.0)  # N, about 2.4 m g

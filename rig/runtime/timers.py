@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -19,13 +18,16 @@ class Timer:
 
     def start_at(self, t_ns: int) -> None:
         """First tick at or after t_ns on the grid phase + k * period."""
-        k = math.ceil(Fraction(t_ns - self.phase_ns) / self.period)
+        num, den = self.period.numerator, self.period.denominator
+        k = -((self.phase_ns - t_ns) * den // num)  # ceil((t - phase) / period), in integers
         self.k = max(k, 0)
-        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
+        self.next_ns = self.phase_ns + self.k * num // den
 
     def advance(self) -> None:
+        # floor(k * period) in integers: Fraction arithmetic cost a few µs a tick.
         self.k += 1
-        self.next_ns = self.phase_ns + math.floor(self.k * self.period)
+        period = self.period
+        self.next_ns = self.phase_ns + self.k * period.numerator // period.denominator
 
 
 SCHEDULE_DONE = 2**62  # next_ns of an exhausted ScheduleTimer: never due

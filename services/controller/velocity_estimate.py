@@ -38,6 +38,8 @@ Without an IMU the controller feeds the thrust model a = g e3 + (Δ - u) / m ins
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -48,6 +50,10 @@ from services.controller.hover import Vec3, vec3
 
 DECK_TIME = 0.5  # (s) a gap forgets the deck's velocity (r - v) with this time constant
 BIAS_SPEED = 0.3  # (m/s) b is learnt on an axis only while |y| is below this
+
+
+def _time(entry: tuple[float, Vec3, Vec3]) -> float:
+    return entry[0]
 
 
 @dataclass(frozen=True)
@@ -143,7 +149,8 @@ class VelocityEstimator:
         if t1 <= t0:
             return (0.0, 0.0, 0.0)
         points = [(t0, *self._at(t0))]
-        points += [(t, v, r) for t, v, r in self._hist if t0 < t < t1]
+        h = self._hist  # in time order: the stored states strictly between t0 and t1 by bisection
+        points += itertools.islice(h, bisect.bisect_right(h, t0, key=_time), bisect.bisect_left(h, t1, key=_time))
         points.append((t1, *self._at(t1)))
         out = [0.0, 0.0, 0.0]
         prev: Vec3 | None = None

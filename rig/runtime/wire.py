@@ -86,8 +86,9 @@ def name_of(h: bytes) -> str | None:
     return _names.get(h)
 
 
+@lru_cache(maxsize=4096)
 def gid(src: str, key: str, flags: int = 0) -> bytes:
-    """The GID of `src`'s publisher on `key`."""
+    """The GID of `src`'s publisher on `key` (cached: the master attaches one to every clock tick)."""
     return RIG_GID + bytes((flags,)) + learn(src) + hashlib.blake2b(key.encode(), digest_size=4).digest()
 
 

@@ -52,12 +52,14 @@ class Imu:
     def sample(self, omega_body: Vec3, specific_force_body: Vec3) -> ImuSample:
         p = self.params
         gauss = self._rng.gauss
-        gyro = tuple(
-            w + b + s * gauss(0.0, 1.0)
-            for w, b, s in zip(omega_body, p.gyro_bias, p.gyro_noise, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
-        )
-        accel = tuple(
-            f + b + s * gauss(0.0, 1.0)
-            for f, b, s in zip(specific_force_body, p.accel_bias, p.accel_noise, strict=True)  # type: ignore[arg-type]  # (3-vectors after __post_init__)
-        )
-        return ImuSample(gyro, accel)  # type: ignore[arg-type]  # (two 3-tuples, from 3-vectors)
+        (wx, wy, wz), (fx, fy, fz) = omega_body, specific_force_body
+        gb, ab = p.gyro_bias, p.accel_bias
+        gs, as_ = cast(Vec3, p.gyro_noise), cast(Vec3, p.accel_noise)  # (3-vectors after __post_init__)
+        # Unrolled, in the draw order gyro x y z, then accel x y z (each term's own expression).
+        gx = wx + gb[0] + gs[0] * gauss(0.0, 1.0)
+        gy = wy + gb[1] + gs[1] * gauss(0.0, 1.0)
+        gz = wz + gb[2] + gs[2] * gauss(0.0, 1.0)
+        ax = fx + ab[0] + as_[0] * gauss(0.0, 1.0)
+        ay = fy + ab[1] + as_[1] * gauss(0.0, 1.0)
+        az = fz + ab[2] + as_[2] * gauss(0.0, 1.0)
+        return ImuSample((gx, gy, gz), (ax, ay, az))

@@ -143,6 +143,10 @@ SCHEMA: dict[str, Any] = {
                     "count what was routed so far, a source's lead included).", min=1e-6),
         "ack_timeout": F(30.0, "Seconds the clock master waits for a step acknowledgement.", min=0.1),
         "clock_hz": F(100.0, "Rate at which rig/clock is published (sim Hz).", min=0.0),
+        "gc_threshold": I(20000, "Lockstep: for the run, every process of the rig freezes its start-up objects "
+                          "(gc.freeze) and collects its youngest generation past this many net allocations "
+                          "(Python's default: 700) instead of every few hundred message objects "
+                          "(rig.runtime.gc_batch); 0 = Python's collector as it is.", min=0),
         "trace": B(False, "Time every step on the host's monotonic clock (the master's put, the transit, "
                    "the service's work, its acknowledgement, the way back) and write the breakdown to "
                    "lockstep_profile.json (one host; `rig up --trace-steps`)."),

@@ -14,6 +14,7 @@ from pathlib import Path
 from protocol.topics import STANDBY
 from rig.config import loads_resolved
 from rig.runtime import realtime as rt_settings
+from rig.runtime.gc_batch import batched_collection
 from rig.runtime.logs import setup_logging
 from rig.supervise import process_identity
 
@@ -153,11 +154,15 @@ def main(argv: list[str] | None = None) -> int:
                  " since the go" if args.standby else "")
         log.info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
 
+        # In lockstep the observers too (rig.runtime.gc_batch): they take every message of the run.
+        gc_threshold = int(cfg["lockstep"]["gc_threshold"]) if cfg["run"]["clock"] == "lockstep" else 0
+
         def run() -> None:
-            if lockstep:
-                node.run_lockstep(stop)
-            else:
-                node.run_realtime(stop)
+            with batched_collection(gc_threshold):
+                if lockstep:
+                    node.run_lockstep(stop)
+                else:
+                    node.run_realtime(stop)
 
         try:
             profile_dir = os.environ.get("RIG_PROFILE")  # a folder: write SERVICE.prof (cProfile)

@@ -1,0 +1,37 @@
+"""The garbage collector during a lockstep run (lockstep.gc_threshold).
+
+A lockstep loop allocates tens of thousands of short-lived message objects a second of wall time,
+and Python's default threshold (700 net allocations) runs a young collection every few hundred of
+them, each also walking the start-up objects of the generations it reaches. For the run: the
+start-up objects are frozen (gc.freeze: never scanned again) and the youngest generation is
+collected past `threshold` net allocations; afterwards both are as they were, so that a process
+that runs many rigs (a sweep's worker) does not keep one run's objects frozen into the next.
+Reference counting frees the messages either way; only cycles wait for a collection. Outputs do
+not depend on when the collector runs.
+"""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+@contextmanager
+def batched_collection(threshold: int) -> Iterator[None]:
+    """Freeze what exists and raise the youngest generation's threshold to `threshold` for the block;
+    threshold 0: the collector as it is."""
+    if threshold <= 0:
+        yield
+        return
+    old = gc.get_threshold()
+    frozen_before = gc.get_freeze_count()
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(threshold, old[1], old[2])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*old)
+        if not frozen_before:  # (a process that froze its own start-up keeps it frozen)
+            gc.unfreeze()

@@ -30,6 +30,7 @@ import multiprocessing
 import os
 import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -353,12 +354,21 @@ def run_specs(specs: list[RunSpec], out: Path, jobs: int, resume: bool = False,
     # Forked workers start with this process's imports (half a second each); only from a process without
     # threads (rig.supervise.forked), else new interpreters.
     ctx = multiprocessing.get_context("spawn" if why_not() else "fork")
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx) as pool:
+    workers = min(jobs, len(todo))
+    warm: threading.Thread | None = None
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
         futures = [pool.submit(run_one, spec, str(out)) for spec in todo]
-        for fut in cf.as_completed(futures):
+        for n, fut in enumerate(cf.as_completed(futures), 1):
             rows.append(fut.result())
             if progress:
                 progress(_describe(rows[-1]))
+            if warm is None and len(futures) - n < workers:
+                # A core is idle from now on: import matplotlib for the figure there (0.3 s) instead
+                # of after the last run.
+                warm = threading.Thread(target=pyplot, daemon=True, name="import-matplotlib")
+                warm.start()
+    if warm is not None:
+        warm.join()
     return rows
 
 

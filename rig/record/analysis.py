@@ -160,7 +160,7 @@ class Series:
 # The arrays of the last few lists odom_series was given: a summary and an experiment's analysis take
 # them from the same lists a dozen times. Held with the list itself, so that its id stays its own.
 _ODOM_CACHE: dict[int, tuple[list[Any], int, Any, np.ndarray, np.ndarray]] = {}
-_ODOM_CACHE_SIZE = 4
+_ODOM_CACHE_SIZE = 2  # a run's vehicle and deck: a sweep's worker lets the previous run's go
 
 
 def odom_series(msgs: list[Any]) -> Series:

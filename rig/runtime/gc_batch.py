@@ -3,7 +3,8 @@
 A lockstep loop allocates tens of thousands of short-lived message objects a second of wall time,
 and Python's default threshold (700 net allocations) runs a young collection every few hundred of
 them, each also walking the start-up objects of the generations it reaches. For the run: the
-start-up objects are frozen (gc.freeze: never scanned again) and the youngest generation is
+objects that exist are frozen (gc.freeze: never scanned again; a cycle among them that is garbage
+already waits for the end of the run) and the youngest generation is
 collected past `threshold` net allocations; afterwards both are as they were, so that a process
 that runs many rigs (a sweep's worker) does not keep one run's objects frozen into the next.
 Reference counting frees the messages either way; only cycles wait for a collection. Outputs do
@@ -26,8 +27,7 @@ def batched_collection(threshold: int) -> Iterator[None]:
         return
     old = gc.get_threshold()
     frozen_before = gc.get_freeze_count()
-    gc.collect()
-    gc.freeze()
+    gc.freeze()  # without a collection first: in a sweep's worker a full one cost 80 ms a run
     gc.set_threshold(threshold, old[1], old[2])
     try:
         yield

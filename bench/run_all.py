@@ -118,7 +118,8 @@ def table(r: dict[str, Any]) -> str:
         ("`rig experiment latency-sweep --latency 0,33,66,100,150 --runs 3 --jobs 2` (oracle, 15 runs)",
          f"{r['sweep']['wall_s']:.1f} s (loops {r['sweep']['loops_wall_s']:.1f} s summed)",
          f"{r['sweep']['ratio_to_before']:.2f} of {r['sweep']['before_s']:.1f} s (0660d85, "
-         + ("timed side by side)" if r['sweep'].get('side_by_side') else "as recorded, sum 0.48-0.55 s)"),
+         + (f"timed side by side; CPU {r['sweep']['cpu_ratio_to_before']:.2f})" if r['sweep'].get('side_by_side')
+            else "as recorded, sum 0.48-0.55 s)"),
          "<= 0.4"),
         ("real-time 50 ms injection on 15 Hz",
          f"median {lk['median_error_ms']:.3f} ms, p99 {lk['p99_error_ms']:.3f} ms",

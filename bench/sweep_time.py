@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -34,18 +35,26 @@ def yardstick() -> float:
     return time.perf_counter() - t0
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of the waited-for children (the sweep and its workers)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run(root: Path = ROOT) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         before = yardstick()
+        cpu0 = _children_cpu()
         t0 = time.monotonic()
         proc = subprocess.run([sys.executable, "-m", "rig.cli", "experiment", "latency-sweep", "--out", tmp, *ARGS],
                               capture_output=True, text=True, cwd=root, timeout=1800)
         wall = time.monotonic() - t0
+        cpu = _children_cpu() - cpu0
         if proc.returncode != 0:
             raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
         rows = json.loads((Path(tmp) / "sweep.json").read_text())["rows"]
         loops = [json.loads((Path(tmp) / r["dir"] / "summary.json").read_text())["run"]["wall_s"] for r in rows]
-    return {"wall_s": wall, "runs": len(rows), "loops_wall_s": sum(loops), "before_s": BEFORE_S,
+    return {"wall_s": wall, "cpu_s": cpu, "runs": len(rows), "loops_wall_s": sum(loops), "before_s": BEFORE_S,
             "ratio_to_before": wall / BEFORE_S, "sum_range_3e7_s": [before, yardstick()]}
 
 
@@ -66,7 +75,8 @@ def compare(rev: str = BEFORE_REV, pairs: int = 1) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         before_root = extract(rev, Path(tmp))
-        now, then = [], []
+        now: list[dict[str, Any]] = []
+        then: list[dict[str, Any]] = []
         for i in range(pairs):
             order = [(now, ROOT), (then, before_root)] if i % 2 == 0 else [(then, before_root), (now, ROOT)]
             for into, root in order:
@@ -74,8 +84,12 @@ def compare(rev: str = BEFORE_REV, pairs: int = 1) -> dict[str, Any]:
     after_s = statistics.median(r["wall_s"] for r in now)
     before_s = statistics.median(r["wall_s"] for r in then)
     loops_s = statistics.median(r["loops_wall_s"] for r in now)
+    cpu_after, cpu_before = (statistics.median(r["cpu_s"] for r in runs) for runs in (now, then))
     return {"wall_s": after_s, "runs": now[0]["runs"], "loops_wall_s": loops_s,
             "before_rev": rev, "before_s": before_s, "ratio_to_before": after_s / before_s, "side_by_side": True,
+            # CPU seconds move less than wall time when the host takes cores away (a shared VM's steal)
+            "cpu_s": cpu_after, "before_cpu_s": cpu_before, "cpu_ratio_to_before": cpu_after / cpu_before,
+            "pair_ratios": [a["wall_s"] / b["wall_s"] for a, b in zip(now, then, strict=True)],
             "after_runs": now, "before_runs": then}
 
 

@@ -33,4 +33,6 @@ def test_repeated_calls_give_equal_fresh_arrays_and_a_changed_list_is_read_again
     assert odom_series(msgs).values[-1, 2] == -0.5
     deck = [odom(0.1 * i, 0.0) for i in range(60)]
     assert np.allclose(height_series(msgs, deck).values[:-1, 0], 2.0 - 0.01 * np.arange(50))
+    msgs[0] = odom(0.0, -3.0)  # and at the start
+    assert odom_series(msgs).values[0, 2] == -3.0
     assert odom_series([]).values.shape == (0, 6)

@@ -159,7 +159,7 @@ class Series:
 
 # The arrays of the last few lists odom_series was given: a summary and an experiment's analysis take
 # them from the same lists a dozen times. Held with the list itself, so that its id stays its own.
-_ODOM_CACHE: dict[int, tuple[list[Any], int, Any, np.ndarray, np.ndarray]] = {}
+_ODOM_CACHE: dict[int, tuple[list[Any], int, Any, Any, np.ndarray, np.ndarray]] = {}
 _ODOM_CACHE_SIZE = 2  # a run's vehicle and deck: a sweep's worker lets the previous run's go
 
 
@@ -167,15 +167,15 @@ def odom_series(msgs: list[Any]) -> Series:
     """Stamps and (x, y, z, vx, vy, vz) of Odometry messages (fresh arrays on every call)."""
     hit = _ODOM_CACHE.get(id(msgs))
     if (hit is not None and hit[0] is msgs and hit[1] == len(msgs)
-            and (not msgs or (hit[2] is msgs[-1] and hit[0][0] is msgs[0]))):
-        return Series(hit[3].copy(), hit[4].copy())
+            and (not msgs or (hit[2] is msgs[0] and hit[3] is msgs[-1]))):
+        return Series(hit[4].copy(), hit[5].copy())
     t = np.array([stamp_s(o) for o in msgs])
     v = np.array([[o.pose.pose.position.x, o.pose.pose.position.y, o.pose.pose.position.z,
                    o.twist.twist.linear.x, o.twist.twist.linear.y, o.twist.twist.linear.z] for o in msgs])
     v = v.reshape(-1, 6)
     if type(msgs) is list:
         _ODOM_CACHE.pop(id(msgs), None)
-        _ODOM_CACHE[id(msgs)] = (msgs, len(msgs), msgs[-1] if msgs else None, t, v)
+        _ODOM_CACHE[id(msgs)] = (msgs, len(msgs), msgs[0] if msgs else None, msgs[-1] if msgs else None, t, v)
         while len(_ODOM_CACHE) > _ODOM_CACHE_SIZE:
             del _ODOM_CACHE[next(iter(_ODOM_CACHE))]
         return Series(t.copy(), v.copy())

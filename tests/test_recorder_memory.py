@@ -10,10 +10,12 @@ import random
 import tracemalloc
 
 import pytest
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from rig.record.mcap_tools import ChunkedWriter
+from rig.record.mcap_tools import ChunkedWriter, message_index_record
 from rig.record.recorder import HeapKeeper
 
 
@@ -130,3 +132,14 @@ def test_heap_keeper_fixes_the_mmap_threshold_on_glibc() -> None:
     assert held - before >= n, (n, before, held)
     assert _mallinfo().hblkhd - before < n
     keeper.tick()  # malloc_trim
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 5000])
+def test_message_index_record_is_the_librarys(n: int) -> None:
+    rng = random.Random(n)
+    records = sorted((rng.randrange(2**64), rng.randrange(2**63)) for _ in range(n))
+    rb = RecordBuilder()
+    MessageIndex(channel_id=rng.randrange(2**16), records=records).write(rb)
+    lib = rb.end()
+    cid = int.from_bytes(lib[9:11], "little")
+    assert message_index_record(cid, records) == lib

@@ -3,6 +3,7 @@ with SIGKILL: keep every complete chunk)."""
 
 from __future__ import annotations
 
+import itertools
 import logging
 import struct
 import zlib
@@ -34,6 +35,14 @@ log = logging.getLogger("rig.mcap")
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, uncompressed crc
+
+
+def message_index_record(channel_id: int, records: list[tuple[int, int]]) -> bytes:
+    """The MessageIndex record of a chunk's channel, as mcap's MessageIndex.write builds it, in one pack
+    (the library packs two integers a call: a third of a chunk's close)."""
+    n = len(records)
+    return struct.pack(f"<BQHI{2 * n}Q", Opcode.MESSAGE_INDEX, 6 + 16 * n, channel_id, 16 * n,
+                       *itertools.chain.from_iterable(records))
 
 
 class ChunkedWriter:
@@ -173,7 +182,9 @@ class ChunkedWriter:
         pos = index_start
         for cid, records in self._index.items():
             offsets[cid] = pos
-            pos += self._write(MessageIndex(channel_id=cid, records=records))
+            record = message_index_record(cid, records)
+            self._stream.write(record)
+            pos += len(record)
         rb = RecordBuilder()
         ChunkIndex(message_start_time=self._start, message_end_time=self._end, chunk_start_offset=chunk_start,
                    chunk_length=9 + length, message_index_offsets=offsets, message_index_length=pos - index_start,

@@ -160,6 +160,7 @@ class McapRecorder:
         self._newest = -(2**63)
         self._closed = False
         self._seen = threading.Condition(self._lock)
+        self._waiting = 0  # threads in wait_for: a write notifies only when there is one
         self._writer.add_metadata("config", {"json": json.dumps(cfg, sort_keys=True)})
         self._writer.add_metadata("versions", versions())
         self._writer.add_metadata("run", {"seed": str(cfg["run"]["seed"]), "clock": cfg["run"]["clock"]})
@@ -230,7 +231,8 @@ class McapRecorder:
             self._release(self._newest - self.hold_ns)
             if meta is not None:
                 self.last_seq[(key, meta.src)] = max(seq, self.last_seq.get((key, meta.src), 0))
-            self._seen.notify_all()
+            if self._waiting:
+                self._seen.notify_all()
 
     def _release(self, upto: int) -> None:
         """Write the held messages with log time <= upto, and the oldest beyond the byte bound (lock held)."""
@@ -270,15 +272,19 @@ class McapRecorder:
         """Wait until every (topic, src) has reached its expected seq; return what is missing."""
         deadline = time.monotonic() + timeout
         with self._lock:
-            while True:
-                missing = [f"{t} from {s}: {self.last_seq.get((t, s), 0)}/{q}"
-                           for (t, s), q in expected.items()
-                           if not any(key_matches(p, t) for p in self.exclude)
-                           and self.last_seq.get((t, s), 0) < q]
-                left = deadline - time.monotonic()
-                if not missing or left <= 0:
-                    return missing
-                self._seen.wait(min(left, 0.1))
+            self._waiting += 1
+            try:
+                while True:
+                    missing = [f"{t} from {s}: {self.last_seq.get((t, s), 0)}/{q}"
+                               for (t, s), q in expected.items()
+                               if not any(key_matches(p, t) for p in self.exclude)
+                               and self.last_seq.get((t, s), 0) < q]
+                    left = deadline - time.monotonic()
+                    if not missing or left <= 0:
+                        return missing
+                    self._seen.wait(min(left, 0.1))
+            finally:
+                self._waiting -= 1
 
     def close(self) -> None:
         with self._lock:

@@ -108,9 +108,25 @@ def publisher_id(att: bytes | None) -> bytes | None:
     return att[GID_AT:]
 
 
+# The last attachment unpacked, with its key and result: on the in-memory bus one attachment object
+# reaches every subscriber and the recorder in turn. Held, so that its identity stays its own.
+_last: tuple[bytes | None, str, Meta | None] = (None, "", None)
+
+
 def unpack(att: bytes | None, key: str = "") -> Meta | None:
     """The metadata of a message, or None without a valid attachment. `key`: the rig key it came on
     (names a foreign publisher through the ROS 2 graph)."""
+    global _last
+    last = _last
+    if att is last[0] and key == last[1] and att is not None:
+        return last[2]
+    meta = _unpack(att, key)
+    if meta is not None and type(att) is bytes and not meta.src.startswith((UNRESOLVED, FOREIGN)):
+        _last = (att, key, meta)  # (immutable bytes only; a name still to be learnt is looked up again)
+    return meta
+
+
+def _unpack(att: bytes | None, key: str) -> Meta | None:
     if att is None or len(att) != SIZE:
         return None
     seq, pub_ns, size, g = _ATT.unpack(att)

@@ -7,8 +7,10 @@ peer driving a rig is in tests/test_ros2_drivers.py.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 
 import pytest
 import xxhash
@@ -178,6 +180,19 @@ def _token_keys(entities: list[rn.Entity]) -> list[str]:
     return [_TOKEN_KEYS[id(e)] for e in entities]
 
 
+@contextlib.contextmanager
+def _flow_listener() -> Iterator[tuple[zenoh.Session, ZenohBus, _FlowHeard]]:
+    """A Zenoh router on a free loopback port and a rig bus on it that listens to rig/flow."""
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = ep = endpoint()
+    with zenoh_router(ep) as router:
+        bus = ZenohBus(zenoh_config(cfg), domain=0)
+        try:
+            yield router, bus, _FlowHeard(bus)
+        finally:
+            bus.close()
+
+
 class _FlowHeard:
     """What a rig bus hears on rig/flow: each message's metadata as the runtime names its publisher."""
 
@@ -198,34 +213,27 @@ class _FlowHeard:
 
 def test_a_foreign_publisher_is_named_by_its_ros2_node_and_a_rig_publisher_by_its_token() -> None:
     """The receiving side: a ROS 2 node's GID is not the rig's; the graph names it."""
-    cfg = defaults()
-    cfg["zenoh"]["endpoint"] = ep = endpoint()
-    with zenoh_router(ep) as router:
-        bus = ZenohBus(zenoh_config(cfg), domain=0)
-        try:
-            heard = _FlowHeard(bus)
-            node = rn.NodeId(0, str(router.info.zid()), 1, "flow_board", "/lab")
-            keep = [router.liveliness().declare_token(rn.node_token(node)),
-                    router.liveliness().declare_token(rn.endpoint_token(node, 2, "MP", "/rig/flow",
-                                                                        "rig_msgs/msg/OpticalFlow"))]
-            deadline = time.monotonic() + WAIT
-            while bus.graph.foreign_publisher(FLOW, b"") is None:
-                assert time.monotonic() < deadline, "the graph never saw the ROS 2 publisher"
-                time.sleep(0.01)  # polling the graph's view; it has no wait
-            gid = bytes(range(16))
-            payload = codec.encode(m.OpticalFlow(header=m.Header(), quality=1.0, source="board"))
-            # an ad hoc rig publisher, announced by its own bus
-            keep.append(router.liveliness().declare_token(ALIVE + "flow-bench"))
-            while not wire.known(wire.name_hash("flow-bench")):
-                assert time.monotonic() < deadline, "the rig's token never named the publisher"
-                time.sleep(0.01)
-            for i in range(1, 4):
-                router.put(zenoh_key(FLOW), payload,
-                           attachment=Attachment(sequence_id=i, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
-            router.put(zenoh_key(FLOW), payload, attachment=wire.attach("flow-bench", FLOW, 1, 0))
-            heard.wait_for(4)
-        finally:
-            bus.close()
+    with _flow_listener() as (router, bus, heard):
+        node = rn.NodeId(0, str(router.info.zid()), 1, "flow_board", "/lab")
+        keep = [router.liveliness().declare_token(rn.node_token(node)),
+                router.liveliness().declare_token(rn.endpoint_token(node, 2, "MP", "/rig/flow",
+                                                                    "rig_msgs/msg/OpticalFlow"))]
+        deadline = time.monotonic() + WAIT
+        while bus.graph.foreign_publisher(FLOW, b"") is None:
+            assert time.monotonic() < deadline, "the graph never saw the ROS 2 publisher"
+            time.sleep(0.01)  # polling the graph's view; it has no wait
+        gid = bytes(range(16))
+        payload = codec.encode(m.OpticalFlow(header=m.Header(), quality=1.0, source="board"))
+        # an ad hoc rig publisher, announced by its own bus
+        keep.append(router.liveliness().declare_token(ALIVE + "flow-bench"))
+        while not wire.known(wire.name_hash("flow-bench")):
+            assert time.monotonic() < deadline, "the rig's token never named the publisher"
+            time.sleep(0.01)
+        for i in range(1, 4):
+            router.put(zenoh_key(FLOW), payload,
+                       attachment=Attachment(sequence_id=i, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
+        router.put(zenoh_key(FLOW), payload, attachment=wire.attach("flow-bench", FLOW, 1, 0))
+        heard.wait_for(4)
     assert [(s.src, s.seq) for s in heard.seen if s is not None] == [
         ("/lab/flow_board", 1), ("/lab/flow_board", 2), ("/lab/flow_board", 3), ("flow-bench", 1)]
 
@@ -242,32 +250,25 @@ def test_rmw_zenoh_cpp_gids_are_xxh3_128_of_the_token_low_half_first() -> None:
 def test_two_ros2_publishers_of_one_topic_are_each_named_by_their_gid() -> None:
     """With more than one ROS 2 node publishing a topic, a sample's GID (rmw_zenoh_cpp's: the hash of
     its publisher's token) names its node; a GID of no token falls back to ros2:<hex>."""
-    cfg = defaults()
-    cfg["zenoh"]["endpoint"] = ep = endpoint()
-    with zenoh_router(ep) as router:
-        bus = ZenohBus(zenoh_config(cfg), domain=0)
-        try:
-            heard = _FlowHeard(bus)
-            zid = str(router.info.zid())
-            boards = [rn.NodeId(0, zid, 1, "flow_board", "/lab"), rn.NodeId(0, zid, 3, "flow_bench", "/")]
-            keep, gids = [], []
-            for i, node in enumerate(boards):
-                mp = rn.endpoint_token(node, 10 + i, "MP", "/rig/flow", "rig_msgs/msg/OpticalFlow")
-                keep += [router.liveliness().declare_token(rn.node_token(node)), router.liveliness().declare_token(mp)]
-                gids.append(rn.entity_gid(mp))
-            deadline = time.monotonic() + WAIT
-            while bus.graph.foreign_publisher(FLOW, gids[1]) != "/flow_bench":
-                assert time.monotonic() < deadline, "the graph never saw both ROS 2 publishers"
-                time.sleep(0.01)  # polling the graph's view; it has no wait
-            assert bus.graph.foreign_publisher(FLOW, b"\x00" * 16) is None  # two candidates: no guess
-            payload = codec.encode(m.OpticalFlow(header=m.Header(), quality=1.0, source="board"))
-            unknown = b"\xee" * 16  # (wire caches names by GID in the process: one no other test uses)
-            for seq, gid in ((1, gids[0]), (1, gids[1]), (2, gids[0]), (1, unknown)):
-                router.put(zenoh_key(FLOW), payload,
-                           attachment=Attachment(sequence_id=seq, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
-            heard.wait_for(4)
-            del keep
-        finally:
-            bus.close()
+    with _flow_listener() as (router, bus, heard):
+        zid = str(router.info.zid())
+        boards = [rn.NodeId(0, zid, 1, "flow_board", "/lab"), rn.NodeId(0, zid, 3, "flow_bench", "/")]
+        keep, gids = [], []
+        for i, node in enumerate(boards):
+            mp = rn.endpoint_token(node, 10 + i, "MP", "/rig/flow", "rig_msgs/msg/OpticalFlow")
+            keep += [router.liveliness().declare_token(rn.node_token(node)), router.liveliness().declare_token(mp)]
+            gids.append(rn.entity_gid(mp))
+        deadline = time.monotonic() + WAIT
+        while bus.graph.foreign_publisher(FLOW, gids[1]) != "/flow_bench":
+            assert time.monotonic() < deadline, "the graph never saw both ROS 2 publishers"
+            time.sleep(0.01)  # polling the graph's view; it has no wait
+        assert bus.graph.foreign_publisher(FLOW, b"\x00" * 16) is None  # two candidates: no guess
+        payload = codec.encode(m.OpticalFlow(header=m.Header(), quality=1.0, source="board"))
+        unknown = b"\xee" * 16  # (wire caches names by GID in the process: one no other test uses)
+        for seq, gid in ((1, gids[0]), (1, gids[1]), (2, gids[0]), (1, unknown)):
+            router.put(zenoh_key(FLOW), payload,
+                       attachment=Attachment(sequence_id=seq, timestamp_ns=time.time_ns(), gid=gid).to_bytes())
+        heard.wait_for(4)
+        del keep
     assert [(s.src, s.seq) for s in heard.seen if s is not None] == [
         ("/lab/flow_board", 1), ("/flow_bench", 1), ("/lab/flow_board", 2), ("ros2:" + "ee" * 4, 1)]

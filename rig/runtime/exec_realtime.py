@@ -60,6 +60,11 @@ class RealtimeExecutor:
         """Run fn on the executor thread."""
         self.push(time.time_ns(), Call(fn))
 
+    def wake(self) -> None:
+        """End the executor's current wait (a stop event set since is seen now, not at its next poll)."""
+        with self._cv:
+            self._cv.notify_all()
+
     # ---------------------------------------------------------------- the receiving threads
     def receive(self, key: str, payload: bytes, att: bytes | None) -> None:
         """The receiving thread (Zenoh's): classify, count, and deliver or queue (rig.runtime.admission)."""

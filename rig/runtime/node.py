@@ -493,6 +493,11 @@ class Node:
         else:
             self._realtime_exec().call_soon(fn)
 
+    def wake(self) -> None:
+        """Real time: have the executor look at its stop event now (after it was set)."""
+        if self._rt is not None:
+            self._rt.wake()
+
     def _lockstep_exec(self) -> LockstepExecutor:
         if self._ls is None:
             raise RuntimeError(f"{self.name} runs in real time, not in lockstep")

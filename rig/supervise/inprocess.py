@@ -60,9 +60,8 @@ def run_in_process(sup: Supervisor) -> None:
             wait_in_process_realtime(sup, nodes)
     finally:
         node_stop.set()
-        for name, node in nodes.items():
-            if not (sup.lockstep and name in sup.participants):
-                node.call_soon(_nothing)  # wakes its executor now, not at its next timer or its 0.2 s poll
+        for node in nodes.values():
+            node.wake()  # its executor sees the stop now, not at its next timer or its 0.2 s poll
         for th in threads:
             th.join(5.0)
         for name in stop_order(list(nodes)):
@@ -73,10 +72,6 @@ def run_in_process(sup: Supervisor) -> None:
             problem = sink.close(float(sup.cfg["run"]["stop_timeout"]) + 60.0)
             if problem:
                 sup.failed.append(problem)
-
-
-def _nothing() -> None:
-    pass
 
 
 class _ReadBack:

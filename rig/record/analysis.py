@@ -27,6 +27,7 @@ from protocol.topics import (
     VEHICLE_ODOM,
 )
 from rig.record.channel_names import channel_filter, channel_key
+from rig.runtime.gc_batch import long_lived
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,11 +138,14 @@ def messages_of(path: Path, topics: Iterable[str]) -> dict[str, list[Any]]:
     classes = {t: m.message_class(topic_for(t).type) for t in wanted}
     out: dict[str, list[Any]] = {t: [] for t in wanted}
     bad: dict[str, int] = {}
-    for r in records(path, wanted):
-        try:
-            out[r.topic].append(codec.decode(classes[r.topic], r.data))
-        except codec.DecodeError:
-            bad[r.topic] = bad.get(r.topic, 0) + 1
+    # Decoded messages hold no cycles (tests/test_gc_batch.py): reference counts free them, and in a
+    # run's summary they live to its end (rig.runtime.gc_batch.long_lived).
+    with long_lived():
+        for r in records(path, wanted):
+            try:
+                out[r.topic].append(codec.decode(classes[r.topic], r.data))
+            except codec.DecodeError:
+                bad[r.topic] = bad.get(r.topic, 0) + 1
     for topic, n in bad.items():
         logging.getLogger("rig.analysis").warning("%s: %d payloads on %s do not decode, skipped", path, n, topic)
     return out

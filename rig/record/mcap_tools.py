@@ -34,6 +34,8 @@ from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 log = logging.getLogger("rig.mcap")
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_HEAD_SIZE = _MESSAGE_HEAD.size
+_OP_MESSAGE = int(Opcode.MESSAGE)
 _CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, uncompressed crc
 
 
@@ -128,24 +130,23 @@ class ChunkedWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
-        st = self._stats
-        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
-        st.message_end_time = max(log_time, st.message_end_time)
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
+        # The statistics take a chunk's counts and times when it closes (_close_chunk).
         if self._n == 0:
+            self._start = self._end = log_time
+        elif log_time < self._start:
             self._start = log_time
-        else:
-            self._start = min(self._start, log_time)
-        self._end = max(self._end, log_time)
+        elif log_time > self._end:
+            self._end = log_time
         idx = self._index.get(channel_id)
         if idx is None:
             idx = self._index[channel_id] = []
-        idx.append((log_time, self._size))
-        self._parts.append(_MESSAGE_HEAD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
-                                              log_time, publish_time))
-        self._parts.append(data)
-        self._size += _MESSAGE_HEAD.size + len(data)
+        size = self._size
+        idx.append((log_time, size))
+        n = len(data)
+        parts = self._parts
+        parts.append(_MESSAGE_HEAD.pack(_OP_MESSAGE, 22 + n, channel_id, sequence, log_time, publish_time))
+        parts.append(data)
+        self._size = size + _MESSAGE_HEAD_SIZE + n
         self._n += 1
         if self._size > self._chunk_size:
             self._close_chunk()
@@ -159,7 +160,13 @@ class ChunkedWriter:
     def _close_chunk(self) -> None:
         if self._n == 0:
             return
-        self._stats.chunk_count += 1
+        st = self._stats
+        st.message_start_time = self._start if st.message_count == 0 else min(self._start, st.message_start_time)
+        st.message_end_time = max(self._end, st.message_end_time)
+        st.message_count += self._n
+        for cid, records in self._index.items():
+            st.channel_message_counts[cid] += len(records)
+        st.chunk_count += 1
         raw = b"".join(self._parts)
         self._parts.clear()
         if self._compression == CompressionType.ZSTD:

@@ -104,6 +104,7 @@ def versions() -> dict[str, str]:
 
 
 MAX_STAMP_NS = (2**31 - 1) * 1_000_000_000  # builtin_interfaces/Time holds an int32 of seconds
+MAX_U64 = 2**64 - 1
 
 
 def check_payload(msgtype: str, payload: bytes) -> tuple[str, str] | None:
@@ -129,6 +130,7 @@ class McapRecorder:
         self.path = path
         self.exclude = list(rc["exclude"])
         self._excluded: dict[str, bool] = {}
+        self._routes: dict[str, tuple[bool, str | None]] = {}  # key -> (excluded, message type)
         self.chunk_seconds = float(rc["chunk_seconds"])
         self.lockstep = cfg["run"]["clock"] == "lockstep"
         if self.lockstep:
@@ -195,14 +197,18 @@ class McapRecorder:
         return hit
 
     def write(self, key: str, payload: bytes, att: bytes | None, recv_ns: int) -> None:
-        if self.excluded(key):
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = (self.excluded(key), self._msgtype(key))
+        skip, msgtype = route
+        if skip:
             return
         meta = wire.unpack(att, key)
-        pub_ns = meta.pub_ns if meta is not None else recv_ns
-        seq = meta.seq if meta is not None else 0
-        src = meta.src if meta is not None else ""
-        log_time = min(max(pub_ns, 0), 2**64 - 1)
-        msgtype = self._msgtype(key)
+        if meta is not None:
+            src, seq, pub_ns = meta.src, meta.seq, meta.pub_ns
+        else:
+            src, seq, pub_ns = "", 0, recv_ns
+        log_time = pub_ns if 0 <= pub_ns <= MAX_U64 else min(max(pub_ns, 0), MAX_U64)
         if msgtype is None:
             bad: tuple[str, str] | None = ("unknown-topic", "")
         elif type(payload) is wire.Encoded:
@@ -218,19 +224,28 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
-            ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
+            ch = self._channels.get(channel_key)
+            if ch is None:
+                ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
             if bad is not None:
                 self.rejected[(key, bad[0])] = self.rejected.get((key, bad[0]), 0) + 1
             else:
                 # Only messages that decode move the release point; in real time not past the arrival
                 # (a publisher's clock ahead of this host's must not release what is still arriving).
-                self._newest = max(self._newest, log_time if self.lockstep else min(log_time, recv_ns))
-            heapq.heappush(self._held, (log_time, channel_key, src, seq, data, ch, log_time, seq & 0xFFFFFFFF))
+                t = log_time if self.lockstep else min(log_time, recv_ns)
+                if t > self._newest:
+                    self._newest = t
+            held = self._held
+            heapq.heappush(held, (log_time, channel_key, src, seq, data, ch, log_time, seq & 0xFFFFFFFF))
             self._held_bytes += len(data)
             self._arrivals.append((time.monotonic(), log_time))
-            self._release(self._newest - self.hold_ns)
+            if held[0][0] <= self._newest - self.hold_ns or self._held_bytes > self.max_held_bytes:
+                self._release(self._newest - self.hold_ns)
             if meta is not None:
-                self.last_seq[(key, meta.src)] = max(seq, self.last_seq.get((key, meta.src), 0))
+                last = self.last_seq
+                k = (key, src)
+                if seq > last.get(k, 0):
+                    last[k] = seq
             if self._waiting:
                 self._seen.notify_all()
 

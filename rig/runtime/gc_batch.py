@@ -17,6 +17,8 @@ import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+_open = 0  # batched_collection blocks open in this process
+
 
 @contextmanager
 def batched_collection(threshold: int) -> Iterator[None]:
@@ -25,13 +27,36 @@ def batched_collection(threshold: int) -> Iterator[None]:
     if threshold <= 0:
         yield
         return
+    global _open
     old = gc.get_threshold()
     frozen_before = gc.get_freeze_count()
     gc.freeze()  # without a collection first: in a sweep's worker a full one cost 80 ms a run
     gc.set_threshold(threshold, old[1], old[2])
+    _open += 1
     try:
         yield
     finally:
+        _open -= 1
         gc.set_threshold(*old)
         if not frozen_before:  # (a process that froze its own start-up keeps it frozen)
             gc.unfreeze()
+
+
+@contextmanager
+def long_lived() -> Iterator[None]:
+    """For a block that builds many objects without cycles that live to the end of the run (a recording
+    read back for its summary). Inside batched_collection: no collection while they are built, then
+    they are frozen with the rest, so that no young collection walks them again (in a sweep's worker
+    the read-back's collections cost 50 ms a run, 8 ms so). Outside one the collector is left alone:
+    a pause alone would end in one collection of them all, costlier than the ones it saved."""
+    if not _open:
+        yield
+        return
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.freeze()
+        if was:
+            gc.enable()

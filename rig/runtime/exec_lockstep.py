@@ -145,31 +145,39 @@ class LockstepExecutor:
     def _run_actions(self, actions: list[tuple[int, int, int, LockstepAction]]) -> None:
         node = self.node
         control = self._control_keys
+        subs = node._subs
         for when, _rank, _i, action in actions:
-            node._now = max(node._now, when)
-            match action:
-                case Delivery(d):
-                    payload = self._wait_buffered(d.topic, d.src, d.seq)
-                    if d.topic in control and d.topic not in node._subs:
-                        node._control(d.topic, payload)
-                    else:
-                        node._deliver(d.topic, payload)
-                        if d.topic in control:
-                            node._control(d.topic, payload)
-                case TimerTick(tm):
-                    tm.callback()
-                case Call(fn):
-                    fn()
-                case Incoming(key, payload, meta):
-                    if key in control:
-                        node._control(key, payload)
-                    if key in node._subs:
-                        node._deliver(key, payload, meta)
+            if when > node._now:
+                node._now = when
+            # Dispatch by class: a match statement costs more per action.
+            if type(action) is Delivery:
+                d = action.delivery
+                topic = d.topic
+                payload = self._wait_buffered(topic, d.src, d.seq)
+                if topic in control and topic not in subs:
+                    node._control(topic, payload)
+                else:
+                    node._deliver(topic, payload)
+                    if topic in control:
+                        node._control(topic, payload)
+            elif type(action) is TimerTick:
+                action.timer.callback()
+            elif type(action) is Call:
+                action.fn()
+            elif type(action) is Incoming:
+                key, payload, meta = action
+                if key in control:
+                    node._control(key, payload)
+                if key in subs:
+                    node._deliver(key, payload, meta)
 
     def _wait_buffered(self, topic: str, src: str, seq: int, timeout: float = 30.0) -> bytes:
         key = (topic, wire.name_hash(src), seq)  # the master names the publisher; the GID holds its hash
-        name = self.node.name
         with self._cv:
+            hit = self._buffer.pop(key, None)  # (in process, always there already)
+            if hit is not None:
+                return hit[0]
+            name = self.node.name
             deadline = time.monotonic() + timeout
             while key not in self._buffer:
                 stop = self._stop

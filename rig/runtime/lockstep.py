@@ -58,6 +58,8 @@ class Participant:
     cancelled: set[tuple[str, str, int]] = field(default_factory=set)
 
     def next_reactive(self) -> int:
+        if not self.reactive:
+            return NEVER
         best = NEVER
         for due, _order, topic, src, seq in self.pending:
             if due < best and topic in self.reactive and (topic, src, seq) not in self.cancelled:
@@ -180,6 +182,8 @@ class Master:
         self.inputs: dict[str, list[tuple[str, str]]] = {}  # service -> [(topic, producer)]
         self.late = 0
         self.subscribers: dict[str, list[str]] = {}
+        # (topic, publisher) -> its subscribers and their links (_fanout)
+        self._fanouts: dict[tuple[str, str], list[tuple[Participant, Any]]] = {}
         self.watermarks: dict[tuple[str, str], int] = {}
         self.step_no = 0
         self._order = 0
@@ -363,19 +367,29 @@ class Master:
                         f"bound {self._bound(name, gvt, end)}")
         return "; ".join(rows)
 
+    def _fanout(self, topic: str, src: str) -> list[tuple[Participant, Any]]:
+        """The subscribers of `topic` other than its publisher `src`, with their links' shapers."""
+        subs = [sub for sub in self.subscribers.get(topic, ()) if sub != src]
+        if subs and topic not in self.parts[src].publications:
+            raise LockstepError(f"{src} published {topic} without declaring its publisher in setup(); "
+                                f"the clock master cannot schedule {', '.join(subs)} safely")
+        out = [(self.parts[sub], self.links.shaper(topic, sub)) for sub in subs]
+        self._fanouts[(topic, src)] = out
+        return out
+
     def _route(self, src: str, published: list[Any]) -> None:
-        declared = self.parts[src].publications
+        fanouts = self._fanouts
+        watermarks = self.watermarks
         for p in published:
-            self.watermarks[(p.topic, src)] = p.seq
-            subs = [sub for sub in self.subscribers.get(p.topic, ()) if sub != src]
-            if subs and p.topic not in declared:
-                raise LockstepError(f"{src} published {p.topic} without declaring its publisher in setup(); "
-                                    f"the clock master cannot schedule {', '.join(subs)} safely")
-            for sub in subs:
-                decision = self.links.shaper(p.topic, sub).offer(p.seq, p.stamp_ns)
-                part = self.parts[sub]
+            topic, seq = p.topic, p.seq
+            watermarks[(topic, src)] = seq
+            targets = fanouts.get((topic, src))
+            if targets is None:
+                targets = self._fanout(topic, src)
+            for part, shaper in targets:
+                decision = shaper.offer(seq, p.stamp_ns)
                 if decision.cancels is not None:
-                    part.cancelled.add((p.topic, src, decision.cancels))
+                    part.cancelled.add((topic, src, decision.cancels))
                 if decision.due is not None and decision.due <= part.done:
                     # Only after a run-time link change that shortened the delay: deliver at once.
                     self.late += 1
@@ -383,7 +397,7 @@ class Master:
                 if decision.due is not None:
                     # Same due time: delivered in publication order (a camera's info before its image).
                     self._order += 1
-                    heapq.heappush(part.pending, (decision.due, self._order, p.topic, src, p.seq))
+                    heapq.heappush(part.pending, (decision.due, self._order, topic, src, seq))
 
     def _finish(self, t: int) -> None:
         self._publish_clock(t)

@@ -43,6 +43,7 @@ class LockstepExecutor:
         self.node = node
         self._control_keys = control_keys
         self._cv = threading.Condition()
+        self._waiting = 0  # threads waiting on _cv: a message or a step notifies only when there is one
         # inbox: buffered messages by (topic, publisher name hash, seq), plus unmanaged (external) ones
         self._buffer: dict[tuple[str, bytes, int], tuple[bytes, wire.Meta]] = {}
         self._external: list[tuple[str, bytes, wire.Meta | None]] = []
@@ -69,7 +70,8 @@ class LockstepExecutor:
                 self._external.append((key, payload, meta))
             else:
                 full = True
-            self._cv.notify_all()
+            if self._waiting:
+                self._cv.notify_all()
         if full:
             self.node._refuse(key, "flood", f"more than {MAX_EXTERNAL} unmanaged messages in one step", src)
 
@@ -84,7 +86,8 @@ class LockstepExecutor:
             if self._trace is not None and row is not None:
                 self._trace.append(row)
             self._steps.append((step, row))
-            self._cv.notify_all()
+            if self._waiting:
+                self._cv.notify_all()
 
     def call(self, fn: Callable[[], None]) -> None:
         """Run fn on the executor thread at the start of the next step (at the node's current time)."""
@@ -179,14 +182,18 @@ class LockstepExecutor:
                 return hit[0]
             name = self.node.name
             deadline = time.monotonic() + timeout
-            while key not in self._buffer:
-                stop = self._stop
-                if stop is not None and stop.is_set():  # SIGTERM, or the supervisor is gone
-                    raise StepInterrupted(f"{name}: stopped while waiting for {topic} #{seq} from {src}")
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise RuntimeError(f"{name}: message {topic} #{seq} from {src} never arrived")
-                self._cv.wait(min(left, STOP_POLL_S))
+            self._waiting += 1
+            try:
+                while key not in self._buffer:
+                    stop = self._stop
+                    if stop is not None and stop.is_set():  # SIGTERM, or the supervisor is gone
+                        raise StepInterrupted(f"{name}: stopped while waiting for {topic} #{seq} from {src}")
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise RuntimeError(f"{name}: message {topic} #{seq} from {src} never arrived")
+                    self._cv.wait(min(left, STOP_POLL_S))
+            finally:
+                self._waiting -= 1
             payload, _meta = self._buffer.pop(key)
         return payload
 
@@ -215,8 +222,12 @@ class LockstepExecutor:
         self._stop = stop
         while not stop.is_set():
             with self._cv:
-                while not self._steps and not stop.is_set():
-                    self._cv.wait(0.2)
+                self._waiting += 1
+                try:
+                    while not self._steps and not stop.is_set():
+                        self._cv.wait(0.2)
+                finally:
+                    self._waiting -= 1
                 if stop.is_set():
                     return
                 step, row = self._steps.pop(0)

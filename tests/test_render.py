@@ -191,12 +191,34 @@ def test_the_board_image_is_cached_on_disk_and_rebuilt_when_unreadable(tmp_path:
 
     monkeypatch.setenv("RIG_CACHE_DIR", str(tmp_path))
     a = tx.random_board(11, size_px=1024, max_square_px=256)
-    files = list((tmp_path / "textures").glob("*.npy"))
-    assert len(files) == 1
-    cached = np.load(files[0])
-    assert np.array_equal(cached, a.levels[0])
+    image = tx._cache_path("random_board-v1-11-1024-2-256-45.0")
+    assert image.exists()
+    assert np.array_equal(np.load(image), a.levels[0])
     assert np.array_equal(tx.random_board(11, size_px=1024, max_square_px=256).levels[0], a.levels[0])
     assert not np.array_equal(tx.random_board(12, size_px=1024, max_square_px=256).levels[0], a.levels[0])
-    files[0].write_bytes(b"not a numpy file")
+    image.write_bytes(b"not a numpy file")
     assert np.array_equal(tx.random_board(11, size_px=1024, max_square_px=256).levels[0], a.levels[0])
-    assert np.array_equal(np.load(files[0]), a.levels[0])  # written again
+    assert np.array_equal(np.load(image), a.levels[0])  # written again
+
+
+def test_the_padded_levels_are_mapped_from_the_cache_equal_to_built_ones_and_rebuilt_when_damaged(
+        tmp_path: Path, monkeypatch) -> None:
+    import cv2
+
+    from services.camera_renderer import texture as tx
+
+    monkeypatch.setenv("RIG_CACHE_DIR", str(tmp_path))
+    built = tx.random_board(11, size_px=1024, max_square_px=256)  # builds them and stores them
+    assert not isinstance(built.padded[0], np.memmap)
+    p = built.pad
+    for lv, padded in zip(built.levels, built.padded, strict=True):
+        assert np.array_equal(padded, cv2.copyMakeBorder(lv, p, p, p, p, cv2.BORDER_WRAP))
+    mapped = tx.random_board(11, size_px=1024, max_square_px=256)
+    assert all(isinstance(lv, np.memmap) and not lv.flags.writeable for lv in mapped.padded)
+    assert all(np.array_equal(a, b) for a, b in zip(built.padded, mapped.padded, strict=True))
+    level2 = tx._cache_path(f"random_board-v1-11-1024-2-256-45.0-pad{p}-L2")
+    np.save(level2, np.zeros((8, 8), np.uint8))  # a file of the wrong shape: built again, and stored
+    again = tx.random_board(11, size_px=1024, max_square_px=256)
+    assert not isinstance(again.padded[2], np.memmap)
+    assert np.array_equal(again.padded[2], built.padded[2])
+    assert np.array_equal(np.load(level2), built.padded[2])

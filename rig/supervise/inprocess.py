@@ -102,24 +102,28 @@ class _ReadBack:
         self.got[key].append((payload, att))
 
     def messages(self) -> dict[str, list[Any]]:
+        from rig.runtime.gc_batch import long_lived
+
+        with long_lived():  # (as messages_of: the decoded messages live to the end of the run)
+            return {topic: self._decoded(topic, rows) for topic, rows in self.got.items()}
+
+    @staticmethod
+    def _decoded(topic: str, rows: list[tuple[bytes, bytes | None]]) -> list[Any]:
         from protocol.topics import topic_for
         from rig.runtime import wire
 
-        out: dict[str, list[Any]] = {}
-        for topic, rows in self.got.items():
-            cls = m.message_class(topic_for(topic).type)
-            keyed = []
-            for i, (_payload, att) in enumerate(rows):
-                meta = wire.unpack(att, topic)
-                keyed.append(((max(meta.pub_ns, 0), meta.src, meta.seq) if meta is not None else (0, "", 0), i))
-            decoded = []
-            for _key, i in sorted(keyed):
-                try:
-                    decoded.append(codec.decode(cls, rows[i][0]))
-                except codec.DecodeError:
-                    continue
-            out[topic] = decoded
-        return out
+        cls = m.message_class(topic_for(topic).type)
+        keyed = []
+        for i, (_payload, att) in enumerate(rows):
+            meta = wire.unpack(att, topic)
+            keyed.append(((max(meta.pub_ns, 0), meta.src, meta.seq) if meta is not None else (0, "", 0), i))
+        decoded = []
+        for _key, i in sorted(keyed):
+            try:
+                decoded.append(codec.decode(cls, rows[i][0]))
+            except codec.DecodeError:
+                continue
+        return decoded
 
 
 def _start_sink(sup: Supervisor, hub: Any) -> Any:

@@ -46,11 +46,19 @@ class Texture:
     metres_per_pixel: float  # size of a level-0 texel (m)
     name: str = "texture"
     pad: int = WRAP_PAD
+    # The padded levels are kept on disk under this key (cache_dir()) and mapped read-only at start:
+    # building them (58 MB for the default board) cost a tenth of a second at every start.
+    cache_key: str | None = None
     padded: tuple[np.ndarray, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         p = self.pad
-        padded = tuple(cv2.copyMakeBorder(lv, p, p, p, p, cv2.BORDER_WRAP) for lv in self.levels)
+
+        def build() -> tuple[np.ndarray, ...]:
+            return tuple(cv2.copyMakeBorder(lv, p, p, p, p, cv2.BORDER_WRAP) for lv in self.levels)
+
+        shapes = [(lv.shape[0] + 2 * p, lv.shape[1] + 2 * p) for lv in self.levels]
+        padded = build() if self.cache_key is None else _cached_levels(f"{self.cache_key}-pad{p}", shapes, build)
         object.__setattr__(self, "padded", padded)
 
     @property
@@ -112,7 +120,7 @@ def random_board(
         raise ValueError("size_px must be a multiple of max_square_px, itself a multiple of min_square_px")
     key = f"random_board-v1-{seed}-{size_px}-{min_square_px}-{max_square_px}-{contrast_std!r}"
     img = _cached(key, lambda: _board_image(seed, size_px, min_square_px, max_square_px, contrast_std))
-    return Texture(build_pyramid(img), metres_per_pixel, name=f"random_board(seed={seed})")
+    return Texture(build_pyramid(img), metres_per_pixel, name=f"random_board(seed={seed})", cache_key=key)
 
 
 def cache_dir() -> Path:
@@ -124,13 +132,11 @@ def cache_dir() -> Path:
     return Path(base) / "vtol-flow-rig"
 
 
-def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
-    path = cache_dir() / "textures" / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".npy")
-    try:
-        return np.load(path)
-    except (OSError, ValueError):
-        pass  # not there yet, or unreadable: build it
-    img = build()
+def _cache_path(key: str) -> Path:
+    return cache_dir() / "textures" / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".npy")
+
+
+def _store(path: Path, img: np.ndarray) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
@@ -138,7 +144,33 @@ def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
         os.replace(tmp, path)  # atomic: a concurrent reader sees the whole file or none
     except OSError:
         pass  # a read-only home: build it every time
+
+
+def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
+    path = _cache_path(key)
+    try:
+        return np.load(path)
+    except (OSError, ValueError):
+        pass  # not there yet, or unreadable: build it
+    img = build()
+    _store(path, img)
     return img
+
+
+def _cached_levels(key: str, shapes: list[tuple[int, int]],
+                   build: Callable[[], tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+    """Arrays of `shapes` (uint8) mapped read-only from the cache, or built and stored there."""
+    paths = [_cache_path(f"{key}-L{i}") for i in range(len(shapes))]
+    try:
+        levels = tuple(np.load(path, mmap_mode="r") for path in paths)
+        if [lv.shape for lv in levels] == shapes and all(lv.dtype == np.uint8 for lv in levels):
+            return levels
+    except (OSError, ValueError):
+        pass  # not there yet, or unreadable: build them
+    built = build()
+    for path, lv in zip(paths, built, strict=True):
+        _store(path, lv)
+    return built
 
 
 def _board_image(seed: int, size_px: int, min_square_px: int, max_square_px: int,

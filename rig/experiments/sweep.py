@@ -299,7 +299,8 @@ def plot(path: Path, rows: list[dict[str, Any]]) -> None:
     a3.set_xlabel("injected latency L (ms)")
     a3.set_ylabel("oscillation frequency (Hz)")
     a3.legend(fontsize=8)
-    fig.tight_layout()
+    # Fixed margins: tight_layout drew the figure once more to measure it (half of the sweep's last 0.3 s).
+    fig.subplots_adjust(left=0.045, right=0.99, bottom=0.12, top=0.93, wspace=0.22)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -41,8 +41,9 @@ FOREIGN = "ros2:"  # prefix of a foreign publisher the ROS 2 graph does not name
 class Encoded(bytes):
     """A payload that this process's runtime encoded from a typed message of the topic's type
     (rig.runtime.node.Publisher.publish, on the in-memory bus): it decodes by construction, so the
-    in-process recorder writes it without its check. Only made in this process: whatever arrives over
-    Zenoh, through a pipe or from publish_raw is plain bytes, and checked."""
+    in-process recorder writes it without its check. Only made in this process, and in the child of
+    the in-process observers for what its parent marked (rig.supervise.sink_process): whatever arrives
+    over Zenoh, from any other pipe or from publish_raw is plain bytes, and checked."""
 
     __slots__ = ()
 

@@ -28,12 +28,18 @@ from collections import deque
 from typing import Any
 
 from protocol.topics import ALL
+from rig.runtime import wire
 
 QUEUE_BYTES = 64 << 20  # what the parent holds for a child that has not read it yet
 BATCH_BYTES = 256 << 10  # the writer is woken when this much is queued ...
 TICK_S = 0.02  # ... or after this long
-FRAME = struct.Struct("<HII")  # key length, payload length, attachment length (NO_ATT: None)
+FRAME = struct.Struct("<HII")  # key length (| ENCODED), payload length, attachment length (NO_ATT: None)
 NO_ATT = 0xFFFFFFFF
+# The key length's top bit: the payload was encoded by the parent's runtime from a typed message
+# (rig.runtime.wire.Encoded). The child marks it again, so that its recorder trusts it as the parent's
+# would: without the mark it decoded and re-encoded every payload, images included, to check it (half
+# of the child's CPU in a vision landing, on the core next to the loop's).
+ENCODED = 0x8000
 
 log = logging.getLogger("rig.supervisor")
 
@@ -54,9 +60,7 @@ class SinkProcess:
         self._writer.start()
 
     def on_data(self, key: str, payload: bytes, att: bytes | None) -> None:
-        k = key.encode()
-        frame = b"".join((FRAME.pack(len(k), len(payload), NO_ATT if att is None else len(att)), k, payload,
-                          att or b""))
+        frame = encode_frame(key, payload, att)
         with self._cv:
             while self._bytes > QUEUE_BYTES and not self._broken:
                 self._cv.wait(0.1)
@@ -110,6 +114,14 @@ class SinkProcess:
         os.kill(self.pid, signal.SIGKILL)
         os.waitpid(self.pid, 0)
         return f"{', '.join(self.names)} (pid {self.pid}) not done {timeout:.1f} s after the run: killed"
+
+
+def encode_frame(key: str, payload: bytes, att: bytes | None) -> bytes:
+    k = key.encode()
+    if len(k) >= ENCODED:
+        raise ValueError(f"key of {len(k)} bytes: at most {ENCODED - 1}")
+    klen = len(k) | (ENCODED if type(payload) is wire.Encoded else 0)
+    return b"".join((FRAME.pack(klen, len(payload), NO_ATT if att is None else len(att)), k, payload, att or b""))
 
 
 def start(names: list[str], cfg: dict[str, Any], hub: Any) -> SinkProcess:
@@ -183,12 +195,14 @@ def _read_feed(rfd: int, bus: Any) -> None:
             buf += chunk
             off, n = 0, len(buf)
             while n - off >= FRAME.size:
-                klen, plen, alen = FRAME.unpack_from(buf, off)
+                flagged, plen, alen = FRAME.unpack_from(buf, off)
+                klen = flagged & ~ENCODED
                 p = off + FRAME.size
                 end = p + klen + plen + (0 if alen == NO_ATT else alen)
                 if end > n:
                     break
-                bus.put(buf[p:p + klen].decode(), bytes(buf[p + klen:p + klen + plen]),
+                payload = buf[p + klen:p + klen + plen]
+                bus.put(buf[p:p + klen].decode(), wire.Encoded(payload) if flagged & ENCODED else bytes(payload),
                         None if alen == NO_ATT else bytes(buf[p + klen + plen:end]))
                 off = end
             del buf[:off]

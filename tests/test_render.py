@@ -216,9 +216,29 @@ def test_the_padded_levels_are_mapped_from_the_cache_equal_to_built_ones_and_reb
     mapped = tx.random_board(11, size_px=1024, max_square_px=256)
     assert all(isinstance(lv, np.memmap) and not lv.flags.writeable for lv in mapped.padded)
     assert all(np.array_equal(a, b) for a, b in zip(built.padded, mapped.padded, strict=True))
-    level2 = tx._cache_path(f"random_board-v1-11-1024-2-256-45.0-pad{p}-L2")
+    (level2,) = (tmp_path / "textures" / "padded").glob("*/L2.npy")
     np.save(level2, np.zeros((8, 8), np.uint8))  # a file of the wrong shape: built again, and stored
     again = tx.random_board(11, size_px=1024, max_square_px=256)
     assert not isinstance(again.padded[2], np.memmap)
     assert np.array_equal(again.padded[2], built.padded[2])
     assert np.array_equal(np.load(level2), built.padded[2])
+
+
+def test_only_the_padded_levels_of_the_textures_used_last_stay_in_the_cache(tmp_path: Path, monkeypatch) -> None:
+    from services.camera_renderer import texture as tx
+
+    monkeypatch.setenv("RIG_CACHE_DIR", str(tmp_path))
+    root = tmp_path / "textures" / "padded"
+    first = tx.random_board(0, size_px=256, max_square_px=64)
+    for seed in range(1, tx.PADDED_SETS_KEPT):
+        tx.random_board(seed, size_px=256, max_square_px=64)
+    assert len(list(root.iterdir())) == tx.PADDED_SETS_KEPT
+    assert isinstance(tx.random_board(0, size_px=256, max_square_px=64).padded[0], np.memmap)  # used again
+    for seed in range(tx.PADDED_SETS_KEPT, tx.PADDED_SETS_KEPT + 2):  # two more: the two used longest ago go
+        tx.random_board(seed, size_px=256, max_square_px=64)
+    assert len(list(root.iterdir())) == tx.PADDED_SETS_KEPT
+    kept = tx.random_board(0, size_px=256, max_square_px=64)
+    assert isinstance(kept.padded[0], np.memmap)  # seed 0, used recently, was kept
+    assert all(np.array_equal(a, b) for a, b in zip(first.padded, kept.padded, strict=True))
+    assert not isinstance(tx.random_board(1, size_px=256, max_square_px=64).padded[0], np.memmap)  # evicted
+    assert len(list((tmp_path / "textures").glob("*.npy"))) == tx.PADDED_SETS_KEPT + 2  # board images stay

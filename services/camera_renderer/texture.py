@@ -18,10 +18,12 @@ see :meth:`Texture.level_for`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,20 +159,51 @@ def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
     return img
 
 
+PADDED_SETS_KEPT = 4  # textures whose padded levels stay in the cache (58 MB each for the default board)
+
+
 def _cached_levels(key: str, shapes: list[tuple[int, int]],
                    build: Callable[[], tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
-    """Arrays of `shapes` (uint8) mapped read-only from the cache, or built and stored there."""
-    paths = [_cache_path(f"{key}-L{i}") for i in range(len(shapes))]
+    """Arrays of `shapes` (uint8) mapped read-only from the cache, or built and stored there. The
+    padded levels of the PADDED_SETS_KEPT textures used last are kept: every run seed has a board of
+    its own, and a sweep over seeds must not fill the disk with them."""
+    folder = cache_dir() / "textures" / "padded" / hashlib.sha256(key.encode()).hexdigest()[:24]
+    paths = [folder / f"L{i}.npy" for i in range(len(shapes))]
     try:
         levels = tuple(np.load(path, mmap_mode="r") for path in paths)
         if [lv.shape for lv in levels] == shapes and all(lv.dtype == np.uint8 for lv in levels):
+            _touch(folder)  # used: the last to go
             return levels
     except (OSError, ValueError):
         pass  # not there yet, or unreadable: build them
     built = build()
     for path, lv in zip(paths, built, strict=True):
         _store(path, lv)
+    _touch(folder)
+    _evict_padded(folder.parent)
     return built
+
+
+def _touch(folder: Path) -> None:
+    # The clock's nanoseconds, not the file system's own (coarser) time of the last change: the
+    # eviction orders the sets by it.
+    now = time.time_ns()
+    with contextlib.suppress(OSError):
+        os.utime(folder, ns=(now, now))
+
+
+def _evict_padded(root: Path) -> None:
+    """Remove the padded levels of all but the PADDED_SETS_KEPT textures used last (a process that
+    has them mapped keeps its mapping; one that finds them gone builds them again)."""
+    try:
+        sets = sorted(root.iterdir(), key=lambda d: d.stat().st_mtime_ns, reverse=True)
+    except OSError:
+        return
+    for old in sets[PADDED_SETS_KEPT:]:
+        for f in old.glob("*"):
+            f.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # another process is writing there: the next eviction takes it
+            old.rmdir()
 
 
 def _board_image(seed: int, size_px: int, min_square_px: int, max_square_px: int,

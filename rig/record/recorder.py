@@ -129,7 +129,6 @@ class McapRecorder:
         rc = cfg["recorder"]
         self.path = path
         self.exclude = list(rc["exclude"])
-        self._excluded: dict[str, bool] = {}
         self._routes: dict[str, tuple[bool, str | None]] = {}  # key -> (excluded, message type)
         self.chunk_seconds = float(rc["chunk_seconds"])
         self.lockstep = cfg["run"]["clock"] == "lockstep"
@@ -148,7 +147,6 @@ class McapRecorder:
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._types: dict[str, str | None] = {}
         self._last_flush = time.monotonic()
         self._dirty = False
         self.counts: dict[str, int] = {}  # messages written per channel (rig/rejected included)
@@ -168,14 +166,6 @@ class McapRecorder:
         self._writer.add_metadata("run", {"seed": str(cfg["run"]["seed"]), "clock": cfg["run"]["clock"]})
         self._writer.flush()
 
-    def _msgtype(self, key: str) -> str | None:
-        if key not in self._types:
-            try:
-                self._types[key] = topic_for(key).type
-            except KeyError:
-                self._types[key] = None
-        return self._types[key]
-
     def _channel(self, key: str, msgtype: str) -> int:
         ch = self._channels.get(key)
         if ch is not None:
@@ -190,17 +180,17 @@ class McapRecorder:
         self._channels[key] = ch
         return ch
 
-    def excluded(self, key: str) -> bool:
-        hit = self._excluded.get(key)
-        if hit is None:
-            hit = self._excluded[key] = any(key_matches(p, key) for p in self.exclude)
-        return hit
+    def _route(self, key: str) -> tuple[bool, str | None]:
+        """(excluded by recorder.exclude, the topic's message type or None off the table), kept per key."""
+        try:
+            msgtype: str | None = topic_for(key).type
+        except KeyError:
+            msgtype = None
+        route = self._routes[key] = (any(key_matches(p, key) for p in self.exclude), msgtype)
+        return route
 
     def write(self, key: str, payload: bytes, att: bytes | None, recv_ns: int) -> None:
-        route = self._routes.get(key)
-        if route is None:
-            route = self._routes[key] = (self.excluded(key), self._msgtype(key))
-        skip, msgtype = route
+        skip, msgtype = self._routes.get(key) or self._route(key)
         if skip:
             return
         meta = wire.unpack(att, key)
@@ -224,9 +214,7 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
-            ch = self._channels.get(channel_key)
-            if ch is None:
-                ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
+            ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
             if bad is not None:
                 self.rejected[(key, bad[0])] = self.rejected.get((key, bad[0]), 0) + 1
             else:

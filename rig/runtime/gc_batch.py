@@ -16,8 +16,14 @@ from __future__ import annotations
 import gc
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 _open = 0  # batched_collection blocks open in this process
+
+
+def run_threshold(cfg: dict[str, Any]) -> int:
+    """The batched collection's threshold for a rig of `cfg`: lockstep.gc_threshold in lockstep, else 0."""
+    return int(cfg["lockstep"]["gc_threshold"]) if cfg["run"]["clock"] == "lockstep" else 0
 
 
 @contextmanager

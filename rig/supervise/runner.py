@@ -14,7 +14,7 @@ from pathlib import Path
 from protocol.topics import STANDBY
 from rig.config import loads_resolved
 from rig.runtime import realtime as rt_settings
-from rig.runtime.gc_batch import batched_collection
+from rig.runtime.gc_batch import batched_collection, run_threshold
 from rig.runtime.logs import setup_logging
 from rig.supervise import process_identity
 
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%s up (%s)", args.service, "lockstep" if lockstep else "realtime")
 
         # In lockstep the observers too (rig.runtime.gc_batch): they take every message of the run.
-        gc_threshold = int(cfg["lockstep"]["gc_threshold"]) if cfg["run"]["clock"] == "lockstep" else 0
+        gc_threshold = run_threshold(cfg)
 
         def run() -> None:
             with batched_collection(gc_threshold):

@@ -27,7 +27,7 @@ from protocol.stamps import to_time
 from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY, RECORDER_FLUSH, STANDBY
 from rig.config import dumps
 from rig.runtime import wire
-from rig.runtime.gc_batch import batched_collection
+from rig.runtime.gc_batch import batched_collection, run_threshold
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
 from rig.services import SUPERVISOR, interface, interfaces, lockstep_order, needed, stop_order
 from rig.supervise import forked, inprocess, process_identity, standbys
@@ -215,7 +215,7 @@ class Supervisor:
         self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
         self.cfg["run"]["supervisor"] = process_identity.identity(os.getpid())
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
-        with batched_collection(int(self.cfg["lockstep"]["gc_threshold"]) if self.lockstep else 0):
+        with batched_collection(run_threshold(self.cfg)):
             return self._run_and_summarize()
 
     def _run_and_summarize(self) -> int:

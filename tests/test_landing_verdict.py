@@ -7,8 +7,10 @@ import json
 
 import pytest
 
-from rig.record.analysis import height_series, messages, stamp_s
-from rig.record.summary import summarize
+from protocol import messages as m
+from protocol.topics import VEHICLE_CONTACT, VEHICLE_ODOM
+from rig.record.analysis import height_series, messages, messages_of, stamp_s
+from rig.record.summary import SUMMARY_TOPICS, summarize
 from tests.conftest import run_rig, summary
 
 FAST = ["--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=1.0", "--duration", "15"]
@@ -77,3 +79,28 @@ def test_a_failsafe_episode_is_reported(tmp_path):
     assert ep["reason"].startswith("flow stale") and ep["phase"] == "failsafe"
     assert ep["ended_in"] is not None and ep["end_s"] > ep["start_s"]
     assert "FAILSAFE at" in p.stdout and "flow stale" in p.stdout
+
+
+def test_out_of_range_messages_of_a_stray_publisher_make_no_touchdown(tmp_path):
+    # A hover (no touchdown), then what a fuzzer put on the wire and the recorder kept: a vehicle 100 km
+    # below the deck and a contact at 210 m/s, stamped within the run. No subscriber takes them (the
+    # runtime's content checks), so the summary does not either.
+    p = run_rig(tmp_path, "--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=100.0",
+                "--duration", "3")
+    assert p.returncode == 0, p.stdout + p.stderr
+    cfg = json.loads((tmp_path / "config.resolved.json").read_text())
+    got = messages_of(tmp_path / "rig.mcap", SUMMARY_TOPICS)
+    genuine = summarize(tmp_path / "rig.mcap", cfg, copy.deepcopy(got))
+    assert genuine["touchdown"] is None and genuine["hard_landing"] is None
+    stray = copy.deepcopy(got[VEHICLE_ODOM][len(got[VEHICLE_ODOM]) // 2])
+    stray.pose.pose.position.z = 1e5
+    got[VEHICLE_ODOM].insert(len(got[VEHICLE_ODOM]) // 2 + 1, stray)
+    assert summarize(tmp_path / "rig.mcap", cfg, copy.deepcopy(got))["touchdown"] is None
+    got[VEHICLE_CONTACT].append(m.Contact(header=copy.deepcopy(stray.header), in_contact=True, height=0.05,
+                                          relative_velocity=m.Vector3(z=210.95)))
+    fuzzed = summarize(tmp_path / "rig.mcap", cfg, got)
+    assert fuzzed["touchdown"] is None and fuzzed["hard_landing"] is None
+    assert fuzzed["counts"] == genuine["counts"]
+    # The same contact in range is one the controller would take: then it is the touchdown.
+    got[VEHICLE_CONTACT][-1].relative_velocity.z = 2.0
+    assert summarize(tmp_path / "rig.mcap", cfg, got)["hard_landing"] is True

@@ -10,6 +10,7 @@ import numpy as np
 
 from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
 from rig.record.analysis import fit_decay_rate, height_series, messages_of, odom_series, relative_position, stamp_s
+from rig.runtime.validation import content_reason, limits_from_config
 
 
 def predicted_alpha(cfg: dict[str, Any]) -> float:
@@ -35,15 +36,18 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
     if not mcap_path.exists():
         return {"error": f"no recording at {mcap_path}"}
     epoch = cfg["run"].get("epoch_ns", 0) / 1e9  # report scenario time (0 at the start of the run)
-    # Only what is stamped within the run: a fuzzer's or a stray publisher's messages stamped far
-    # away (the recorder keeps every payload on the wire) do not make a touchdown or a phase.
+    # Only what is stamped within the run and what the rig's subscribers would take (the runtime's
+    # content checks: finite, in range): a fuzzer's or a stray publisher's messages (the recorder keeps
+    # every payload on the wire), stamped far away or holding a vehicle 100 km below the deck, do not
+    # make a touchdown or a phase.
     lo, hi = epoch - 60.0, epoch + float(cfg["run"]["duration"]) + 60.0
+    lim = limits_from_config(cfg)
 
     if got is None:  # one pass over the file for every topic the summary reads
         got = messages_of(mcap_path, SUMMARY_TOPICS)
 
     def read(topic: str) -> list[Any]:
-        return [x for x in got[topic] if lo <= stamp_s(x) <= hi]
+        return [x for x in got[topic] if lo <= stamp_s(x) <= hi and content_reason(topic, x, lim) is None]
 
     vehicle = read(VEHICLE_ODOM)
     deck = read(DECK_ODOM)

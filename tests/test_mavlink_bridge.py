@@ -93,6 +93,27 @@ def test_codec_conventions() -> None:
     assert (r[0][2], r[1][2], r[2][2]) == pytest.approx(tuple(c / t for c in u))  # thrust direction kept
 
 
+def test_touchdown_velocity_does_not_depend_on_how_late_the_land_detector_reports() -> None:
+    # 25 Hz flow: a descent at 0.2 m/s onto a deck at h = 0.05 m (touchdown at t = 2.0), then on the
+    # ground with range noise of a few mm and the flow's w h jittering around zero.
+    hist = []
+    for i in range(150):
+        t = i / 25
+        if t < 2.0:
+            h, v = 0.05 + 0.2 * (2.0 - t), (0.0, 0.01, 0.2)
+        else:
+            h, v = 0.05 + 0.004 * math.sin(7 * t), (0.0, 0.0, 0.02 * math.sin(11 * t))
+        hist.append((t, v, h))
+    for delay in (0.1, 0.6, 2.5):  # PX4's land detector: 0.3-2 s, later on a busy link
+        report = 2.0 + delay
+        seen = [x for x in hist if x[0] <= report]
+        assert mc.touchdown_velocity(seen, report) == (0.0, 0.01, 0.2), delay
+    # No sample above the settled height (the report came after a hop on the ground): the last 0.5 s.
+    ground = [x for x in hist if x[0] >= 2.0]
+    assert mc.touchdown_velocity(ground, 5.96)[2] == max(v[2] for t, v, _ in ground if t >= 5.46)
+    assert mc.touchdown_velocity([], 1.0) == (0.0, 0.0, 0.0)
+
+
 def test_offboard_state_machine() -> None:
     ob = Offboard(OffboardConfig(prime_s=1.2, request_offboard=True, arm=True))
     assert not ob.may_send(0.0, 0.0) and ob.state == WAITING

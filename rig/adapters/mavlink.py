@@ -46,6 +46,7 @@ STREAMS = {ML.MAVLINK_MSG_ID_HIGHRES_IMU: ("HIGHRES_IMU", "imu_rate_hz"),
            ML.MAVLINK_MSG_ID_DISTANCE_SENSOR: ("DISTANCE_SENSOR", "distance_rate_hz"),
            ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", None)}
 STATE_RATE_HZ = 5.0
+RECENT_S = 3.0  # (s) flow kept for the touchdown velocity: PX4's land detector reports 0.3-2 s late
 NOT_AUTOPILOTS = (ML.MAV_TYPE_GCS, ML.MAV_TYPE_ONBOARD_CONTROLLER)
 DOWNWARD = ML.MAV_SENSOR_ROTATION_PITCH_270
 
@@ -85,7 +86,7 @@ class Bridge:
         self.highres = False
         self.landed: int | None = None
         self.was_in_air = False
-        self.recent_v: deque[tuple[float, mc.Vec3]] = deque(maxlen=64)  # (t, w h): relative velocity
+        self.recent_v: deque[tuple[float, mc.Vec3, float]] = deque()  # (t, w h, h) of the last RECENT_S
         self.seen: dict[str, int] = {}
         self.requested: dict[int, int] = {}
         self.last_request: dict[int, float] = {}
@@ -203,7 +204,10 @@ class Bridge:
             status = m.OpticalFlow.STATUS_DEGRADED  # vertical flow unknown (no range): w_z = 0
         w, wb = res
         if status == m.OpticalFlow.STATUS_OK and hr is not None:
-            self.recent_v.append((stamp / 1e9, (w[0] * hr[0], w[1] * hr[0], w[2] * hr[0])))
+            t = stamp / 1e9
+            self.recent_v.append((t, (w[0] * hr[0], w[1] * hr[0], w[2] * hr[0]), hr[0]))
+            while self.recent_v[0][0] < t - RECENT_S:
+                self.recent_v.popleft()
         quality = msg.quality / 255.0 if status != m.OpticalFlow.STATUS_FAILED else 0.0
         self.flow_pub.publish(m.OpticalFlow(
             header=m.Header(stamp=to_time(stamp), frame_id=frames.WORLD),
@@ -224,11 +228,10 @@ class Bridge:
 
     def publish_contact(self, touching: bool) -> None:
         """Contact from the autopilot's land detector (it reports late, after the range has settled): the
-        relative velocity is the fastest descent (w h) seen in the last 0.5 s of flow."""
+        relative velocity is the fastest descent (w h) of the flow in the 0.5 s before the height
+        settled (mavlink_codec.touchdown_velocity)."""
         h = self.range.samples[-1][1] if self.range.samples else 0.0
-        t_now = self.now()
-        recent = [v for t, v in self.recent_v if t >= t_now - 0.5]
-        v = max(recent, key=lambda x: x[2]) if recent else (0.0, 0.0, 0.0)
+        v = mc.touchdown_velocity(self.recent_v, self.now())
         self.contact_pub.publish(m.Contact(header=m.Header(stamp=self.node.stamp(), frame_id=frames.WORLD),
                                            in_contact=touching, height=h,
                                            relative_velocity=m.Vector3(x=v[0], y=v[1], z=v[2])))

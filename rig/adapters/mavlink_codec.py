@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from protocol import frames
@@ -150,6 +151,23 @@ def world_flow(v_over_d: Vec3, attitude: Quat, w_z: float | None) -> tuple[Vec3,
     bz = (a_z - r[2][0] * bx - r[2][1] * by) / c
     w = tuple(r[i][0] * bx + r[i][1] * by + r[i][2] * bz for i in range(3))
     return (w[0], w[1], w[2]), (bx, by, bz)
+
+
+def touchdown_velocity(history: Sequence[tuple[float, Vec3, float]], now: float, settle: float = 0.03,
+                       before: float = 0.5) -> Vec3:
+    """The relative velocity of a touchdown that a land detector reports late: the fastest descent
+    (largest z of w h) in the `before` seconds up to the first flow sample at the height the vehicle
+    settled at (within `settle` m) after the last one above it. `history` holds (t, w h, h) in time
+    order, stamped on the autopilot's clock mapped to the rig's, so the delay of the report itself does
+    not matter (PX4's land detector takes 0.3-2 s, more on a busy link). Without a sample above the
+    settled height, the last `before` seconds before `now`; without any sample, zero."""
+    if not history:
+        return (0.0, 0.0, 0.0)
+    floor = history[-1][2]
+    i = next((k for k in range(len(history) - 1, -1, -1) if history[k][2] > floor + settle), None)
+    end = now if i is None else history[min(i + 1, len(history) - 1)][0]
+    recent = [v for t, v, _ in history if end - before <= t <= end]
+    return max(recent, key=lambda x: x[2]) if recent else (0.0, 0.0, 0.0)
 
 
 @dataclass

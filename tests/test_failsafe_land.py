@@ -30,7 +30,8 @@ class Sim:
     """eq 5 at 960 Hz; every 4th tick an IMU sample, every 32nd a flow sample, every 64th a step."""
 
     def __init__(self, h0: float = 3.2, deck: tuple[float, float] = (0.0, 0.3),
-                 disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0), **cfg: object) -> None:
+                 disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0), report_delay: float = 0.0,
+                 **cfg: object) -> None:
         self.amp, self.freq = deck
         self.p = [0.0, 0.0, -h0]
         self.v = [0.0, 0.0, 0.0]
@@ -43,6 +44,12 @@ class Sim:
         self.steps: list[tuple[float, float, Phase, tuple[float, float, float]]] = []  # (t, h, phase, u)
         self.flows: list[tuple[float, float]] = []  # (t, w_z) given to the controller
         self.alarms: list[tuple[float, str]] = []  # (t, ControllerStatus.alarm)
+        # A land detector reports the contact report_delay after the gear touched (PX4: 0.3-2 s); until
+        # then the vehicle rests on the deck while the command presses it down, and lifts off when not.
+        self.report_delay = report_delay
+        self.touched: tuple[float, float] | None = None  # (t, vertical speed relative to the deck)
+        self.on_deck = False
+        self.lift = 0.0  # (m) highest gear height above the deck after the first touch
 
     @property
     def t(self) -> float:
@@ -52,12 +59,23 @@ class Sim:
         w = 2 * math.pi * self.freq
         return self.amp * math.sin(w * t), self.amp * w * math.cos(w * t)
 
+    def deck_accel(self, t: float) -> float:
+        w = 2 * math.pi * self.freq
+        return -self.amp * w * w * math.sin(w * t)
+
     def height(self) -> float:
         return self.deck(self.t)[0] - self.p[2]
 
     def accel(self) -> list[float]:
         a = [(self.d[i] - self.u[i]) / M for i in range(3)]
         a[2] += G  # eq 5
+        return a
+
+    def actual_accel(self, t: float) -> list[float]:
+        a = self.accel()
+        if self.on_deck and a[2] >= self.deck_accel(t):  # pressed onto the deck: it carries the vehicle
+            return [0.0, 0.0, self.deck_accel(t)]
+        self.on_deck = False
         return a
 
     def run(self, t_end: float, cut: tuple[float, float] | None = None,
@@ -67,8 +85,8 @@ class Sim:
         dt = 1.0 / 960.0
         while self.t < t_end - 1e-9 and self.contact is None:
             t = self.t
-            if self.n % 4 == 0:
-                a = self.accel()
+            if self.n % 4 == 0:  # the IMU feels the deck's support, not the impact (a sample misses it)
+                a = self.actual_accel(t)
                 self.c.on_imu(t, t, (a[0], a[1], a[2] - G), (0.0, 0.0, 0.0, 1.0))  # specific force, level
             if self.n % 32 == 0 and not (cut and cut[0] <= t < cut[1]):
                 zg, vg = self.deck(t)
@@ -83,13 +101,21 @@ class Sim:
                 self.u = o.u
                 self.steps.append((t, self.height(), o.phase, o.u))
                 self.alarms.append((t, o.status.alarm))
-            a = self.accel()
+            a = self.actual_accel(t)
             for i in range(3):
                 self.p[i] += self.v[i] * dt + 0.5 * a[i] * dt * dt
                 self.v[i] += a[i] * dt
             self.n += 1
+            zg, vg = self.deck(self.t)
+            if self.touched is not None:
+                self.lift = max(self.lift, self.height() - 0.05)
             if self.height() <= 0.05:  # the gear touches
-                self.contact = (self.t, self.v[2] - self.deck(self.t)[1])
+                if self.touched is None:
+                    self.touched = (self.t, self.v[2] - vg)
+                self.on_deck = True
+                self.p[2], self.v = zg - 0.05, [0.0, 0.0, vg]  # rests on the deck (friction: no sliding)
+            if self.on_deck and self.touched is not None and self.t >= self.touched[0] + self.report_delay:
+                self.contact = self.touched
                 self.c.on_contact(self.t)
         return self.contact
 
@@ -320,3 +346,31 @@ def test_a_flow_that_comes_and_goes_does_not_stall_the_descent_in_holds() -> Non
     for k, t0 in enumerate(entries):
         stage = next(a for t, a in sim.alarms if t >= t0 and "failsafe" in a)
         assert ("failsafe hold" if k == 0 else "failsafe descent") in stage, (k, stage)
+
+
+@pytest.mark.parametrize("deck", [(0.0, 0.3), SEA], ids=["still", "sea"])
+def test_a_late_contact_report_finds_the_vehicle_still_on_the_deck(deck: tuple[float, float]) -> None:
+    """A land detector reports the touchdown 1 s late (PX4: 0.3-2 s). The IMU never saw the impact, so
+    its velocity estimate still descends and predicts a large w_z; the flow says the descent stopped.
+    In the final approach that is the touchdown, not a bad sample: the vehicle stays pressed on the deck
+    (the final approach's thrust deficit) until the report, with no failsafe (a failsafe there coasts
+    h_est into the deck on the descending estimate and holds the height: it lifts the vehicle off)."""
+    sim = Sim(deck=deck, land_at=5.0, report_delay=1.0)
+    contact = sim.run(40.0)
+    assert contact is not None and sim.touched is not None, "no touchdown reported"
+    assert 0.0 < contact[1] <= 0.5, contact
+    assert sim.lift < 0.01, sim.lift  # it never left the deck
+    after = {p for t, _, p, _ in sim.steps if t >= sim.touched[0]}
+    assert after == {Phase.LANDING}, after
+    assert sim.c.gate.exempted >= 1  # the stopped samples the gate would have rejected
+    reported = next(r for r in sim.c.transitions if r.to_phase is Phase.TOUCHDOWN)
+    assert reported.time == pytest.approx(sim.touched[0] + 1.0, abs=2 / 960)
+
+
+def test_the_deck_exemption_covers_only_a_stopped_vertical_axis() -> None:
+    gate = FlowGate(FlowGateConfig(gate=0.5))
+    assert gate.check((0.0, 0.0, 0.0), (0.0, 0.0, 3.0), exempt_z=True) and gate.last_exempt
+    assert not gate.check((6.0, 0.0, 0.0), (0.0, 0.0, 3.0), exempt_z=True)  # a lateral spike is not
+    assert not gate.check((0.0, 0.0, 0.0), (0.0, 0.0, 3.0))
+    assert gate.check((0.0, 0.0, 2.9), (0.0, 0.0, 3.0), exempt_z=True) and not gate.last_exempt
+    assert (gate.exempted, gate.rejected) == (1, 2)

@@ -49,6 +49,12 @@ from services.controller.position_estimate import PositionEstimator
 from services.controller.velocity_estimate import VelocityEstimator, world_acceleration
 
 GATE_MIN_HEIGHT = 0.05  # (m) the spike gate's predicted flow uses at least this height
+# (m/s) In the final approach a sample whose relative speed |w_z| h_est is below this is the deck
+# stopping the descent, which the IMU's velocity estimate misses (a sample at 100-1000 Hz does not see
+# the impact): it passes the innovation gate. A third of the final approach's settled descent (0.15 m/s).
+# Its w_z moves u_z by at most m k_f this (0.17 N with the defaults), and its lateral axes are gated as
+# any sample's, so no spike gets through.
+CONTACT_SPEED = 0.05
 
 
 class Controller:
@@ -83,6 +89,7 @@ class Controller:
         self._autostarted = False
         self._land_done = False
         self._final = False
+        self._deck_noted = False  # landing.deck_contact told in this phase
 
     # -- read-only state -------------------------------------------------------------------------------
     @property
@@ -171,7 +178,8 @@ class Controller:
             h = self._estimator.height
             self._velocity.anchor_relative(stamp, tuple(c * h for c in sample.w))
             return
-        if predicted is not None and self.phase in FLOW_PHASES and not self._gate.check(sample.w, predicted):
+        if (predicted is not None and self.phase in FLOW_PHASES
+                and not self._gate.check(sample.w, predicted, exempt_z=self._stopped_on_deck(sample.w))):
             if self._gate.consecutive == 1:
                 self._emit(t, WARN, "flow.rejected",
                            f"flow sample rejected by the innovation gate: |w - w_predicted| = "
@@ -179,6 +187,12 @@ class Controller:
                            {"w": " ".join(f"{c:.3f}" for c in sample.w),
                             "predicted": " ".join(f"{c:.3f}" for c in predicted)})
             return
+        if self._gate.last_exempt and not self._deck_noted:
+            self._deck_noted = True
+            self._emit(t, INFO, "landing.deck_contact",
+                       f"the descent stopped at h_est = {self._estimator.height:.3f} m in the final approach "
+                       f"(|w - w_predicted| = {self._gate.last_innovation:.2f} 1/s): the deck; the flow is "
+                       "taken until the contact is reported")
         self._flow = sample
         self._estimator.update(stamp, sample.w)
         h = self._estimator.height
@@ -326,6 +340,11 @@ class Controller:
         h = max(h, GATE_MIN_HEIGHT)
         return (r[0] / h, r[1] / h, r[2] / h)
 
+    def _stopped_on_deck(self, w: Vec3) -> bool:
+        """The sample says the descent stopped in the final approach: the deck (see CONTACT_SPEED)."""
+        return (self._final and self.phase is Phase.LANDING
+                and abs(w[2]) * self._estimator.height <= CONTACT_SPEED)
+
     def _final_thrust(self, w_z: float) -> float:
         """u_z of the final approach: m g less the deficit m g f, plus the speed term m k_f (w_z h_est)."""
         cfg = self._cfg
@@ -397,6 +416,7 @@ class Controller:
         self._osc.reset()
         self._osc_stamp = None
         self._final = False
+        self._deck_noted = False
         if phase is Phase.HOVER:
             if before is Phase.IDLE:
                 self._hover.reset()  # ∫_0^t of eq 8 starts at the start of hover

@@ -14,6 +14,12 @@ of the command the true sample would give, and a rejected one gives the command 
 sample. With the defaults (bound 0.5 1/s, m = 0.85 kg, k = 6 1/s) that is 2.6 N on u_z, where a
 spike of w_z = 6.18 1/s at w_z ≈ 0.3 would move it by 30 N (the thrust limit).
 
+The deck is the one thing the prediction cannot know: in the final approach the IMU does not see
+the impact (a sample misses it), so at touchdown its estimate keeps descending while the flow says
+the descent stopped. There the controller exempts the vertical axis of a sample whose relative speed
+|w_z| h_est is below CONTACT_SPEED (controller.py): its w_z can move u_z by at most m k_f
+CONTACT_SPEED (0.17 N), and its lateral axes are gated as any sample's.
+
 A real change must not be locked out: `gate_rejections` consecutive rejections are a flow
 problem (the failsafe takes over, and resumes once the flow is consistent again).
 """
@@ -48,16 +54,26 @@ class FlowGate:
         self.rejected = 0
         self.accepted = 0
         self.last_innovation = 0.0  # (1/s) largest |w_i - ŵ_i| of the last sample checked
+        self.exempted = 0  # samples outside the bound accepted as exempt (check)
+        self.last_exempt = False
         self._worst = 0.0
 
     def innovation(self, w: Sequence[float], predicted: Sequence[float]) -> float:
         return max(abs(float(a) - float(b)) for a, b in zip(w, predicted, strict=True))
 
-    def check(self, w: Sequence[float], predicted: Sequence[float]) -> bool:
-        """True: accept the sample. Updates the counters."""
+    def check(self, w: Sequence[float], predicted: Sequence[float], exempt_z: bool = False) -> bool:
+        """True: accept the sample. Updates the counters. exempt_z: the controller knows the vertical
+        axis to be right where the prediction is not (the deck stopped the descent); the sample is
+        accepted when its lateral axes are inside the bound, counted in `exempted` when its vertical
+        one is not (`last_exempt`: this one was)."""
         d = self.innovation(w, predicted)
         self.last_innovation = d
-        if d <= self.config.gate or not math.isfinite(self.config.gate):
+        unbounded = not math.isfinite(self.config.gate)
+        inside = d <= self.config.gate or unbounded
+        lateral = inside or (exempt_z and self.innovation(w[:2], predicted[:2]) <= self.config.gate)
+        self.last_exempt = lateral and not inside
+        self.exempted += self.last_exempt
+        if lateral:
             self.accepted += 1
             self.consecutive = 0
             self._worst = 0.0

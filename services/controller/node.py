@@ -121,4 +121,5 @@ def setup(node: ServiceNode) -> None:
     node.timer("step", step)
     node.on_params(lambda: {"phase": str(ctl.phase), **ctl.gains,
                             "k_min": ctl.gain_condition.k_min, "margin": ctl.gain_condition.margin,
-                            "flow_gate": {"accepted": ctl.gate.accepted, "rejected": ctl.gate.rejected}})
+                            "flow_gate": {"accepted": ctl.gate.accepted, "rejected": ctl.gate.rejected,
+                                          "deck_exempted": ctl.gate.exempted}})

@@ -44,6 +44,7 @@ class Sim:
         self.steps: list[tuple[float, float, Phase, tuple[float, float, float]]] = []  # (t, h, phase, u)
         self.flows: list[tuple[float, float]] = []  # (t, w_z) given to the controller
         self.alarms: list[tuple[float, str]] = []  # (t, ControllerStatus.alarm)
+        self.events: list[str] = []  # codes of the controller's events
         # A land detector reports the contact report_delay after the gear touched (PX4: 0.3-2 s); until
         # then the vehicle rests on the deck while the command presses it down, and lifts off when not.
         self.report_delay = report_delay
@@ -101,6 +102,7 @@ class Sim:
                 self.u = o.u
                 self.steps.append((t, self.height(), o.phase, o.u))
                 self.alarms.append((t, o.status.alarm))
+                self.events.extend(e.code for e in o.events)
             a = self.actual_accel(t)
             for i in range(3):
                 self.p[i] += self.v[i] * dt + 0.5 * a[i] * dt * dt
@@ -363,8 +365,19 @@ def test_a_late_contact_report_finds_the_vehicle_still_on_the_deck(deck: tuple[f
     after = {p for t, _, p, _ in sim.steps if t >= sim.touched[0]}
     assert after == {Phase.LANDING}, after
     assert sim.c.gate.exempted >= 1  # the stopped samples the gate would have rejected
+    assert sim.events.count("landing.deck_contact") == 1, sim.events
     reported = next(r for r in sim.c.transitions if r.to_phase is Phase.TOUCHDOWN)
     assert reported.time == pytest.approx(sim.touched[0] + 1.0, abs=2 / 960)
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.1, 0.3])
+def test_the_deck_contact_is_told_once(delay: float) -> None:
+    sim = Sim(land_at=5.0, report_delay=delay)
+    assert sim.run(40.0) is not None
+    for k in range(1, 10):  # resting on the deck after the report
+        sim.c.on_flow(sim.t + k / 30, (0.0, 0.0, 0.0), stamp=sim.t + k / 30)
+    sim.events.extend(e.code for e in sim.c.step(sim.t + 0.4).events)
+    assert sim.events.count("landing.deck_contact") == 1, sim.events
 
 
 def test_the_deck_exemption_covers_only_a_stopped_vertical_axis() -> None:

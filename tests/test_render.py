@@ -242,3 +242,22 @@ def test_only_the_padded_levels_of_the_textures_used_last_stay_in_the_cache(tmp_
     assert all(np.array_equal(a, b) for a, b in zip(first.padded, kept.padded, strict=True))
     assert not isinstance(tx.random_board(1, size_px=256, max_square_px=64).padded[0], np.memmap)  # evicted
     assert len(list((tmp_path / "textures").glob("*.npy"))) == tx.PADDED_SETS_KEPT + 2  # board images stay
+
+
+def test_only_the_board_images_used_last_stay_in_the_cache(tmp_path: Path, monkeypatch) -> None:
+    from services.camera_renderer import texture as tx
+
+    monkeypatch.setenv("RIG_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(tx, "BOARDS_KEPT", 3)
+    images = tmp_path / "textures"
+
+    def board(seed: int) -> np.ndarray:
+        return tx._cached(f"board-{seed}", lambda: np.full((4, 4), seed, np.uint8))
+
+    for seed in range(3):
+        board(seed)
+    assert len(list(images.glob("*.npy"))) == 3
+    assert board(0)[0, 0] == 0  # used again: now the last to go
+    board(3)
+    board(4)  # two more: 1 and 2, used longest ago, go
+    assert sorted(np.load(p)[0, 0] for p in images.glob("*.npy")) == [0, 3, 4]

@@ -148,14 +148,23 @@ def _store(path: Path, img: np.ndarray) -> None:
         pass  # a read-only home: build it every time
 
 
+BOARDS_KEPT = 16  # board images that stay in the cache (16 MB each for the default board)
+
+
 def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
+    """The image stored under `key`, or built and stored. Only the BOARDS_KEPT images used last are
+    kept: every run seed has a board of its own."""
     path = _cache_path(key)
     try:
-        return np.load(path)
+        img = np.load(path)
+        _touch(path)
+        return img
     except (OSError, ValueError):
         pass  # not there yet, or unreadable: build it
     img = build()
     _store(path, img)
+    _touch(path)
+    _evict(sorted(path.parent.glob("*.npy")), BOARDS_KEPT)
     return img
 
 
@@ -184,26 +193,40 @@ def _cached_levels(key: str, shapes: list[tuple[int, int]],
     return built
 
 
-def _touch(folder: Path) -> None:
+def _touch(path: Path) -> None:
     # The clock's nanoseconds, not the file system's own (coarser) time of the last change: the
-    # eviction orders the sets by it.
+    # eviction orders the entries by it.
     now = time.time_ns()
     with contextlib.suppress(OSError):
-        os.utime(folder, ns=(now, now))
+        os.utime(path, ns=(now, now))
+
+
+def _used_ns(path: Path) -> int:
+    try:
+        return path.stat().st_mtime_ns
+    except OSError:
+        return 0  # gone already
+
+
+def _evict(entries: list[Path], kept: int) -> None:
+    """Remove all but the `kept` entries (files, or folders of files) used last. A process that has
+    one mapped keeps its mapping; one that finds it gone builds it again."""
+    for old in sorted(entries, key=_used_ns, reverse=True)[kept:]:
+        if old.is_dir():
+            for f in old.glob("*"):
+                f.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):  # another process is writing there: the next eviction takes it
+                old.rmdir()
+        else:
+            old.unlink(missing_ok=True)
 
 
 def _evict_padded(root: Path) -> None:
-    """Remove the padded levels of all but the PADDED_SETS_KEPT textures used last (a process that
-    has them mapped keeps its mapping; one that finds them gone builds them again)."""
+    """Remove the padded levels of all but the PADDED_SETS_KEPT textures used last."""
     try:
-        sets = sorted(root.iterdir(), key=lambda d: d.stat().st_mtime_ns, reverse=True)
+        _evict(list(root.iterdir()), PADDED_SETS_KEPT)
     except OSError:
         return
-    for old in sets[PADDED_SETS_KEPT:]:
-        for f in old.glob("*"):
-            f.unlink(missing_ok=True)
-        with contextlib.suppress(OSError):  # another process is writing there: the next eviction takes it
-            old.rmdir()
 
 
 def _board_image(seed: int, size_px: int, min_square_px: int, max_square_px: int,

@@ -69,3 +69,29 @@ def test_flow_cut_mid_landing_touches_down_softly(tmp_path_factory: pytest.TempP
     hs = height_series(messages(mcap, "rig/vehicle/odom"), messages(mcap, "rig/deck/odom"))
     after = hs.values[hs.t >= cut_at, 0]
     assert after.max() < height + 0.2 + 0.05  # never climbs away (0.2: the deck's travel)
+
+
+@pytest.mark.parametrize("deck", list(DECKS))
+def test_without_flow_and_without_the_contact_the_vehicle_stays_on_the_deck(
+        tmp_path_factory: pytest.TempPathFactory, tmp_path: Path, deck: str) -> None:
+    """The flow cut at 0.6 m and the contact never reaching the controller (a dropped link; a flight
+    controller's land detector that never reports): the failsafe lands and stays on the deck. Its
+    velocity estimate integrates the IMU, whose sample after the touchdown carries the impact; a point
+    sample missed it, the estimate went on descending at the touchdown speed, and the failsafe's
+    velocity loop climbed away at that speed (0.6 m above the deck 17 s later, still climbing)."""
+    t, h = uncut_heights(tmp_path_factory, deck)
+    cut_at = round(float(t[np.argmax((t > 5.0) & (h < 0.6))]), 3)
+    links = (f'links=[{{topic="rig/flow", subscriber="controller", drop=1.0, start={cut_at}}}, '
+             '{topic="rig/vehicle/contact", subscriber="controller", drop=1.0}]')
+    cfg = experiment_config([*sets(deck, None)[:-1], "run.duration=40", links], [], "lockstep")
+    assert Supervisor(cfg, tmp_path / "cut", in_process=True).run() == 0
+    mcap = tmp_path / "cut" / "rig.mcap"
+    t_td, v_rel = first_contact(mcap)
+    assert 0.0 < v_rel <= SAFE and t_td < 30.0, (t_td, v_rel)
+    hs = height_series(messages(mcap, "rig/vehicle/odom"), messages(mcap, "rig/deck/odom"))
+    after = hs.values[hs.t > t_td, 0]
+    assert hs.t[-1] - t_td > 10.0
+    # Without flow the failsafe cannot follow the deck: it may float while the deck falls away below it.
+    assert after.max() < 0.05 + 0.2 + 0.02, after.max()  # gear height + the deck's travel
+    assert after[-1] == pytest.approx(0.05, abs=1e-6)  # on the deck at the end
+    assert {s.phase for s in messages(mcap, "rig/controller/status") if stamp_s(s) > t_td} == {"failsafe"}

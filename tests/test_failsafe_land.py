@@ -31,7 +31,7 @@ class Sim:
 
     def __init__(self, h0: float = 3.2, deck: tuple[float, float] = (0.0, 0.3),
                  disturbance: tuple[float, float, float] = (0.0, 0.0, 0.0), report_delay: float = 0.0,
-                 **cfg: object) -> None:
+                 impact_imu: bool = False, **cfg: object) -> None:
         self.amp, self.freq = deck
         self.p = [0.0, 0.0, -h0]
         self.v = [0.0, 0.0, 0.0]
@@ -51,6 +51,10 @@ class Sim:
         self.touched: tuple[float, float] | None = None  # (t, vertical speed relative to the deck)
         self.on_deck = False
         self.lift = 0.0  # (m) highest gear height above the deck after the first touch
+        # impact_imu: the IMU sample after a touch carries its velocity change (the mean specific
+        # force over the sample's interval, as a real IMU's filtered and integrated output does).
+        self.impact_imu = impact_imu
+        self._impact = [0.0, 0.0, 0.0]  # (m/s) velocity change not yet in an IMU sample
 
     @property
     def t(self) -> float:
@@ -88,6 +92,9 @@ class Sim:
             t = self.t
             if self.n % 4 == 0:  # the IMU feels the deck's support, not the impact (a sample misses it)
                 a = self.actual_accel(t)
+                if self.impact_imu:
+                    a = [a[i] + self._impact[i] * 240.0 for i in range(3)]
+                    self._impact = [0.0, 0.0, 0.0]
                 self.c.on_imu(t, t, (a[0], a[1], a[2] - G), (0.0, 0.0, 0.0, 1.0))  # specific force, level
             if self.n % 32 == 0 and not (cut and cut[0] <= t < cut[1]):
                 zg, vg = self.deck(t)
@@ -115,7 +122,9 @@ class Sim:
                 if self.touched is None:
                     self.touched = (self.t, self.v[2] - vg)
                 self.on_deck = True
-                self.p[2], self.v = zg - 0.05, [0.0, 0.0, vg]  # rests on the deck (friction: no sliding)
+                v = [0.0, 0.0, vg]  # rests on the deck (friction: no sliding)
+                self._impact = [self._impact[i] + v[i] - self.v[i] for i in range(3)]
+                self.p[2], self.v = zg - 0.05, v
             if self.on_deck and self.touched is not None and self.t >= self.touched[0] + self.report_delay:
                 self.contact = self.touched
                 self.c.on_contact(self.t)
@@ -387,3 +396,19 @@ def test_the_deck_exemption_covers_only_a_stopped_vertical_axis() -> None:
     assert not gate.check((0.0, 0.0, 0.0), (0.0, 0.0, 3.0))
     assert gate.check((0.0, 0.0, 2.9), (0.0, 0.0, 3.0), exempt_z=True) and not gate.last_exempt
     assert (gate.exempted, gate.rejected) == (1, 2)
+
+
+@pytest.mark.parametrize("deck", [(0.0, 0.3), SEA], ids=["still", "sea"])
+def test_flow_cut_and_a_late_contact_report_the_vehicle_stays_on_the_deck(deck: tuple[float, float]) -> None:
+    """The flow cut at five heights and the contact reported 1 s after the gear touched. The IMU's
+    sample after the touchdown carries the impact (the plant's IMU does, services/vehicle_plant):
+    the failsafe's velocity estimate stops with the vehicle, so it neither holds it off the deck nor
+    climbs away (with a point sample that misses the impact it climbed 4-10 m over the sea deck)."""
+    uncut = Sim(deck=deck, land_at=5.0)
+    assert uncut.run(40.0) is not None
+    for height in (3.0, 2.0, 1.2, 0.6, 0.3):
+        sim = Sim(deck=deck, land_at=5.0, report_delay=1.0, impact_imu=True)
+        contact = sim.run(80.0, cut=(crossing(uncut, height), math.inf))
+        assert contact is not None, height  # on the deck for the whole second
+        assert 0.0 < contact[1] <= 0.5, (height, contact)
+        assert sim.lift < deck[0] + 0.01, (height, sim.lift)  # a hop below the deck's amplitude as it falls away

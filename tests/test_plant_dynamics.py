@@ -288,6 +288,24 @@ def test_contact_against_moving_deck_and_carried() -> None:
     assert s.position[0] == pytest.approx(0.3 * (3.0 - t_c), abs=1e-9)
 
 
+def test_the_imu_sample_after_a_touchdown_carries_the_impact() -> None:
+    """Integrated at 240 Hz, the accelerometer gives the velocity change through a touchdown on a
+    rising, sliding deck: the impact is in the sample after it (a point sample would miss the 1.5 m/s)."""
+    params = PlantParams(model="translational", gear_height=0.05)
+    plant = Plant(params, None, (0.0, 0.0, -2.0), (0.0, 0.0, 1.0))
+    plant.set_deck(0.0, 0.0, -0.5, x=0.0, vx=0.3)
+    v, dt = [0.0, 0.0, 1.0], 1.0 / 240
+    n = 0
+    for k in range(1, 721):
+        plant.advance_to(k * dt)
+        sf = plant.sampled_specific_force(dt)  # level: body FRD = world NED
+        n += abs(sf[2] + G) > 1.0
+        v = [v[0] + sf[0] * dt, v[1] + sf[1] * dt, v[2] + (sf[2] + G) * dt]
+    assert plant.in_contact and n == 1  # one sample holds the impact: 1.5 m/s in 1/240 s
+    assert v == pytest.approx(list(plant.state.velocity), abs=1e-9)  # (0.3, 0, -0.5): the deck's
+    assert plant.sampled_specific_force(dt) == plant.specific_force_body() == (0.0, 0.0, -G)
+
+
 def test_liftoff_when_net_force_is_upward() -> None:
     plant = Plant(PlantParams(), None, (0.0, 0.0, -0.05))
     plant.set_deck(0.0, 0.0, 0.0)

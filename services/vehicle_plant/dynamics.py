@@ -93,6 +93,7 @@ class Plant:
         self._deck: DeckTrack | None = None
         self._in_contact = False
         self._offset = (0.0, 0.0)
+        self._impact: Vec3 = _ZERO  # (m/s, world) velocity change of touchdowns not yet sampled
         self.contact_events: list[ContactEvent] = []
         self._unread = 0
         self._on_contact = on_contact
@@ -200,6 +201,23 @@ class Plant:
             r[0][2] * fx + r[1][2] * fy + r[2][2] * fz,
         )
 
+    def sampled_specific_force(self, interval: float) -> Vec3:
+        """What an accelerometer sampled every `interval` s reads now (body FRD, m/s^2): the specific
+        force plus, the first time after a touchdown, the touchdown's velocity change as its mean over
+        the interval. The deck stops the vehicle within one step, between two samples, and a real
+        IMU's filtered and integrated output carries that impact; a point sample would miss it, and a
+        velocity estimate integrating the IMU would go on descending through the deck."""
+        sf = self.specific_force_body()
+        dv = self._impact
+        if dv == _ZERO or not interval > 0.0:
+            return sf
+        self._impact = _ZERO
+        r = quaternion_to_rotation(self._s[6:10])
+        k = 1.0 / interval
+        return (sf[0] + k * (r[0][0] * dv[0] + r[1][0] * dv[1] + r[2][0] * dv[2]),
+                sf[1] + k * (r[0][1] * dv[0] + r[1][1] * dv[1] + r[2][1] * dv[2]),
+                sf[2] + k * (r[0][2] * dv[0] + r[1][2] * dv[1] + r[2][2] * dv[2]))
+
     def pop_contact_events(self) -> list[ContactEvent]:
         """Events recorded since the previous call (contact_events keeps them all)."""
         new = self.contact_events[self._unread :]
@@ -269,7 +287,10 @@ class Plant:
         self._offset = (sc[0] - xd, sc[1] - yd)
         self._in_contact = True
         touch = (sc[0], sc[1], zd - gear, *sc[3:])
-        self._record(TOUCHDOWN, tc, touch, (sc[3] - deck.vx, sc[4] - deck.vy, sc[5] - deck.vz))
+        rel = (sc[3] - deck.vx, sc[4] - deck.vy, sc[5] - deck.vz)
+        im = self._impact
+        self._impact = (im[0] - rel[0], im[1] - rel[1], im[2] - rel[2])  # the deck takes the vehicle's v
+        self._record(TOUCHDOWN, tc, touch, rel)
         # The rotation does not depend on the translation: keep s1's, carry the rest of the step.
         return self._carried(s1, t0 + dt)
 

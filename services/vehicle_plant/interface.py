@@ -16,7 +16,8 @@ INTERFACE = ServiceInterface(
             Input(DISTURBANCE_GUST, when=WITH_GUST, rate="wind_gust.rate_hz",
                   note="`wrench.force` added to Delta from its delivery on, held until the next")),
     outputs=(Output(VEHICLE_IMU, rate="vehicle.imu_rate_hz", stamp="sample time; `body_frd`",
-                    note="gyro (rad/s), specific force (m/s², z = -g at rest), orientation body -> NED"),
+                    note="gyro (rad/s), specific force (m/s², z = -g at rest; the sample after a touchdown "
+                         "carries its impact), orientation body -> NED"),
              Output(VEHICLE_CONTACT, rate="event", stamp="contact time; `world_ned`",
                     note="`in_contact`, `height`, `relative_velocity` (z > 0 descending)"),
              Output(VEHICLE_ODOM, rate="vehicle.odom_rate_hz", stamp="`world_ned -> body_frd`",

@@ -47,6 +47,7 @@ def setup(node: ServiceNode) -> None:
     imu_pub = node.publisher(VEHICLE_IMU)
     contact_pub = node.publisher(VEHICLE_CONTACT)
     timeout = v["command_timeout"]
+    imu_interval = 1.0 / v["imu_rate_hz"]
     state: dict[str, Any] = {"last_cmd_ns": None, "failsafe": False, "commands": 0, "gusts": 0}
 
     def advance() -> Any:
@@ -129,7 +130,7 @@ def setup(node: ServiceNode) -> None:
 
     def publish_imu() -> None:
         st = advance()
-        sample = imu.sample(st.omega, plant.specific_force_body())
+        sample = imu.sample(st.omega, plant.sampled_specific_force(imu_interval))
         q, g, a = st.quaternion, sample.gyro, sample.accel
         imu_pub.publish(
             m.Imu(

@@ -91,7 +91,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     return code
 
 
-EXIT_HARD_LANDING = 3  # `rig up`: the run went to its end, but the vehicle landed hard (1: the run failed)
+EXIT_HARD_LANDING = 3  # `rig up`: the run went to its end, but the landing failed: hard, or it left the deck again
+# (1: the run failed)
 
 
 def format_summary(summary: dict[str, Any]) -> str:

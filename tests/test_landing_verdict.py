@@ -10,7 +10,7 @@ import pytest
 from protocol import messages as m
 from protocol.topics import VEHICLE_CONTACT, VEHICLE_ODOM
 from rig.record.analysis import height_series, messages, messages_of, stamp_s
-from rig.record.summary import SUMMARY_TOPICS, summarize
+from rig.record.summary import SUMMARY_TOPICS, problems, summarize
 from tests.conftest import run_rig, summary
 
 FAST = ["--in-process", "--set", "flow.mode=oracle", "--set", "scenario.land_at=1.0", "--duration", "15"]
@@ -104,3 +104,25 @@ def test_out_of_range_messages_of_a_stray_publisher_make_no_touchdown(tmp_path):
     # The same contact in range is one the controller would take: then it is the touchdown.
     got[VEHICLE_CONTACT][-1].relative_velocity.z = 2.0
     assert summarize(tmp_path / "rig.mcap", cfg, got)["hard_landing"] is True
+
+
+def test_a_vehicle_that_leaves_the_deck_after_its_touchdown_is_a_failed_landing(tmp_path):
+    # A soft landing, then the same recording with the vehicle climbing away after the touchdown (what a
+    # failsafe whose velocity estimate missed the impact did): reported, and run.ok false.
+    p = run_rig(tmp_path, *FAST, "--set", "scenario.stop_after_touchdown=2.0")
+    assert p.returncode == 0, p.stdout + p.stderr
+    cfg = json.loads((tmp_path / "config.resolved.json").read_text())
+    got = messages_of(tmp_path / "rig.mcap", SUMMARY_TOPICS)
+    landed = summarize(tmp_path / "rig.mcap", cfg, copy.deepcopy(got))
+    td = landed["touchdown"]
+    assert td["left_deck"] is False and abs(td["end_gear_height_m"]) < 1e-6, td
+    assert problems(landed) == []
+    t_touch = td["time_s"] + cfg["run"]["epoch_ns"] / 1e9
+    for odom in got[VEHICLE_ODOM]:
+        if stamp_s(odom) > t_touch + 0.5:
+            odom.pose.pose.position.z -= 0.3 * (stamp_s(odom) - t_touch - 0.5)  # up at 0.3 m/s
+    away = summarize(tmp_path / "rig.mcap", cfg, got)
+    assert away["touchdown"]["left_deck"] is True and away["touchdown"]["end_gear_height_m"] > 0.3
+    (problem,) = problems(away)
+    assert problem.startswith("left the deck after the touchdown"), problem
+    assert summary(tmp_path)["touchdown"]["left_deck"] is False  # the rig's own summary.json has the keys

@@ -69,6 +69,8 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
         hard = abs(out["touchdown"]["vertical_speed"]) > safe
         out["touchdown"].update(safe_speed=safe, hard=hard)
         out["hard_landing"] = hard
+        out["touchdown"].update(after_touchdown(vehicle, deck, float(cfg["vehicle"]["gear_height"]),
+                                                out["touchdown"]["time_s"] + epoch))
     if status:
         last = status[-1]
         landing = [s for s in status if s.phase == "landing"]
@@ -124,6 +126,21 @@ def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], gear: float, ep
             "sample_before_s": float(vs.t[on[0]] - vs.t[i])}
 
 
+LEFT_DECK = 0.1  # (m) the gear this far above the deck at the end of a run that touched down: it left
+
+
+def after_touchdown(vehicle: list[Any], deck: list[Any], gear: float, t_touch: float) -> dict[str, Any]:
+    """The gear's height above the deck after the touchdown, from the odometry (none on hardware):
+    the highest and the last; left_deck when the run ended with the vehicle off the deck again (a
+    failsafe that climbed away, a bounce)."""
+    h = height_series(vehicle, deck)
+    after = h.values[h.t > t_touch, 0] - gear
+    if not len(after):
+        return {}
+    return {"max_gear_height_after_m": float(after.max()), "end_gear_height_m": float(after[-1]),
+            "left_deck": bool(after[-1] > LEFT_DECK)}
+
+
 def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
     """Each stretch of controller steps in a failsafe phase: start, end (first step out of it, or the
     last step of the run while still in it), the alarm that started it and the height estimate then."""
@@ -144,12 +161,18 @@ def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
 
 
 def problems(summary: dict[str, Any]) -> list[str]:
-    """What makes a run that ran to its end a failure anyway: a hard landing."""
+    """What makes a run that ran to its end a failure anyway: a hard landing, or a vehicle that left the
+    deck again after its touchdown."""
     td = summary.get("touchdown")
+    found = []
     if td and td.get("hard"):
-        return [f"hard landing: touched down at {abs(td['vertical_speed']):.2f} m/s relative to the deck "
-                f"(safe: {td['safe_speed']:.2f} m/s, scenario.safe_touchdown_speed) at {td['time_s']:.2f} s"]
-    return []
+        found.append(f"hard landing: touched down at {abs(td['vertical_speed']):.2f} m/s relative to the deck "
+                     f"(safe: {td['safe_speed']:.2f} m/s, scenario.safe_touchdown_speed) at {td['time_s']:.2f} s")
+    if td and td.get("left_deck"):
+        found.append(f"left the deck after the touchdown at {td['time_s']:.2f} s: the gear "
+                     f"{td['end_gear_height_m']:.2f} m above it at the end of the run "
+                     f"(highest {td['max_gear_height_after_m']:.2f} m)")
+    return found
 
 
 def apply_verdict(path: Path) -> dict[str, Any]:

@@ -178,22 +178,21 @@ class Controller:
             h = self._estimator.height
             self._velocity.anchor_relative(stamp, tuple(c * h for c in sample.w))
             return
-        gated = self.phase in FLOW_PHASES and predicted is not None
-        if predicted is not None and gated and not self._gate.check(
-                sample.w, predicted, exempt_z=self._stopped_on_deck(sample.w)):
-            if self._gate.consecutive == 1:
-                self._emit(t, WARN, "flow.rejected",
-                           f"flow sample rejected by the innovation gate: |w - w_predicted| = "
-                           f"{self._gate.last_innovation:.2f} > {self._cfg.gate.gate:.2f} 1/s",
-                           {"w": " ".join(f"{c:.3f}" for c in sample.w),
-                            "predicted": " ".join(f"{c:.3f}" for c in predicted)})
-            return
-        if gated and self._gate.last_exempt and not self._deck_noted:
-            self._deck_noted = True
-            self._emit(t, INFO, "landing.deck_contact",
-                       f"the descent stopped at h_est = {self._estimator.height:.3f} m in the final approach "
-                       f"(|w - w_predicted| = {self._gate.last_innovation:.2f} 1/s): the deck; the flow is "
-                       "taken until the contact is reported")
+        if predicted is not None and self.phase in FLOW_PHASES:
+            if not self._gate.check(sample.w, predicted, exempt_z=self._stopped_on_deck(sample.w)):
+                if self._gate.consecutive == 1:
+                    self._emit(t, WARN, "flow.rejected",
+                               f"flow sample rejected by the innovation gate: |w - w_predicted| = "
+                               f"{self._gate.last_innovation:.2f} > {self._cfg.gate.gate:.2f} 1/s",
+                               {"w": " ".join(f"{c:.3f}" for c in sample.w),
+                                "predicted": " ".join(f"{c:.3f}" for c in predicted)})
+                return
+            if self._gate.last_exempt and not self._deck_noted:
+                self._deck_noted = True
+                self._emit(t, INFO, "landing.deck_contact",
+                           f"the descent stopped at h_est = {self._estimator.height:.3f} m in the final "
+                           f"approach (|w - w_predicted| = {self._gate.last_innovation:.2f} 1/s): the deck; "
+                           "the flow is taken until the contact is reported")
         self._flow = sample
         self._estimator.update(stamp, sample.w)
         h = self._estimator.height

@@ -77,9 +77,9 @@ class Sim:
         return a
 
     def actual_accel(self, t: float) -> list[float]:
-        a = self.accel()
-        if self.on_deck and a[2] >= self.deck_accel(t):  # pressed onto the deck: it carries the vehicle
-            return [0.0, 0.0, self.deck_accel(t)]
+        a, a_deck = self.accel(), self.deck_accel(t)
+        if self.on_deck and a[2] >= a_deck:  # pressed onto the deck: it carries the vehicle
+            return [0.0, 0.0, a_deck]
         self.on_deck = False
         return a
 
@@ -93,7 +93,7 @@ class Sim:
             if self.n % 4 == 0:  # the IMU feels the deck's support, not the impact (a sample misses it)
                 a = self.actual_accel(t)
                 if self.impact_imu:
-                    a = [a[i] + self._impact[i] * 240.0 for i in range(3)]
+                    a = [a[i] + self._impact[i] * (960.0 / 4) for i in range(3)]  # over the IMU's interval
                     self._impact = [0.0, 0.0, 0.0]
                 self.c.on_imu(t, t, (a[0], a[1], a[2] - G), (0.0, 0.0, 0.0, 1.0))  # specific force, level
             if self.n % 32 == 0 and not (cut and cut[0] <= t < cut[1]):

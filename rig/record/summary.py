@@ -9,7 +9,15 @@ from typing import Any
 import numpy as np
 
 from protocol.topics import CONTROLLER_STATUS, DECK_ODOM, FLOW, VEHICLE_CONTACT, VEHICLE_ODOM
-from rig.record.analysis import fit_decay_rate, height_series, messages_of, odom_series, relative_position, stamp_s
+from rig.record.analysis import (
+    Series,
+    fit_decay_rate,
+    height_series,
+    messages_of,
+    odom_series,
+    relative_position,
+    stamp_s,
+)
 from rig.runtime.validation import content_reason, limits_from_config
 
 
@@ -55,6 +63,7 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
     contact = read(VEHICLE_CONTACT)
     out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
                                       "controller_status": len(status), "flow": len(read(FLOW))}}
+    h = height_series(vehicle, deck)
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
     safe = float(cfg["scenario"]["safe_touchdown_speed"])
@@ -64,12 +73,12 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
         out["touchdown"] = {"time_s": stamp_s(touch) - epoch, "vertical_speed": rv.z,
                             "lateral_speed": math.hypot(rv.x, rv.y), "height": touch.height, "source": "contact"}
     else:  # the contact message is not in the recording (a recorder starved on a loaded machine)
-        out["touchdown"] = touchdown_from_odometry(vehicle, deck, float(cfg["vehicle"]["gear_height"]), epoch)
+        out["touchdown"] = touchdown_from_odometry(vehicle, deck, h, float(cfg["vehicle"]["gear_height"]), epoch)
     if out["touchdown"] is not None:
         hard = abs(out["touchdown"]["vertical_speed"]) > safe
         out["touchdown"].update(safe_speed=safe, hard=hard)
         out["hard_landing"] = hard
-        out["touchdown"].update(after_touchdown(vehicle, deck, float(cfg["vehicle"]["gear_height"]),
+        out["touchdown"].update(after_touchdown(h, float(cfg["vehicle"]["gear_height"]),
                                                 out["touchdown"]["time_s"] + epoch))
     if status:
         last = status[-1]
@@ -80,7 +89,6 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
         out["phases"] = _phase_changes(status, epoch)
         out["failsafe"] = failsafe_episodes(status, epoch)
         out["final_phase"] = last.phase
-    h = height_series(vehicle, deck)
     win = landing_window(status) if status else None
     if win is not None and len(h.t):
         t0, t1 = win
@@ -107,14 +115,15 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
     return out
 
 
-def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], gear: float, epoch: float) -> dict[str, Any] | None:
+def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], hs: Series, gear: float,
+                            epoch: float) -> dict[str, Any] | None:
     """The first touchdown as the odometry shows it: the first sample with the gear on the deck (h within
     5 mm of the gear height), and the relative velocity of the sample before it (on contact the plant
-    takes the deck's velocity)."""
+    takes the deck's velocity). hs: height_series(vehicle, deck)."""
     vs, ds = odom_series(vehicle), odom_series(deck)
     if len(vs.t) < 2 or len(ds.t) == 0:
         return None
-    h = height_series(vehicle, deck).values[:, 0]
+    h = hs.values[:, 0]
     on = np.flatnonzero(h <= gear + 0.005)
     if not len(on) or on[0] == 0:
         return None
@@ -129,11 +138,10 @@ def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], gear: float, ep
 LEFT_DECK = 0.1  # (m) the gear this far above the deck at the end of a run that touched down: it left
 
 
-def after_touchdown(vehicle: list[Any], deck: list[Any], gear: float, t_touch: float) -> dict[str, Any]:
-    """The gear's height above the deck after the touchdown, from the odometry (none on hardware):
-    the highest and the last; left_deck when the run ended with the vehicle off the deck again (a
-    failsafe that climbed away, a bounce)."""
-    h = height_series(vehicle, deck)
+def after_touchdown(h: Series, gear: float, t_touch: float) -> dict[str, Any]:
+    """The gear's height above the deck after the touchdown, from the odometry's height series h (none
+    on hardware): the highest and the last; left_deck when the run ended with the vehicle off the deck
+    again (a failsafe that climbed away, a bounce)."""
     after = h.values[h.t > t_touch, 0] - gear
     if not len(after):
         return {}

@@ -164,7 +164,7 @@ def _cached(key: str, build: Callable[[], np.ndarray]) -> np.ndarray:
     img = build()
     _store(path, img)
     _touch(path)
-    _evict(sorted(path.parent.glob("*.npy")), BOARDS_KEPT)
+    _evict(list(path.parent.glob("*.npy")), BOARDS_KEPT)
     return img
 
 

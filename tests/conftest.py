@@ -10,7 +10,7 @@ import subprocess
 import sys
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import pytest
 import zenoh
@@ -92,12 +92,18 @@ def rig_root() -> Path:
 
 
 class RigProcess:
-    """A `rig up` running in the background, with a Zenoh session on its endpoint for the test."""
+    """A `rig up` running in the background, with a Zenoh session on its endpoint for the test.
+
+    A test that fails gets the tails of its rigs' logs in its report (pytest_runtest_makereport)."""
+
+    started: ClassVar[list[RigProcess]] = []  # by the running test
 
     def __init__(self, out: Path, *args: str, at: str | None = None) -> None:
         import time
 
         self.out = out
+        self.log: str | None = None
+        RigProcess.started.append(self)
         self.endpoint = at or endpoint()  # at: a given endpoint (e.g. on a veth address)
         self.proc = subprocess.Popen(rig_cmd("up", "--out", str(out), "--set", f'zenoh.endpoint="{self.endpoint}"',
                                              *args), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -154,7 +160,27 @@ class RigProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             out, _ = self.proc.communicate()
+        self.log = out
         return out
+
+    def diagnosis(self, lines: int = 12) -> str:
+        """The supervisor's output and the last lines of every service's log."""
+        parts = [f"rig up --out {self.out}: exit {self.proc.poll()}",
+                 "\n".join((self.log or "(still running)").splitlines()[-3 * lines:])]
+        for path in sorted((self.out / "logs").glob("*.log")):
+            tail = path.read_text(errors="replace").splitlines()[-lines:]
+            parts.append(f"--- {path.name}\n" + "\n".join(tail))
+        return "\n".join(parts)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    report = (yield).get_result()
+    if call.when == "setup":
+        RigProcess.started.clear()
+    elif call.when == "call" and report.failed:
+        for rig in RigProcess.started:
+            report.sections.append((f"rig logs: {rig.out.name}", rig.diagnosis()))
 
 
 def pid_alive(pid: int) -> bool:

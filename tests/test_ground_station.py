@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import subprocess
 import threading
+import time
 import urllib.request
 from collections import Counter
 from collections.abc import Callable
@@ -137,17 +138,21 @@ class StatusWatch:
     def __init__(self, session: zenoh.Session) -> None:
         self.cv = threading.Condition()
         self.phases: list[str] = []
+        self.last = time.monotonic()  # arrival of the last status
         self.sub = session.declare_subscriber(zenoh_key("rig/controller/status"), self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())
         with self.cv:
             self.phases.append(st.phase)
+            self.last = time.monotonic()
             self.cv.notify_all()
 
     def wait(self, pred: Callable[[list[str]], bool], timeout: float = 15.0) -> None:
         with self.cv:
-            assert self.cv.wait_for(lambda: pred(self.phases), timeout), f"phases seen: {self.phases[-30:]}"
+            ok = self.cv.wait_for(lambda: pred(self.phases), timeout)
+            ago = time.monotonic() - self.last
+            assert ok, f"phases seen: {self.phases[-30:]} ({len(self.phases)} in all, the last {ago:.1f} s ago)"
 
     def wait_phase(self, phase: str, after: int = 0, timeout: float = 15.0) -> int:
         """Index of the first status in `phase` at or after index `after`."""

@@ -103,6 +103,11 @@ SCHEMA: dict[str, Any] = {
                               "process runs is killed and handled by its restart policy (s).", min=0.0),
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
                       "shared by every service; 0 in lockstep.", min=0),
+        "clock_offset_ns": I(0, "Set by the supervisor in real time: wall clock minus monotonic clock (ns) at its "
+                             "start; every rig process on its host (run.clock_boot_id) keeps this clock, which "
+                             "never steps with the wall clock (rig.runtime.clock); 0: each reads its own.", min=0),
+        "clock_boot_id": S("", "Set by the supervisor in real time: the kernel boot id of its host, on which "
+                           "run.clock_offset_ns is valid."),
         "supervisor": S("", "Set by the supervisor: its process (boot id, pid, start time); the services it "
                         "starts stop when that process is gone, also behind a command prefix such as sudo."),
         "fork_start": B(True, "Lockstep, distributed: start each service as a fork of the supervisor, "

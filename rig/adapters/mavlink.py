@@ -32,6 +32,7 @@ from rig.adapters import mavlink_codec as mc
 from rig.adapters.base import AdapterContext, run_node
 from rig.adapters.mavlink_offboard import Offboard, OffboardConfig
 from rig.config import ConfigError
+from rig.runtime import clock
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -334,7 +335,7 @@ def main(args: argparse.Namespace, cfg: dict[str, Any]) -> int:
                 msg = conn.recv_match(blocking=True, timeout=0.2)
                 if msg is None or msg.get_type() == "BAD_DATA":
                     continue
-                arrival = time.time_ns()
+                arrival = clock.now_ns()
                 node.call_soon(lambda msg=msg, arrival=arrival: bridge.handle(msg, arrival))
 
         node.subscribe(CONTROL_THRUST, bridge.on_thrust)

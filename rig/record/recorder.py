@@ -46,7 +46,7 @@ from protocol.topics import ALL, RECORDER_FLUSH, REJECTED, topic_for
 from rig.record import rosbag2_metadata
 from rig.record.channel_names import channel_name
 from rig.record.mcap_tools import ChunkedWriter
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.transport import key_matches
 
 log = logging.getLogger("rig.recorder")
@@ -314,7 +314,7 @@ def setup(node: Any) -> None:
     rec = McapRecorder(path, node.cfg)
 
     def on_data(key: str, payload: bytes, att: bytes | None) -> None:
-        rec.write(key, payload, att, time.time_ns())
+        rec.write(key, payload, att, clock.now_ns())
 
     def close() -> None:
         rec.close()

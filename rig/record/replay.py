@@ -20,7 +20,6 @@ from __future__ import annotations
 import itertools
 import json
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from protocol import messages as m
 from protocol.interface import applies
 from protocol.topics import BY_KEY, CLOCK, GROUND_ALL, LINKS, LOCKSTEP_ALL, topic_for
 from rig.record.channel_names import channel_filter, channel_key
+from rig.runtime import clock
 from rig.runtime.transport import key_matches
 from rig.services import interface, is_runtime_topic, lockstep_order, publishers_of
 
@@ -252,7 +252,7 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
     try:
         # The replay's time 0 once the session is open (that takes a while on a loaded machine): the
         # schedule skips what is already past, so an earlier origin could skip the whole recording.
-        run["run"]["epoch_ns"] = time.time_ns() + round(lead_s * 1e9)
+        run["run"]["epoch_ns"] = clock.now_ns() + round(lead_s * 1e9)
         node = Node(NAME, run, bus, lockstep=False)
         done = setup(node)  # set once every message is out
         node.start()

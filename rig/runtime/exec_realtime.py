@@ -1,4 +1,5 @@
-"""The real-time executor: a node's timers on the wall clock and its inputs through its links.
+"""The real-time executor: a node's timers on the rig clock (rig.runtime.clock: never steps) and its
+inputs through its links.
 
 Timers are drift-free, aligned to multiples of their period. A message from the topic's own
 publisher passes this node's link shaper and is delivered when due: at once on the receiving
@@ -12,7 +13,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import threading
-import time
 from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 from rig.runtime import wire
 from rig.runtime.actions import DRAIN, Call, Drain, Incoming, RealtimeAction, TimerTick
 from rig.runtime.admission import NO_HEADER, cdr_header_ok
+from rig.runtime.clock import now_ns
 from rig.runtime.timers import AnyTimer
 
 if TYPE_CHECKING:
@@ -58,7 +59,7 @@ class RealtimeExecutor:
 
     def call_soon(self, fn: Callable[[], None]) -> None:
         """Run fn on the executor thread."""
-        self.push(time.time_ns(), Call(fn))
+        self.push(now_ns(), Call(fn))
 
     def wake(self) -> None:
         """End the executor's current wait (a stop event set since is seen now, not at its next poll)."""
@@ -89,7 +90,7 @@ class RealtimeExecutor:
             dropped, schedule = adm.offer(key, gate.src, payload, wire.unpack(att, key))
             gate.flood += dropped
             if schedule:
-                self.push(time.time_ns(), DRAIN)
+                self.push(now_ns(), DRAIN)
             return
         meta = wire.unpack(att, key)
         if meta is not None and meta.src == node.name:
@@ -99,7 +100,7 @@ class RealtimeExecutor:
         if not cdr_header_ok(payload):  # random bytes, empty payloads: refused without decoding
             node._refuse(key, "decode", "not a CDR_LE payload", src)
             return
-        now = time.time_ns()
+        now = now_ns()
         if meta is None or (key in self._control_keys and key not in node._subs):
             self.push(now, Incoming(key, payload, meta))
             return
@@ -120,7 +121,7 @@ class RealtimeExecutor:
         """Run the timers and the queued actions until `stop`, or until the first action is due after
         until_ns: that one stays queued, and a later run goes on from it (the timers keep their phase)."""
         if not self._timers_started:
-            now = time.time_ns()
+            now = now_ns()
             for tm in self.node._timers:
                 tm.start_at(now)
                 self._push_timer(tm)
@@ -140,7 +141,7 @@ class RealtimeExecutor:
                         return
                     wait = 0.2
                     if self._heap:
-                        wait = (self._heap[0][0] - time.time_ns()) / 1e9
+                        wait = (self._heap[0][0] - now_ns()) / 1e9
                         if wait <= 0:
                             break
                     if wait > SPIN_S:
@@ -155,10 +156,9 @@ class RealtimeExecutor:
                 due = self._heap[0][0]
                 if until_ns is not None and due > until_ns:
                     return  # left queued for the next run
-            # Spin the last stretch (at most SPIN_S, on the monotonic clock too, so that a step of the
-            # wall clock cannot make a SCHED_FIFO thread spin): condition waits overshoot by ~0.1 ms.
-            spin_end = time.perf_counter_ns() + int(SPIN_S * 1e9)
-            while time.time_ns() < due and time.perf_counter_ns() < spin_end:
+            # Spin the last stretch (at most SPIN_S: the rig clock never steps): condition waits
+            # overshoot by ~0.1 ms.
+            while now_ns() < due:
                 pass
             with self._cv:
                 _due, _rank, _n, action = heapq.heappop(self._heap)
@@ -166,7 +166,7 @@ class RealtimeExecutor:
                 node._now = max(node._now, due)
                 match action:
                     case TimerTick(tm):
-                        fired = time.time_ns()
+                        fired = now_ns()
                         self.timer_lateness.append(fired - due)
                         if node._rt_trace is not None:
                             node._traced("timer", str(node._timers.index(tm))).append((due, fired))
@@ -200,4 +200,4 @@ class RealtimeExecutor:
         for key, _src, payload, meta in batch:
             self._dispatch(key, payload, meta)
         if delay is not None:
-            self.push(time.time_ns() + round(delay * 1e9), DRAIN)
+            self.push(now_ns() + round(delay * 1e9), DRAIN)

@@ -3,9 +3,10 @@
 A service is plain logic plus a thin `setup(node)` that makes the publishers, subscriptions and
 timers its interface declares (protocol.interface). The node runs every callback on one executor
 thread, in time order; `node.now_ns()` is the time of the action being run: sim time in lockstep,
-Unix time in real time. Here: the service API (Node, Publisher) and the checks every input passes
-before a callback (decode, rig.runtime.validation, rig.runtime.admission); the executors are
-rig.runtime.exec_lockstep and rig.runtime.exec_realtime (a node builds the one its clock needs).
+Unix time on the rig clock (rig.runtime.clock) in real time. Here: the service API (Node, Publisher)
+and the checks every input passes before a callback (decode, rig.runtime.validation,
+rig.runtime.admission); the executors are rig.runtime.exec_lockstep and rig.runtime.exec_realtime
+(a node builds the one its clock needs).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from protocol.interface import ServiceInterface, timer_rate
 from protocol.stamps import to_ns, to_time
 from protocol.topics import ALIVE, DIAGNOSTICS, EVENTS, GROUND_COMMAND, LINKS, PARAM, topic_for
 from rig import services
-from rig.runtime import operator_commands, param_answer, wire
+from rig.runtime import clock, operator_commands, param_answer, wire
 from rig.runtime.admission import NO_HEADER, Admission, RxGate
 from rig.runtime.declared import check_input, check_output, declared_outputs, raw_inputs
 from rig.runtime.exec_lockstep import ACK_KEY, STEP_KEY, LockstepExecutor, StepInterrupted
@@ -92,7 +93,7 @@ class Publisher:
         if ls is not None:
             ls.outbox.append(m.Published(topic=self.key, seq=self.seq, stamp_ns=now))
         else:
-            done = time.time_ns()
+            done = clock.now_ns()
             st.publish_lag_ns.append(done - now)
             if node._rt_trace is not None:
                 node._traced("tx", self.key).append((self.seq, now, done))
@@ -112,9 +113,11 @@ class Node:
         self.lockstep = lockstep
         self.seed = int(cfg["run"]["seed"])
         self.log = logging.getLogger(f"rig.{name}")
-        self._now = 0 if lockstep else time.time_ns()
+        if not lockstep:  # the rig clock of the supervisor's host, where this process runs on it too
+            clock.adopt(int(cfg["run"].get("clock_offset_ns") or 0), str(cfg["run"].get("clock_boot_id") or ""))
+        self._now = 0 if lockstep else clock.now_ns()
         # Scenario time 0: sim time 0 in lockstep, the supervisor's start in real time.
-        self.epoch_ns = 0 if lockstep else int(cfg["run"].get("epoch_ns") or time.time_ns())
+        self.epoch_ns = 0 if lockstep else int(cfg["run"].get("epoch_ns") or clock.now_ns())
         self._timers: list[AnyTimer] = []
         self._subs: dict[str, list[Subscription]] = {}
         self._pubs: dict[str, Publisher] = {}
@@ -425,7 +428,7 @@ class Node:
                 self.reject(key, "duplicate", f"{meta.src} #{meta.seq}", src)
                 return False
             if not self.lockstep:
-                t_cb = time.time_ns()
+                t_cb = clock.now_ns()
                 st.latency_ns.append(t_cb - meta.pub_ns)
                 if self._rt_trace is not None:
                     self._traced("rx", key).append((src, meta.seq, meta.pub_ns, self._now, t_cb))

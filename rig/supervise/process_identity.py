@@ -12,14 +12,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-BOOT_ID = Path("/proc/sys/kernel/random/boot_id")
+from rig.runtime.clock import boot_id
 
 
 def _boot_id() -> str | None:
-    try:
-        return BOOT_ID.read_text().strip()
-    except OSError:
-        return None
+    return boot_id() or None
 
 
 def _start_time(pid: int) -> str | None:

@@ -26,13 +26,14 @@ from protocol import messages as m
 from protocol.stamps import to_time
 from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY, RECORDER_FLUSH, STANDBY
 from rig.config import dumps
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.gc_batch import batched_collection, run_threshold
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
 from rig.services import SUPERVISOR, interface, interfaces, lockstep_order, needed, stop_order
 from rig.supervise import forked, inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
+WALL_STEP_NS = 100_000_000  # a wall clock that moves this far against the rig clock is reported (clock.wall_step)
 
 # The stop order (the controller first: no more commands; the recorder last: it records the rest) and
 # the standby order (one at a time, the control chain's first) come from the services' declarations.
@@ -87,7 +88,7 @@ class Supervisor:
         if self.bus is None:
             return
         self.events_seq += 1
-        stamp = t_ns if t_ns is not None else (0 if self.lockstep else time.time_ns())
+        stamp = t_ns if t_ns is not None else (0 if self.lockstep else clock.now_ns())
         ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
                      text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
         self.bus.put(EVENTS, codec.encode(ev), wire.attach(SUPERVISOR, EVENTS, self.events_seq, stamp))
@@ -212,7 +213,10 @@ class Supervisor:
                       self.out / "ground.rrd", self.out / "processes.json", *self.out.glob("logs/*.log")]:
             stale.unlink(missing_ok=True)
         self.cfg["run"]["out"] = str(self.out)
-        self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else time.time_ns()
+        self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else clock.now_ns()
+        if not self.lockstep:  # every process of the rig on this host: one clock (rig.runtime.clock)
+            self.cfg["run"]["clock_offset_ns"] = clock.offset_ns()
+            self.cfg["run"]["clock_boot_id"] = clock.boot_id()
         self.cfg["run"]["supervisor"] = process_identity.identity(os.getpid())
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
         with batched_collection(run_threshold(self.cfg)):
@@ -371,8 +375,10 @@ class Supervisor:
         lost: dict[str, float] = {}
         grace = float(self.cfg["run"]["liveliness_grace"])
         watch = self._start_topic_watch()
+        departure = clock.wall_departure_ns()
         while not self.stop.is_set() and not stop_requested.is_set():
             now = time.monotonic()
+            departure = self._report_wall_step(departure)
             if now >= deadline:
                 self.stop_reason = "duration"
                 break
@@ -400,6 +406,20 @@ class Supervisor:
                 self._alive_cv.wait(0.02)
         if self.stop.is_set():
             self.stop_reason = "interrupted"
+
+    def _report_wall_step(self, reported: int) -> int:
+        """Report a step of the wall clock (the rig clock does not follow it); the departure now."""
+        departure = clock.wall_departure_ns()
+        step = departure - reported
+        if abs(step) < WALL_STEP_NS:
+            return reported
+        where = ("agrees with the wall clock again" if abs(departure) < WALL_STEP_NS else
+                 f"is now {departure / 1e9:+.3f} s from the wall clock, and so are its stamps from those of "
+                 "publishers that read the wall clock (a ROS 2 node, another host) until the rig restarts")
+        self.event("clock.wall_step", f"the wall clock stepped by {step / 1e9:+.3f} s; the rig clock does not step "
+                   f"(timers, stamps and the recording go on) and {where}", level=30,
+                   step_s=f"{step / 1e9:.6f}", departure_s=f"{departure / 1e9:.6f}")
+        return departure
 
     def _start_topic_watch(self) -> Any:
         """Real time: watch that every stream the running services consume gets a publisher."""
@@ -439,7 +459,7 @@ class Supervisor:
         except ValueError as exc:
             ok, text = False, f"link refused: {exc}"
         self.events_seq += 1
-        now = time.time_ns()
+        now = clock.now_ns()
         res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
                               message=text)
         self.bus.put(COMMAND_RESULT, codec.encode(res), wire.attach(SUPERVISOR, COMMAND_RESULT, self.events_seq, now))

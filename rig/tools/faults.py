@@ -19,7 +19,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_ns
 from protocol.topics import ALIVE, CAMERA_IMAGE, CONTROLLER_STATUS, DECK_ODOM, EVENTS, FLOW, VEHICLE_ODOM
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.discovery import query_service
 
@@ -159,7 +159,7 @@ def inject(pids: Callable[[], dict[str, int]], tokens: TokenWatch, phases: Phase
     old = pids()[service]
     f = Fault(service, signal.Signals(sig).name, old)
     f.t_fault = time.monotonic()
-    f.wall_ns = time.time_ns()
+    f.wall_ns = clock.now_ns()
     os.kill(old, sig)
     gone = tokens.wait(service, False, f.t_fault, back_timeout)
     if gone is not None:
@@ -271,7 +271,7 @@ def kill_for_restart(pids: Callable[[], dict[str, int]], session: Any, tokens: T
     ready = standbys.wait_present(service, standby_timeout) if standbys is not None else False
     for _ in range(50):
         old = pids()[service]
-        t0, wall = time.monotonic(), time.time_ns()
+        t0, wall = time.monotonic(), clock.now_ns()
         try:
             os.kill(old, signal.SIGKILL)
             break

@@ -30,7 +30,7 @@ from typing import Any
 
 from protocol import codec
 from protocol.topics import BY_KEY
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.ros2_graph import NAME, rig_key, zenoh_key
 from rig.runtime.validation import Limits
 from rig.tools.discovery import ParamAnswer, query_params, subscriber_map
@@ -177,7 +177,7 @@ class Campaign:
         rate = min(self.rate_hz, self.bytes_per_s / max(len(seed_payload), 1))
         t0 = time.monotonic()
         for i in range(n):
-            now = time.time_ns()
+            now = clock.now_ns()
             p = mut.next(now, sent_headers)
             if p.header is not None:
                 hseq, hpub = p.header
@@ -235,7 +235,7 @@ def run_campaign(session: Any, lim: Limits, per_topic: int, *, seed: int = 1, ra
         if not query_params(session):
             log("the rig does not answer any more: campaign aborted")
             break
-        seed_payload = captured.get(topic) or codec.encode(built_seed(topic, time.time_ns()))
+        seed_payload = captured.get(topic) or codec.encode(built_seed(topic, clock.now_ns()))
         res = camp.run_topic(topic, subs[topic], seed_payload, per_topic, live=topic in captured)
         log(f"{topic}: {res.sent} sent to {', '.join(res.subscribers)} in {res.seconds:.1f} s; predicted "
             f"{dict(res.predicted)}; {'OK' if not res.mismatches() else '; '.join(res.mismatches())}")

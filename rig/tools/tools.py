@@ -14,7 +14,7 @@ from protocol import codec
 from protocol import messages as m
 from protocol.stamps import to_time
 from protocol.topics import COMMAND_RESULT, GROUND_COMMAND, topic_for
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.transport import open_bus
 
 PHASE_COMMANDS = ("hover", "land", "abort", "resume", "set")
@@ -57,7 +57,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
                 got.set()
 
         bus.subscribe(COMMAND_RESULT, on_result)
-        cmd = m.GroundCommand(header=m.Header(stamp=to_time(time.time_ns())), id=cid, source=source,
+        cmd = m.GroundCommand(header=m.Header(stamp=to_time(clock.now_ns())), id=cid, source=source,
                               command=command, args=list(args))
         payload = codec.encode(cmd)
         deadline = time.monotonic() + timeout
@@ -66,7 +66,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
         while not got.is_set() and time.monotonic() < deadline:
             seq += 1
             if seq == 1 or seq % 10 == 0:
-                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, time.time_ns()))
+                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, clock.now_ns()))
             got.wait(0.05)
         if command == "link" and answers:
             # The supervisor answers a link command, but in real time each subscriber applies it,
@@ -74,7 +74,7 @@ def send_command(cfg: dict[str, Any], command: str, args: list[str], timeout: fl
             # the routes to the services were up. Repeat it a little (they skip a repeated id).
             settle = time.monotonic() + LINK_SETTLE
             while time.monotonic() < settle:
-                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, time.time_ns()))
+                bus.put(GROUND_COMMAND, payload, wire.attach(source, GROUND_COMMAND, cid, clock.now_ns()))
                 time.sleep(0.1)
         if not answers:
             print(f"rig cmd {command}: no answer within {timeout} s (is a rig running at "

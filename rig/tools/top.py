@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.topics import ALL, LOCKSTEP_ALL
-from rig.runtime import wire
+from rig.runtime import clock, wire
 from rig.runtime.transport import key_matches, open_bus
 from rig.tools.discovery import ParamAnswer, query_params, subscriber_map
 
@@ -61,7 +61,7 @@ class Monitor:
         self.window_ns = round(window_s * 1e9)
         self.include_internal = include_internal
         self.streams: dict[tuple[str, str], Stream] = {}
-        self.started = time.time_ns()
+        self.started = clock.now_ns()
         self._lock = threading.Lock()
         bus.subscribe(ALL, self._on_data)
 
@@ -69,7 +69,7 @@ class Monitor:
         if not self.include_internal and any(key_matches(p, key) for p in INTERNAL):
             return
         meta = wire.unpack(att, key)
-        now = time.time_ns()
+        now = clock.now_ns()
         with self._lock:
             st = self.streams.setdefault((key, meta.src if meta else "?"), Stream())
             st.add(now, meta)
@@ -78,7 +78,7 @@ class Monitor:
         return query_params(self.bus.session, timeout)
 
     def rows(self, params: dict[str, ParamAnswer]) -> list[dict[str, Any]]:
-        now = time.time_ns()
+        now = clock.now_ns()
         span = min(self.window_ns, max(now - self.started, 1))
         rejected: dict[str, list[str]] = {}
         subscribers = subscriber_map(params)

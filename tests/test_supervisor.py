@@ -252,3 +252,56 @@ def test_services_end_when_the_supervisor_is_killed(tmp_path: Path, clock: str) 
     print(f"{clock}: {len(pids) - len(left)} of {len(pids)} services ended within {elapsed:.2f} s "
           "of the supervisor's kill -9")
     assert not left, f"still running {elapsed:.1f} s after the supervisor died: {left}"
+
+
+def test_only_a_rig_node_stops_a_real_time_run(tmp_path: Path) -> None:
+    """run.stop_requested from a bare Zenoh put or a foreign publisher is ignored and reported once
+    each; the same request with a rig node's attachment ends the run."""
+    from protocol import codec
+    from protocol import messages as m
+    from protocol.stamps import to_time
+    from protocol.topics import EVENTS
+    from rig.runtime import clock, wire
+
+    out = tmp_path / "rt"
+    rig = RigProcess(out, "--clock", "realtime", "--set", "flow.mode=oracle", "--set", "scenario.land_at=-1",
+                     "--duration", "120", "--without", "ground-station")
+    ignored: list[str] = []
+    cv = threading.Condition()
+
+    def on_event(sample: zenoh.Sample) -> None:
+        ev = codec.decode(m.Event, sample.payload.to_bytes())
+        if ev.code == "run.stop_ignored":
+            with cv:
+                ignored.append(ev.text)
+                cv.notify_all()
+
+    def stop_request(text: str) -> bytes:
+        return codec.encode(m.Event(header=m.Header(stamp=to_time(clock.now_ns())), source="controller",
+                                    level=20, code="run.stop_requested", text=text))
+
+    try:
+        rig.wait_alive(["controller", "recorder"])
+        session = rig.session()
+        session.declare_subscriber(zenoh_key(EVENTS), on_event)
+        key = zenoh_key(EVENTS)
+        foreign = wire.pack(bytes(range(1, 17)), 1, clock.now_ns())  # a GID that is not the rig's
+        with cv:
+            # Repeated until answered: the first puts may precede the routes to the supervisor.
+            deadline = time.monotonic() + 30
+            while len(ignored) < 2 and time.monotonic() < deadline:
+                session.put(key, stop_request("bare"))
+                session.put(key, stop_request("foreign"), attachment=foreign)
+                cv.wait(0.5)
+        assert len(ignored) == 2, ignored
+        assert rig.proc.poll() is None
+        assert any("without the rmw_zenoh attachment" in t for t in ignored)
+        assert any("foreign publisher 0102" in t for t in ignored)
+        session.put(key, stop_request("operator test"), attachment=wire.attach("operator", EVENTS, 1, clock.now_ns()))
+        rig.proc.wait(timeout=60)
+    finally:
+        log = rig.close()
+    assert rig.proc.returncode == 0, log[-3000:]
+    assert "stop: operator test" in log, log[-2000:]
+    codes = [e.code for e in messages(out / "rig.mcap", "rig/events")]
+    assert codes.count("run.stop_ignored") == 2

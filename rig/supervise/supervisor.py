@@ -64,6 +64,7 @@ class Supervisor:
         self.events_seq = 0
         self.bus: Any = None
         self.stop_reason = ""
+        self._stops_ignored: set[str] = set()  # real time: publishers whose stop request was ignored
         self.result: Any = None
         self.participants = lockstep_order(cfg)
         rank = {n: i for i, n in enumerate(self.participants)}
@@ -365,9 +366,14 @@ class Supervisor:
                 ev = codec.decode(m.Event, payload)
             except codec.DecodeError:
                 return
-            if ev.code == "run.stop_requested":
-                self.stop_reason = ev.text or f"{ev.source} requested stop"
-                stop_requested.set()
+            if ev.code != "run.stop_requested":
+                return
+            gid = wire.publisher_id(att)
+            if gid is None or gid[:3] != wire.RIG_GID:
+                self._ignore_stop(ev, gid)
+                return
+            self.stop_reason = ev.text or f"{ev.source} requested stop"
+            stop_requested.set()
 
         self.bus.subscribe(EVENTS, on_event)
         self.bus.subscribe(GROUND_COMMAND, self._on_link_command)
@@ -406,6 +412,17 @@ class Supervisor:
                 self._alive_cv.wait(0.02)
         if self.stop.is_set():
             self.stop_reason = "interrupted"
+
+    def _ignore_stop(self, ev: m.Event, gid: bytes | None) -> None:
+        """A stop request that no rig node sent (a foreign ROS 2 node, a bare Zenoh put): the run goes on.
+        Reported once per publisher."""
+        who = "a publisher without the rmw_zenoh attachment" if gid is None else f"foreign publisher {gid.hex()}"
+        if who in self._stops_ignored or len(self._stops_ignored) >= 16:
+            return
+        self._stops_ignored.add(who)
+        self.event("run.stop_ignored", f"stop request from {who} (source {ev.source!r}) ignored: only a rig "
+                   "node stops the run; stop it with SIGINT or SIGTERM to `rig up`", level=30,
+                   source=ev.source)
 
     def _report_wall_step(self, reported: int) -> int:
         """Report a step of the wall clock (the rig clock does not follow it); the departure now."""

@@ -16,11 +16,11 @@ import zenoh
 
 from protocol import codec
 from protocol import messages as m
-from protocol.stamps import to_time
+from protocol.stamps import to_ns, to_time
 from rig.record.analysis import height_series, messages, stamp_s
 from rig.runtime.ros2_graph import zenoh_key
 from rig.tools.view import rerun_executable
-from services.ground_station.scene import FLOW, IMAGE, TRACKS, H, Scene
+from services.ground_station.scene import FLOW, IMAGE, TRACKS, H, Scalar, Scene
 from tests.conftest import ROOT, RigProcess, free_port, rig_cmd, rig_env, run_rig
 
 
@@ -96,9 +96,9 @@ def _odom(t_ns: int, pos: tuple[float, float, float], vel: tuple[float, float, f
     return msg
 
 
-def _scalar(archetype: object) -> float:
-    batch = archetype.scalars  # type: ignore[attr-defined]
-    return float(np.asarray(batch.as_arrow_array().to_pylist()).ravel()[0])
+def _scalar(point: object) -> float:
+    assert isinstance(point, Scalar), point
+    return float(point.value)
 
 
 def test_height_is_deck_minus_vehicle_with_the_deck_extrapolated_to_the_vehicle_stamp() -> None:
@@ -222,3 +222,53 @@ def test_operator_commands_in_a_real_time_hover(tmp_path: Path) -> None:
     for needle in ("phase landing", "phase abort", "hover -> landing (operator land)", "landing -> abort",
                    "refused by controller: resume refused", "link.changed"):
         assert needle in text, needle
+
+
+def test_a_backlog_logged_in_columns_is_the_recording_of_one_call_per_message(tmp_path: Path) -> None:
+    """Live.log_many (the backlog, each series one rr.send_columns) against Live.handlers (one rr.log
+    per item): `rerun rrd compare` finds the same data once the wall-clock timelines are left out
+    (wall_time: when each was logged here; log_time: Rerun's own, which send_columns does not add)."""
+    import json
+    import logging
+    import time as _time
+
+    from services.ground_station.live import open_live
+    from services.ground_station.timelines import KEYS
+
+    run = tmp_path / "src"
+    proc = run_rig(run, "--set", "flow.mode=oracle", "--duration", "3", "--without", "ground-station")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    arrived = sorted(((to_ns(x.header.stamp), i, key, x) for i, key in enumerate(KEYS)
+                      for x in messages(run / "rig.mcap", key)), key=lambda e: e[:2])
+    assert {key for _, _, key, _ in arrived} >= {"rig/vehicle/odom", "rig/deck/odom", "rig/controller/status"}
+
+    class GroundNode:  # what open_live reads of the node
+        def __init__(self, out: Path) -> None:
+            self.cfg = json.loads((run / "config.resolved.json").read_text())
+            self.cfg["run"]["out"] = str(out)
+            self.log = logging.getLogger("test")
+            self.rejected: list[tuple[str, ...]] = []
+
+        def reject(self, *args: str) -> None:
+            self.rejected.append(args)
+
+    rrds = []
+    for mode in ("one", "many"):
+        node = GroundNode(tmp_path / mode / "run")  # one recording name for both
+        live = open_live(node, {})  # type: ignore[arg-type]
+        if mode == "one":
+            for _, _, key, msg in arrived:
+                live.handlers[key](msg)
+        else:
+            live.log_many([(key, msg, _time.time_ns()) for _, _, key, msg in arrived])
+        live.rec.flush(timeout_sec=10.0)
+        live.rec.disconnect()
+        assert not node.rejected
+        rrd = tmp_path / f"{mode}.rrd"
+        res = rerun("rrd", "filter", "--drop-timeline", "wall_time", "--drop-timeline", "log_time",
+                    str(tmp_path / mode / "run" / "ground.rrd"), "-o", str(rrd))
+        assert res.returncode == 0, res.stderr[-2000:]
+        rrds.append(rrd)
+    assert rows_per_entity(rrds[0])["/" + H + "/truth"] > 50
+    res = rerun("rrd", "compare", "--unordered", str(rrds[0]), str(rrds[1]))
+    assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]

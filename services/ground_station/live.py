@@ -1,13 +1,14 @@
 """The ground station's Rerun side: the recording, the scene, and a handler per subscribed topic that
 logs it (decimated by header stamp: images at ground.image_rate_hz, odometry at ground.pose_rate_hz;
 decoding costs microseconds, logging is what costs). Timelines: `sim_time` (scenario time from the
-header stamps) and `wall_time` (when the ground station received the message)."""
+header stamps) and `wall_time` (when the ground station received the message). What arrived while
+Rerun opened (in a short lockstep run: all of it) is logged at once, each series as one column."""
 
 from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from protocol.topics import (
     VEHICLE_ODOM,
 )
 from services.ground_station.recording import open_recording, writes_footer
-from services.ground_station.scene import Logged, Scene
+from services.ground_station.scene import Logged, Scalar, Scene
 from services.ground_station.timelines import KEYS, SIM_TIME, WALL_TIME
 
 PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong to
@@ -38,7 +39,8 @@ PENDING_TRACKS = 8  # frame pairs kept while waiting for the image they belong t
 class Live:
     rec: rr.RecordingStream
     where: str
-    handlers: dict[str, Callable[[Any], None]]
+    handlers: dict[str, Callable[[Any], None]]  # per subscribed key: log one message now
+    log_many: Callable[[Iterable[tuple[str, Any, int]]], None]  # (key, message, arrival wall ns) in order
 
 
 def open_live(node: ServiceNode, counts: dict[str, int]) -> Live:
@@ -61,13 +63,13 @@ def open_live(node: ServiceNode, counts: dict[str, int]) -> Live:
     for path, archetype in scene.initial():
         rec.log(path, archetype)
 
-    def log_at(stamp_ns: int, items: Logged) -> None:
+    def log_at(stamp_ns: int, items: Logged, wall_ns: int | None = None) -> None:
         if not items:
             return
         rec.set_time(SIM_TIME, duration=np.timedelta64(stamp_ns - epoch, "ns"))
-        rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns(), "ns"))
+        rec.set_time(WALL_TIME, timestamp=np.datetime64(time.time_ns() if wall_ns is None else wall_ns, "ns"))
         for path, archetype in items:
-            rec.log(path, archetype)
+            rec.log(path, rr.Scalars(archetype.value) if type(archetype) is Scalar else archetype)
 
     def handler(key: str, mapping: Callable[[Any], Logged]) -> Callable[[Any], None]:
         def on_msg(msg: Any) -> None:
@@ -79,6 +81,34 @@ def open_live(node: ServiceNode, counts: dict[str, int]) -> Live:
             counts[key] = counts.get(key, 0) + 1
 
         return on_msg
+
+    def log_many(entries: Iterable[tuple[str, Any, int]]) -> None:
+        """Messages in arrival order, mapped in that order; the series points go out as one column each
+        (rr.send_columns: the same rows as one log call each, at a fraction of the cost)."""
+        series: dict[str, tuple[list[int], list[int], list[float]]] = {}
+        for key, msg, wall_ns in entries:
+            try:
+                stamp = to_ns(msg.header.stamp)
+                rows: Logged = []
+                for path, archetype in mappings[key](msg):
+                    if type(archetype) is Scalar:
+                        col = series.get(path)
+                        if col is None:
+                            col = series[path] = ([], [], [])
+                        col[0].append(stamp - epoch)
+                        col[1].append(wall_ns)
+                        col[2].append(float(archetype.value))
+                    else:
+                        rows.append((path, archetype))
+                log_at(stamp, rows, wall_ns)
+            except Exception as exc:  # as on_msg
+                node.reject(key, "display", str(exc))
+                continue
+            counts[key] = counts.get(key, 0) + 1
+        for path, (sim, wall, values) in series.items():
+            rec.send_columns(path, indexes=[rr.TimeColumn(SIM_TIME, duration=np.array(sim, dtype="timedelta64[ns]")),
+                                            rr.TimeColumn(WALL_TIME, timestamp=np.array(wall, dtype="datetime64[ns]"))],
+                             columns=rr.Scalars.columns(scalars=np.array(values, dtype=np.float64)))
 
     # Tracks are drawn on the image of the same stamp: images are decimated, tracks wait for theirs.
     image_stamps: deque[int] = deque(maxlen=PENDING_TRACKS)
@@ -116,15 +146,15 @@ def open_live(node: ServiceNode, counts: dict[str, int]) -> Live:
 
         return keep
 
-    handlers = {key: handler(key, mapping) for key, mapping in (
-        (DECK_ODOM, every(g["pose_rate_hz"], scene.deck_odom)),
-        (VEHICLE_ODOM, every(g["pose_rate_hz"], scene.vehicle_odom)),
-        (CAMERA_INFO, scene.camera_info),
-        (CAMERA_IMAGE, every(g["image_rate_hz"], on_image)),
-        (FLOW_TRACKS, on_tracks),
-        (CONTROLLER_STATUS, scene.status),
-        (EVENTS, scene.event),
-        (COMMAND_RESULT, scene.command_result),
-    )}
-    assert set(handlers) == set(KEYS)
-    return Live(rec, where, handlers)
+    mappings: dict[str, Callable[[Any], Logged]] = {
+        DECK_ODOM: every(g["pose_rate_hz"], scene.deck_odom),
+        VEHICLE_ODOM: every(g["pose_rate_hz"], scene.vehicle_odom),
+        CAMERA_INFO: scene.camera_info,
+        CAMERA_IMAGE: every(g["image_rate_hz"], on_image),
+        FLOW_TRACKS: on_tracks,
+        CONTROLLER_STATUS: scene.status,
+        EVENTS: scene.event,
+        COMMAND_RESULT: scene.command_result,
+    }
+    assert set(mappings) == set(KEYS)
+    return Live(rec, where, {key: handler(key, mapping) for key, mapping in mappings.items()}, log_many)

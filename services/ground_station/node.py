@@ -7,13 +7,15 @@ logs it, decimated).
 Rerun's import and the recording's set-up take about half a second of CPU. They run in a thread of
 their own after the subscriptions are declared, so the ground station is up (its liveliness token,
 which the supervisor waits for before the first lockstep step) without them; what arrives meanwhile
-waits in a bounded backlog and is logged, in arrival order, once the recording is open. A recording
+waits in a bounded backlog and is logged, in arrival order and each series as one column, once the
+recording is open. A recording
 that cannot be opened ends the service with the error, as a failed set-up does.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,7 @@ BACKLOG_MAX = 50_000  # messages held while Rerun opens (a few seconds of a fast
 
 def setup(node: ServiceNode) -> None:
     counts: dict[str, int] = {}
-    backlog: deque[tuple[str, Any]] = deque()
+    backlog: deque[tuple[str, Any, int]] = deque()  # (key, message, arrival wall ns) while Rerun opens
     state: dict[str, Any] = {"live": None, "error": None, "dropped": 0}
 
     def arrive(key: str) -> Any:
@@ -38,7 +40,7 @@ def setup(node: ServiceNode) -> None:
             if len(backlog) >= BACKLOG_MAX:  # oldest first: what a late viewer misses least
                 backlog.popleft()
                 state["dropped"] += 1
-            backlog.append((key, msg))
+            backlog.append((key, msg, time.time_ns()))
 
         return on_msg
 
@@ -61,9 +63,9 @@ def setup(node: ServiceNode) -> None:
             raise RuntimeError(f"ground station: the Rerun recording could not be opened: {state['error']}") \
                 from state["error"]
         live = state["opened"]
-        while backlog:
-            key, msg = backlog.popleft()
-            live.handlers[key](msg)
+        entries = list(backlog)
+        backlog.clear()
+        live.log_many(entries)
         state["live"] = live
         if state["dropped"]:
             node.log.warning("ground station: %d messages dropped while Rerun opened (backlog bound %d)",

@@ -12,14 +12,15 @@ Entity paths mirror the scene, in world NED (the frames of protocol/frames.py):
     plots/...                      time series (h, w against omega*, u, deck height, eq 34 estimate)
     log/events, log/phase, log/commands   text logs
 
-Each method takes a decoded message and returns the (entity path, archetype) pairs to log at its stamp.
+Each method takes a decoded message and returns the (entity path, archetype) pairs to log at its stamp;
+a point of a time series is a Scalar (live.py logs it as rr.Scalars, or a run of them as one column).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import rerun as rr
@@ -70,6 +71,13 @@ SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
 LEVELS = {10: "DEBUG", 20: "INFO", 30: "WARN", 40: "ERROR"}
 
 Logged = list[tuple[str, Any]]
+
+
+class Scalar(NamedTuple):
+    """One point of a plotted series (rr.Scalars): a plain value until it is logged, so that a backlog
+    of them goes to Rerun as one column per series."""
+
+    value: float
 
 
 def level_name(level: int) -> str:
@@ -141,7 +149,7 @@ class Scene:
         q = msg.pose.pose.orientation
         return [(DECK, rr.Transform3D(translation=list(self._deck.position),
                                       quaternion=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w]))),
-                (f"{DECK_Z}/z", rr.Scalars(self._deck.position[2]))]
+                (f"{DECK_Z}/z", Scalar(self._deck.position[2]))]
 
     def vehicle_odom(self, msg: Any) -> Logged:
         veh = _pose(msg)
@@ -151,8 +159,8 @@ class Scene:
         if self._deck is not None:
             deck = self._deck.at(veh.t_ns)  # deck extrapolated to the vehicle stamp
             rel = [veh.position[i] - deck[i] for i in range(3)]
-            out.append((f"{H}/truth", rr.Scalars(-rel[2])))  # h = z_G - z
-            out += [(f"{POSITION}/{axis}_truth", rr.Scalars(rel[i])) for i, axis in enumerate("xyz")]
+            out.append((f"{H}/truth", Scalar(-rel[2])))  # h = z_G - z
+            out += [(f"{POSITION}/{axis}_truth", Scalar(rel[i])) for i, axis in enumerate("xyz")]
         return out
 
     def camera_info(self, msg: Any) -> Logged:
@@ -193,13 +201,13 @@ class Scene:
 
     def status(self, msg: Any) -> Logged:
         out: Logged = [
-            (f"{W_Z}/measured", rr.Scalars(msg.w_measured.z)),
-            (f"{W_Z}/setpoint", rr.Scalars(msg.w_setpoint.z)),
-            (f"{W_XY}/x", rr.Scalars(msg.w_measured.x)),
-            (f"{W_XY}/y", rr.Scalars(msg.w_measured.y)),
+            (f"{W_Z}/measured", Scalar(msg.w_measured.z)),
+            (f"{W_Z}/setpoint", Scalar(msg.w_setpoint.z)),
+            (f"{W_XY}/x", Scalar(msg.w_measured.x)),
+            (f"{W_XY}/y", Scalar(msg.w_measured.y)),
         ]
-        out += [(f"{U}/{axis}", rr.Scalars(v)) for axis, v in zip("xyz", _xyz(msg.u), strict=True)]
-        out += [(f"{POSITION}/{axis}_estimate", rr.Scalars(v))
+        out += [(f"{U}/{axis}", Scalar(v)) for axis, v in zip("xyz", _xyz(msg.u), strict=True)]
+        out += [(f"{POSITION}/{axis}_estimate", Scalar(v))
                 for axis, v in zip("xyz", _xyz(msg.position_estimate), strict=True)]
         if msg.phase != self._phase:
             self._phase = msg.phase

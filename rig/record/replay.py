@@ -246,6 +246,7 @@ def replay_into(cfg: dict[str, Any], mcap: Path, topics: list[str] | None, speed
         return 0
     run = json.loads(json.dumps(cfg))
     run["run"]["clock"] = "realtime"
+    run["run"]["clock_offset_ns"] = 0  # started by hand beside a running rig: its own reading of the clock
     run["replay"] = {"file": str(mcap), "topics": chosen, "skip_source": "", "origin_ns": recs[0].log_ns,
                      "speed": speed}
     bus = open_bus(run)

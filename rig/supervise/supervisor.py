@@ -215,9 +215,10 @@ class Supervisor:
             stale.unlink(missing_ok=True)
         self.cfg["run"]["out"] = str(self.out)
         self.cfg["run"]["epoch_ns"] = 0 if self.lockstep else clock.now_ns()
-        if not self.lockstep:  # every process of the rig on this host: one clock (rig.runtime.clock)
-            self.cfg["run"]["clock_offset_ns"] = clock.offset_ns()
-            self.cfg["run"]["clock_boot_id"] = clock.boot_id()
+        # Real time: every process of the rig on this host keeps one clock (rig.runtime.clock); a
+        # config carried over from a recording never brings its own.
+        self.cfg["run"]["clock_offset_ns"] = 0 if self.lockstep else clock.offset_ns()
+        self.cfg["run"]["clock_boot_id"] = "" if self.lockstep else clock.boot_id()
         self.cfg["run"]["supervisor"] = process_identity.identity(os.getpid())
         (self.out / "config.resolved.json").write_text(dumps(self.cfg))
         with batched_collection(run_threshold(self.cfg)):

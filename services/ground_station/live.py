@@ -89,21 +89,19 @@ def open_live(node: ServiceNode, counts: dict[str, int]) -> Live:
         for key, msg, wall_ns in entries:
             try:
                 stamp = to_ns(msg.header.stamp)
-                rows: Logged = []
-                for path, archetype in mappings[key](msg):
-                    if type(archetype) is Scalar:
-                        col = series.get(path)
-                        if col is None:
-                            col = series[path] = ([], [], [])
-                        col[0].append(stamp - epoch)
-                        col[1].append(wall_ns)
-                        col[2].append(float(archetype.value))
-                    else:
-                        rows.append((path, archetype))
-                log_at(stamp, rows, wall_ns)
-            except Exception as exc:  # as on_msg
+                items = mappings[key](msg)
+                points = [(path, float(a.value)) for path, a in items if type(a) is Scalar]
+                log_at(stamp, [(path, a) for path, a in items if type(a) is not Scalar], wall_ns)
+            except Exception as exc:  # as on_msg: nothing of this message is logged
                 node.reject(key, "display", str(exc))
                 continue
+            for path, value in points:
+                col = series.get(path)
+                if col is None:
+                    col = series[path] = ([], [], [])
+                col[0].append(stamp - epoch)
+                col[1].append(wall_ns)
+                col[2].append(value)
             counts[key] = counts.get(key, 0) + 1
         for path, (sim, wall, values) in series.items():
             rec.send_columns(path, indexes=[rr.TimeColumn(SIM_TIME, duration=np.array(sim, dtype="timedelta64[ns]")),

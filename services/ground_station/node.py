@@ -8,8 +8,8 @@ Rerun's import and the recording's set-up take about half a second of CPU. They 
 their own after the subscriptions are declared, so the ground station is up (its liveliness token,
 which the supervisor waits for before the first lockstep step) without them; what arrives meanwhile
 waits in a bounded backlog and is logged, in arrival order and each series as one column, once the
-recording is open. A recording
-that cannot be opened ends the service with the error, as a failed set-up does.
+recording is open. A recording that cannot be opened ends the service with the error, as a failed
+set-up does.
 """
 
 from __future__ import annotations

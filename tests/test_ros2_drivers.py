@@ -395,9 +395,11 @@ def test_a_ros2_flight_controller_flies_the_plant(tree: Path, tmp_path: Path) ->
     assert pilot is not None
     print(f"flight controller: {pilot.sent[CONTROL_THRUST]} commands, phases {pilot.phases}")
     phases = [p for _t, p in pilot.phases if p != "idle"]  # (idle until its first flow)
-    # hover, landing, touchdown, with failsafe episodes (stale flow) allowed on a loaded machine
-    assert phases[0] == "hover" and phases[1] == "landing" and phases[-1] == "touchdown", phases
+    # hover, landing, touchdown, with failsafe episodes (stale flow) allowed on a loaded machine: the
+    # peer runs at nice 10, and a failsafe returns to the phase it interrupted
     assert set(phases) <= {"hover", "landing", "failsafe", "touchdown"}, phases
+    flown = [p for p in phases if p != "failsafe"]
+    assert [p for i, p in enumerate(flown) if i == 0 or flown[i - 1] != p] == ["hover", "landing", "touchdown"], phases
     s = summary(out)
     assert s["run"]["ok"] and s["run"]["stop_reason"] == "interrupted", s["run"]
     td = s["touchdown"]

@@ -41,6 +41,7 @@ def test_cpu_lists_parse_as_taskset_takes_them() -> None:
     ("services.flow-estimator.priority=100", "services.flow-estimator.priority"),
     ("services.recorder.nice=-21", "services.recorder.nice"),
     ('realtime.gc="off"', "realtime.gc"),
+    ("realtime.runaway_s=-1", "realtime.runaway_s"),
 ])
 def test_bad_realtime_keys_fail_at_load_naming_the_key(item: str, key: str) -> None:
     with pytest.raises(ConfigError, match=key):

@@ -1,6 +1,7 @@
 """Real-time settings of a service process, as real-time Linux systems use them: the scheduling
 policy and priority of every thread (SCHED_FIFO / SCHED_RR, or a nice level), memory locked
-(mlockall), CPU affinity, and the garbage collector kept off the hot path.
+(mlockall), CPU affinity, the garbage collector kept off the hot path, and a bound on a runaway
+thread at a real-time policy (RLIMIT_RTTIME: runaway_guard).
 
 rig.supervise.runner applies them once the service is up (after its setup, before its loop), in real time
 only: lockstep runs keep the kernel's and Python's defaults. Every setting that is not permitted
@@ -21,9 +22,13 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import errno
+import faulthandler
 import gc
 import logging
 import os
+import resource
+import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -211,10 +216,43 @@ def normal_policy() -> None:
 
 
 def _rlimit(name: str) -> str:
-    import resource
-
     soft = resource.getrlimit(getattr(resource, name))[0]
     return "unlimited" if soft == resource.RLIM_INFINITY else str(soft)
+
+
+RUNAWAY_GRACE_S = 1.0  # (s) SIGKILL this long after SIGXCPU, for a process that does not end at it
+
+
+def rt_throttling() -> str:
+    """The kernel's real-time throttling, for the log: what bounds a runaway thread besides runaway_guard."""
+    try:
+        runtime = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+    except (OSError, ValueError):
+        return "unknown"
+    if runtime < 0 or runtime >= period:
+        return f"off (sched_rt_runtime_us {runtime} of {period}): real-time threads may take every CPU"
+    return f"on: {100 * (period - runtime) / period:.0f} % of each CPU kept for the normal policy"
+
+
+def runaway_guard(seconds: float) -> dict[str, Any]:
+    """RLIMIT_RTTIME at `seconds`: a thread of this process at a real-time policy that runs that long on
+    the CPU without sleeping (a loop that never blocks, a C call stuck holding the interpreter lock)
+    gets SIGXCPU. faulthandler writes every thread's traceback to stderr (the service's log), then the
+    signal's default action ends the process and the supervisor restarts the service; SIGKILL follows
+    RUNAWAY_GRACE_S later. Without it, on a kernel whose real-time throttling is off, such a thread
+    holds its CPU for good, and the normal policy (the ground station, adapters, a shell) with it.
+    Any sleep (a condition wait, a blocking read) resets the count; preemption does not."""
+    if seconds <= 0:
+        return {"applied": False, "seconds": 0.0, "error": "realtime.runaway_s = 0: no limit"}
+    soft = int(seconds * 1e6)
+    hard = soft + int(RUNAWAY_GRACE_S * 1e6)
+    try:
+        resource.setrlimit(resource.RLIMIT_RTTIME, (soft, hard))
+    except (OSError, ValueError) as exc:  # a hard limit below ours, set by whoever started us
+        return {"applied": False, "seconds": seconds, "error": f"RLIMIT_RTTIME refused: {exc}"}
+    faulthandler.register(signal.SIGXCPU, file=sys.stderr, all_threads=True, chain=True)
+    return {"applied": True, "seconds": seconds, "error": "", "rlimit_rttime_us": [soft, hard]}
 
 
 def set_affinity(text: str) -> dict[str, Any]:
@@ -325,6 +363,24 @@ class Applied:
         elif self.static.get("enabled"):
             log.info("realtime: gc default (threshold %s)", gc.get_threshold())
         return self.collector
+
+    def guard_runaway(self) -> None:
+        """realtime.runaway_s (runaway_guard), once the service is set up: its imports and its setup
+        (a texture built at start) may run longer without sleeping. Only at a real-time policy."""
+        if not self.static.get("enabled"):
+            return
+        applied = (self.static.get("sched") or {}).get("applied", "other")
+        if applied not in ("fifo", "rr"):
+            self.static["runaway"] = {"applied": False, "seconds": 0.0,
+                                      "error": f"sched {applied}: the normal policy needs no limit"}
+            return
+        r = self.static["runaway"] = runaway_guard(float(self.rt.get("runaway_s", 5.0)))
+        if r["applied"]:
+            log.info("realtime: runaway guard: a thread that runs %g s without sleeping ends the process "
+                     "(SIGXCPU: every thread's traceback in this log; SIGKILL %g s later); kernel throttling %s",
+                     r["seconds"], RUNAWAY_GRACE_S, rt_throttling())
+        elif r["seconds"]:
+            log.warning("realtime fallback: %s", r["error"])
 
     def report(self) -> dict[str, Any]:
         out = dict(self.static)

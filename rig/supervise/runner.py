@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             if not early and not args.standby:
                 applied.schedule()
             node.idle_hook = applied.keep_gc_off_the_hot_path()
+            applied.guard_runaway()
             node.process_info = applied.report
         node.start()  # the liveliness token last: "up" is up as configured
         log.info("%s set up in %.3f s%s", args.service, time.monotonic() - t_start,

@@ -39,6 +39,20 @@ WALL_STEP_NS = 100_000_000  # a wall clock that moves this far against the rig c
 # the standby order (one at a time, the control chain's first) come from the services' declarations.
 
 
+def exit_text(code: int | None) -> str:
+    """A process's exit status for events and errors: the signal's name for a negative code."""
+    if code is None or code >= 0:
+        return f"code {code}"
+    try:
+        name = signal.Signals(-code).name
+    except ValueError:
+        name = f"signal {-code}"
+    if -code == signal.SIGXCPU:
+        return (f"code {code} ({name}: a thread ran realtime.runaway_s at a real-time policy without sleeping; "
+                "its traceback is in the log)")
+    return f"code {code} ({name})"
+
+
 class RunFailed(RuntimeError):
     pass
 
@@ -289,6 +303,7 @@ class Supervisor:
                 log.warning("realtime fallback: supervisor: %s", why)
             else:
                 log.info("realtime: supervisor sched fifo %d (%s)", self._rt_priority, realtime.sched_summary())
+            log.info("realtime: kernel real-time throttling %s", realtime.rt_throttling())
         try:
             self.bus.session.liveliness().declare_subscriber(
                 ALIVE + "*", lambda s: self._on_alive(str(s.key_expr), s.kind == _PUT), history=True)
@@ -492,7 +507,7 @@ class Supervisor:
         if restart and p.restarts < int(self.cfg["services"][p.name]["max_restarts"]):
             t0 = time.monotonic()
             new = standbys.promote(self, p.name)  # first: the go is what the restart waits for
-            self.event("service.died", f"{p.name} exited with code {code}; restarting", level=30,
+            self.event("service.died", f"{p.name} exited with {exit_text(code)}; restarting", level=30,
                        service=p.name, exit_code=code)
             how = "its standby"
             if new is None:
@@ -510,9 +525,9 @@ class Supervisor:
             self.event("service.exited", f"{p.name} exited cleanly (code 0, restart policy {policy}): "
                        "done, the run goes on without it", level=30, service=p.name, exit_code=code)
             return
-        self.failed.append(f"{p.name} exited with code {code} (restart policy {policy}, "
+        self.failed.append(f"{p.name} exited with {exit_text(code)} (restart policy {policy}, "
                            f"{p.restarts} restarts); see {p.log_path}:\n{_tail(p.log_path)}")
-        self.event("service.failed", f"{p.name} exited with code {code}", level=40, service=p.name)
+        self.event("service.failed", f"{p.name} exited with {exit_text(code)}", level=40, service=p.name)
         self.stop.set()
 
     def _flush_recorder(self, watermarks: dict[tuple[str, str], int]) -> None:

@@ -80,19 +80,47 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    short = _short_of_space(cfg, out)
+    if short:
+        print(f"rig up: {short}", file=sys.stderr)
+        return 1
     code = sup.run()
-    from rig.record.summary import apply_verdict
+    from rig.record.summary import RECORDING_STOPPED, apply_verdict
 
-    summary = apply_verdict(out / "summary.json")
+    summary = apply_verdict(out / "summary.json", sup.summary)
     print(format_summary(summary))
-    print(f"recording: {out / 'rig.mcap'}\nsummary:   {out / 'summary.json'}")
-    if code == 0 and summary["run"]["problems"]:
-        return EXIT_HARD_LANDING
+    written = "not written (a full disk: it is above)" if sup.summary is not None else out / "summary.json"
+    print(f"recording: {out / 'rig.mcap'}\nsummary:   {written}")
+    found = summary["run"]["problems"]
+    if code == 0 and found:
+        landing = [p for p in found if not p.startswith(RECORDING_STOPPED)]
+        return EXIT_HARD_LANDING if landing else EXIT_RECORDING_STOPPED
     return code
 
 
 EXIT_HARD_LANDING = 3  # `rig up`: the run went to its end, but the landing failed: hard, or it left the deck again
+EXIT_RECORDING_STOPPED = 4  # the run went to its end, the landing did not fail, but the recording stopped early
 # (1: the run failed)
+
+
+def _short_of_space(cfg: dict[str, Any], out: Path) -> str:
+    """Why a run would start with too little space for its recording (run.min_free_mb), or ""."""
+    import os
+
+    from rig.services import needed
+
+    need = float(cfg["run"]["min_free_mb"])
+    if need <= 0 or not needed(cfg, "recorder"):
+        return ""
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    st = os.statvfs(probe)
+    free = st.f_bavail * st.f_frsize / 2**20
+    if free >= need:
+        return ""
+    return (f"{free:.1f} MB free in {probe}, and the recorder stops below run.min_free_mb = {need:g} MB: "
+            "free some space, record elsewhere (--out), or lower run.min_free_mb")
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -247,7 +275,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rig", description=__doc__)
     sub = ap.add_subparsers(dest="verb", required=True)
 
-    up = sub.add_parser("up", help="start the whole rig from one config and run the scenario")
+    up = sub.add_parser("up", help="start the whole rig from one config and run the scenario",
+                        epilog="exit status: 0 ok; 1 the run failed (a service, the start-up, too little free "
+                               "space: run.min_free_mb); 2 a bad config; 3 a failed landing (hard, or the vehicle "
+                               "left the deck again); 4 the recording stopped early on a full disk while the rig "
+                               "flew on (summary.json: recording.complete false)")
     add_config_args(up)
     up.add_argument("--out", help="output folder (default: a new folder under runs/)")
     up.add_argument("--duration", type=float, help="run length in seconds (run.duration)")

@@ -93,6 +93,12 @@ SCHEMA: dict[str, Any] = {
         "duration": F(60.0, "Run length (s of sim time in lockstep, wall time in real time); the run "
                       "also ends scenario.stop_after_touchdown s after touchdown.", min=0.0),
         "seed": I(1, "Seed of every random source (noise, jitter, drops, textures).", min=0),
+        "min_free_mb": F(100.0, "Free space (MB) a run leaves on the file system of its folder: below it the "
+                         "recorder finishes rig.mcap with a recorder.stopped event and records nothing more, "
+                         "while the rig flies on (the summary lists the run as incomplete, `rig up` exits 4); "
+                         "the ground station closes ground.rrd below twice it (ground.viewer = none: with a "
+                         "live viewer it goes on); `rig up` does not start below it. 0 = write until the disk "
+                         "refuses (rig.mcap is then left as its complete chunks).", min=0.0),
         "clock": S("lockstep", "lockstep: simulated clock, deterministic, faster than real time; "
                    "realtime: wall clock (needed with hardware).", ("lockstep", "realtime")),
         "out": S("", "Output folder; empty = a new folder under runs/."),

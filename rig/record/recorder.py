@@ -22,14 +22,23 @@ a lockstep config, whatever their arrival order. The hold is 2 x lockstep.window
 lockstep (the most a service can run ahead of another), recorder.reorder_seconds in real time; a
 message never waits longer than the wall-clock bound (recorder.chunk_seconds in real time, 10 times
 that in lockstep), nor beyond recorder.chunk_bytes of held payloads.
+
+A full disk stops the recording, never the rig: once the file system holds less than
+run.min_free_mb, the recorder writes a `recorder.stopped` event into the file, finishes it (the
+reserve is for that: the last chunk and the summary) and drops what comes after, counted; a write that
+fails anyway (another process filled the disk) stops it the same way, with the file left as the
+complete chunks before it (`rig mcap recover`). The event goes to the rig too, and the summary lists
+the run as incomplete.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import heapq
 import json
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -42,7 +51,7 @@ from mcap.writer import CompressionType
 from protocol import codec, definitions
 from protocol import messages as m
 from protocol.stamps import to_time
-from protocol.topics import ALL, RECORDER_FLUSH, REJECTED, topic_for
+from protocol.topics import ALL, EVENTS, RECORDER_FLUSH, REJECTED, topic_for
 from rig.record import rosbag2_metadata
 from rig.record.channel_names import channel_name
 from rig.record.mcap_tools import ChunkedWriter
@@ -60,6 +69,7 @@ MMAP_THRESHOLD = 64 * 1024  # below an image payload (320x240 mono8: 77 kB)
 TRIM_SECONDS = 5.0
 REJECTED = REJECTED
 DETAIL_CHARS = 300  # of the decoder's message kept in a Rejected record
+STOPPED_METADATA = "recorder.stopped"  # the MCAP metadata record of a recording stopped early (a full disk)
 
 
 class HeapKeeper:
@@ -161,6 +171,10 @@ class McapRecorder:
         self._closed = False
         self._seen = threading.Condition(self._lock)
         self._waiting = 0  # threads in wait_for: a write notifies only when there is one
+        self.min_free = int(float(cfg["run"]["min_free_mb"]) * 2**20)
+        self.stopped: dict[str, Any] | None = None  # why and when the recording stopped (a full disk)
+        self.dropped = 0  # messages that came after the stop
+        self._sim_now = 0  # lockstep: the newest log time of a stepped publisher
         self._writer.add_metadata("config", {"json": json.dumps(cfg, sort_keys=True)})
         self._writer.add_metadata("versions", versions())
         self._writer.add_metadata("run", {"seed": str(cfg["run"]["seed"]), "clock": cfg["run"]["clock"]})
@@ -213,29 +227,38 @@ class McapRecorder:
                 publisher=src, seq=seq & 0xFFFFFFFFFFFFFFFF, reason=bad[0], detail=bad[1], data=payload))
         with self._lock:
             if self._closed:
+                if self.stopped is not None:
+                    self.dropped += 1
+                    if meta is not None and seq > self.last_seq.get((key, src), 0):
+                        self.last_seq[(key, src)] = seq  # (a flush waits for it all the same)
                 return
-            ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
-            if bad is not None:
-                self.rejected[(key, bad[0])] = self.rejected.get((key, bad[0]), 0) + 1
-            else:
-                # Only messages that decode move the release point; in real time not past the arrival
-                # (a publisher's clock ahead of this host's must not release what is still arriving).
-                t = log_time if self.lockstep else min(log_time, recv_ns)
-                if t > self._newest:
-                    self._newest = t
-            held = self._held
-            heapq.heappush(held, (log_time, channel_key, src, seq, data, ch, log_time, seq & 0xFFFFFFFF))
-            self._held_bytes += len(data)
-            self._arrivals.append((time.monotonic(), log_time))
-            if held[0][0] <= self._newest - self.hold_ns or self._held_bytes > self.max_held_bytes:
-                self._release(self._newest - self.hold_ns)
-            if meta is not None:
-                last = self.last_seq
-                k = (key, src)
-                if seq > last.get(k, 0):
-                    last[k] = seq
-            if self._waiting:
-                self._seen.notify_all()
+            try:
+                ch = self._channel(channel_key, msgtype if bad is None else "rig_msgs/msg/Rejected")  # type: ignore[arg-type]  # (msgtype is known here: bad is None only for a topic of the table)
+                if meta is not None and meta.managed and log_time > self._sim_now:
+                    self._sim_now = log_time  # (lockstep: the clock master's time, not a wall-clock publisher's)
+                if bad is not None:
+                    self.rejected[(key, bad[0])] = self.rejected.get((key, bad[0]), 0) + 1
+                else:
+                    # Only messages that decode move the release point; in real time not past the arrival
+                    # (a publisher's clock ahead of this host's must not release what is still arriving).
+                    t = log_time if self.lockstep else min(log_time, recv_ns)
+                    if t > self._newest:
+                        self._newest = t
+                held = self._held
+                heapq.heappush(held, (log_time, channel_key, src, seq, data, ch, log_time, seq & 0xFFFFFFFF))
+                self._held_bytes += len(data)
+                self._arrivals.append((time.monotonic(), log_time))
+                if held[0][0] <= self._newest - self.hold_ns or self._held_bytes > self.max_held_bytes:
+                    self._release(self._newest - self.hold_ns)
+                if meta is not None:
+                    last = self.last_seq
+                    k = (key, src)
+                    if seq > last.get(k, 0):
+                        last[k] = seq
+                if self._waiting:
+                    self._seen.notify_all()
+            except OSError as exc:
+                self._stop_after_error(exc)
 
     def _release(self, upto: int) -> None:
         """Write the held messages with log time <= upto, and the oldest beyond the byte bound (lock held)."""
@@ -259,17 +282,70 @@ class McapRecorder:
         if upto is not None:
             self._release(upto)
 
+    def free_bytes(self) -> int:
+        st = os.statvfs(self.path.parent)
+        return st.f_bavail * st.f_frsize
+
     def tick(self) -> None:
-        """Close the open chunk once it is chunk_seconds old (called a few times a second)."""
+        """Close the open chunk once it is chunk_seconds old (called a few times a second); stop at
+        run.min_free_mb."""
         with self._lock:
             if self._closed:
                 return
-            self._release_waited()
-            if self._dirty and time.monotonic() - self._last_flush >= self.chunk_seconds:
-                self._writer.flush()
-                self._file.flush()
-                self._dirty = False
-                self._last_flush = time.monotonic()
+            try:
+                if self.min_free > 0:
+                    free = self.free_bytes()
+                    if free < self.min_free:
+                        self._stop(f"disk full: {free / 2**20:.1f} MB free in {self.path.parent}, below "
+                                   f"run.min_free_mb = {self.min_free / 2**20:g}", free_mb=round(free / 2**20, 1))
+                        return
+                self._release_waited()
+                if self._dirty and time.monotonic() - self._last_flush >= self.chunk_seconds:
+                    self._writer.flush()
+                    self._file.flush()
+                    self._dirty = False
+                    self._last_flush = time.monotonic()
+            except OSError as exc:
+                self._stop_after_error(exc)
+
+    def _stop(self, reason: str, **data: Any) -> None:
+        """Stop the recording with the file finished: the event that says why, what is held, the summary
+        (lock held)."""
+        self.stopped = {"reason": reason, "at_ns": clock.now_ns(), "file_finished": True, **data}
+        stamp = self._sim_now if self.lockstep else clock.now_ns()
+        ev = m.Event(header=m.Header(stamp=to_time(min(max(stamp, 0), MAX_STAMP_NS))), source="recorder", level=40,
+                     code="recorder.stopped", text=f"recording stopped: {reason}",
+                     data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
+        try:
+            self._release(2**64)
+            # For the summary (rig.record.summary.recording_state): found without reading the messages.
+            self._writer.add_metadata(STOPPED_METADATA, {"reason": reason, "stamp_ns": str(max(stamp, 0))})
+            ch = self._channel(EVENTS, "rig_msgs/msg/Event")
+            self._writer.add_message(ch, log_time=max(stamp, 0), data=codec.encode(ev), publish_time=max(stamp, 0),
+                                     sequence=0)
+            self.counts[EVENTS] = self.counts.get(EVENTS, 0) + 1
+            self._writer.finish()
+            self._file.close()
+        except OSError as exc:
+            self.stopped["file_finished"] = False
+            self.stopped["reason"] += f"; finishing the file failed too ({exc})"
+            with contextlib.suppress(OSError):
+                self._file.close()
+        self._closed = True
+        self._held.clear()
+        self._held_bytes = 0
+        log.error("%s (%s)", ev.text, self.path)
+
+    def _stop_after_error(self, exc: OSError) -> None:
+        """A write failed (the disk filled faster than the reserve, an I/O error): stop recording, and leave
+        the file as its complete chunks (lock held). The service goes on."""
+        self.stopped = {"reason": f"write failed: {exc}", "at_ns": clock.now_ns(), "file_finished": False}
+        self._closed = True
+        self._held.clear()
+        self._held_bytes = 0
+        with contextlib.suppress(OSError):
+            self._file.close()
+        log.error("recording stopped: %s (%s: `rig mcap recover` keeps its complete chunks)", exc, self.path)
 
     def wait_for(self, expected: dict[tuple[str, str], int], timeout: float) -> list[str]:
         """Wait until every (topic, src) has reached its expected seq; return what is missing."""
@@ -293,10 +369,17 @@ class McapRecorder:
         with self._lock:
             if self._closed:
                 return
-            self._closed = True
-            self._release(2**64)
-            self._writer.finish()
-            self._file.close()
+            try:
+                if self.min_free > 0 and self.free_bytes() < self.min_free:
+                    self._stop(f"disk full at the end: {self.free_bytes() / 2**20:.1f} MB free in "
+                               f"{self.path.parent}, below run.min_free_mb = {self.min_free / 2**20:g}")
+                    return
+                self._closed = True
+                self._release(2**64)
+                self._writer.finish()
+                self._file.close()
+            except OSError as exc:
+                self._stop_after_error(exc)
 
 
 def setup(node: Any) -> None:
@@ -331,6 +414,7 @@ def setup(node: Any) -> None:
     node.bus.subscribe(ALL, on_data)
     node.bus.queryable(RECORDER_FLUSH, on_query)
     announce = [k > 0]
+    told = [False]
 
     def tick() -> None:
         if announce[0]:
@@ -344,6 +428,11 @@ def setup(node: Any) -> None:
                        level=30, previous=prev, file=path.name)
         rec.tick()
         heap.tick()
+        if rec.stopped is not None and not told[0]:
+            told[0] = True
+            node.event("recorder.stopped", f"recording stopped: {rec.stopped['reason']}; the rig goes on, "
+                       "unrecorded", level=40, file=path.name,
+                       file_finished=rec.stopped["file_finished"])
 
     node.timer("tick", tick)
     node.on_shutdown(close)

@@ -329,7 +329,11 @@ def write(run_dir: Path) -> Path | None:
                         fs.path, fs.count)
     path = run_dir / FILENAME
     tmp = path.with_name(FILENAME + ".tmp")
-    tmp.write_text(_dump({"rosbag2_bagfile_information": bag_metadata(stats)}))
+    try:
+        tmp.write_text(_dump({"rosbag2_bagfile_information": bag_metadata(stats)}))
+    except OSError:
+        tmp.unlink(missing_ok=True)  # (a full disk: no half-written file left behind)
+        raise
     tmp.replace(path)
     return path
 

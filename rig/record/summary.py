@@ -63,6 +63,7 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
     contact = read(VEHICLE_CONTACT)
     out: dict[str, Any] = {"counts": {"vehicle_odom": len(vehicle), "deck_odom": len(deck),
                                       "controller_status": len(status), "flow": len(read(FLOW))}}
+    out["recording"] = recording_state(mcap_path, epoch)
     h = height_series(vehicle, deck)
     touch = next((c for c in contact if c.in_contact), None)
     out["touchdown"] = None
@@ -113,6 +114,30 @@ def summarize(mcap_path: Path, cfg: dict[str, Any], got: dict[str, list[Any]] | 
             err = np.linalg.norm(est[active] - truth[active], axis=1)
             out["position_estimate"] = {"max_error_m": float(err.max()), "rms_error_m": float(np.sqrt((err**2).mean()))}
     return out
+
+
+def recording_state(mcap_path: Path, epoch: float) -> dict[str, Any]:
+    """{"complete": True}, or when the recorder stopped early (a full disk: its STOPPED_METADATA record)
+    the time (s of scenario time) and the reason. Read from the file's summary section alone; a file
+    without one (a killed recorder, a write that failed) is {"complete": None}: not known here."""
+    from mcap.reader import make_reader
+    from mcap.writer import MCAP0_MAGIC
+
+    from rig.record.recorder import STOPPED_METADATA
+
+    try:
+        with open(mcap_path, "rb") as f:
+            f.seek(-len(MCAP0_MAGIC), 2)
+            if f.read() != MCAP0_MAGIC:
+                return {"complete": None, "reason": "the file is not finished (no summary section)"}
+            f.seek(0)
+            found = [md for md in make_reader(f).iter_metadata() if md.name == STOPPED_METADATA]
+    except Exception as exc:
+        return {"complete": None, "reason": f"the file's summary section could not be read: {exc}"}
+    if not found:
+        return {"complete": True}
+    md = found[0].metadata
+    return {"complete": False, "stopped_s": int(md["stamp_ns"]) / 1e9 - epoch, "reason": md["reason"]}
 
 
 def touchdown_from_odometry(vehicle: list[Any], deck: list[Any], hs: Series, gear: float,
@@ -169,10 +194,14 @@ def failsafe_episodes(status: list[Any], epoch: float) -> list[dict[str, Any]]:
 
 
 def problems(summary: dict[str, Any]) -> list[str]:
-    """What makes a run that ran to its end a failure anyway: a hard landing, or a vehicle that left the
-    deck again after its touchdown."""
+    """What makes a run that ran to its end a failure anyway: a hard landing, a vehicle that left the
+    deck again after its touchdown, or a recording that stopped early (a full disk)."""
     td = summary.get("touchdown")
     found = []
+    rec = summary.get("recording") or {}
+    if rec.get("complete") is False:
+        found.append(f"{RECORDING_STOPPED} at {rec['stopped_s']:.2f} s ({rec['reason']}): what came after is "
+                     "not in the recording, and this summary covers only what is")
     if td and td.get("hard"):
         found.append(f"hard landing: touched down at {abs(td['vertical_speed']):.2f} m/s relative to the deck "
                      f"(safe: {td['safe_speed']:.2f} m/s, scenario.safe_touchdown_speed) at {td['time_s']:.2f} s")
@@ -183,18 +212,29 @@ def problems(summary: dict[str, Any]) -> list[str]:
     return found
 
 
-def apply_verdict(path: Path) -> dict[str, Any]:
+RECORDING_STOPPED = "recording stopped"  # how a problem of the recording begins (rig up's exit status 4)
+
+
+def apply_verdict(path: Path, summary: dict[str, Any] | None = None) -> dict[str, Any]:
     """Fold the landing verdict into the supervisor's `run` block of summary.json: a hard landing makes
-    run.ok false and is listed in run.problems (run.errors stay the supervisor's own)."""
+    run.ok false and is listed in run.problems (run.errors stay the supervisor's own). summary: the
+    supervisor's, when it could not write the file (a full disk); then the file is not written either."""
     import json
 
-    summary = json.loads(path.read_text())
+    if summary is None:
+        summary = json.loads(path.read_text())
+    else:
+        path = None  # type: ignore[assignment]
     found = problems(summary)
     run = summary.setdefault("run", {})
     run["problems"] = found
     if found:
         run["ok"] = False
-    path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+    if path is not None:
+        try:
+            path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        except OSError as exc:
+            run.setdefault("errors", []).append(f"could not write {path}: {exc}")
     return summary
 
 

@@ -80,6 +80,8 @@ class Supervisor:
         self.stop_reason = ""
         self._stops_ignored: set[str] = set()  # real time: publishers whose stop request was ignored
         self.result: Any = None
+        self.summary: dict[str, Any] | None = None  # set only when summary.json could not be written
+        self._pids_unwritten = False
         self.participants = lockstep_order(cfg)
         rank = {n: i for i, n in enumerate(self.participants)}
         self.services = sorted((n for n in cfg["services"] if needed(cfg, n)),
@@ -173,8 +175,13 @@ class Supervisor:
         # Written aside and renamed: tests and tools read it while the supervisor rewrites it.
         path = self.out / "processes.json"
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids, "standby": standby}))
-        os.replace(tmp, path)
+        try:
+            tmp.write_text(json.dumps({"supervisor": os.getpid(), "services": pids, "standby": standby}))
+            os.replace(tmp, path)
+        except OSError as exc:  # a full disk: a list for tools, not worth a restart that does not happen
+            if not self._pids_unwritten:
+                log.warning("could not write %s (%s): it lists the pids of an earlier moment", path, exc)
+            self._pids_unwritten = True
 
     def _on_standby(self, sample_key: str, put: bool) -> None:
         self._on_token(self._standby_ready, sample_key, put)
@@ -269,7 +276,16 @@ class Supervisor:
             summary["run"].update({"sim_end_s": self.result.end_ns / 1e9, "steps": self.result.steps,
                                    "wall_s": self.result.wall_s,
                                    "real_time_factor": (self.result.end_ns / 1e9) / max(self.result.wall_s, 1e-9)})
-        summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        try:
+            summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=str))
+        except OSError as exc:  # a full disk: say so, and give the summary on the console instead
+            summary_path.unlink(missing_ok=True)  # (not an empty or half-written one)
+            summary["run"]["ok"] = False
+            summary["run"]["errors"].append(f"could not write {summary_path}: {exc}")
+            log.error("could not write %s (%s): the summary follows\n%s", summary_path, exc,
+                      json.dumps(summary, indent=2, sort_keys=True, default=str))
+            self.summary = summary
+            return code or 1
         from rig.record import rosbag2_metadata
 
         # Again here: a killed recorder wrote none, a restarted one listed only what it saw at its close.

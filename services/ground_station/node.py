@@ -14,6 +14,7 @@ set-up does.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -24,18 +25,47 @@ from protocol.service_api import ServiceNode
 from services.ground_station.timelines import KEYS
 
 BACKLOG_MAX = 50_000  # messages held while Rerun opens (a few seconds of a fast lockstep run)
+SPACE_CHECK_S = 1.0  # (s) how often the free space of the run's folder is looked at
 
 
 def setup(node: ServiceNode) -> None:
     counts: dict[str, int] = {}
     backlog: deque[tuple[str, Any, int]] = deque()  # (key, message, arrival wall ns) while Rerun opens
-    state: dict[str, Any] = {"live": None, "error": None, "dropped": 0}
+    state: dict[str, Any] = {"live": None, "error": None, "dropped": 0, "rrd_stopped": 0}
+    out = Path(node.cfg["run"]["out"] or ".")
+    # ground.rrd gives way to rig.mcap on a filling disk: it is closed at twice the run's reserve
+    # (run.min_free_mb; the recorder stops at the reserve itself). Only without a live viewer: Rerun
+    # cannot drop one sink of a stream, and the operator's view goes first.
+    reserve = 2 * float(node.cfg["run"]["min_free_mb"]) * 2**20 if node.cfg["ground"]["viewer"] == "none" else 0.0
+    next_check = [time.monotonic()]
+
+    def space_left() -> bool:
+        """False once ground.rrd was closed for the disk (checked every SPACE_CHECK_S)."""
+        if state["rrd_stopped"]:
+            return False
+        now = time.monotonic()
+        if reserve <= 0 or now < next_check[0]:
+            return True
+        next_check[0] = now + SPACE_CHECK_S
+        st = os.statvfs(out)
+        free = st.f_bavail * st.f_frsize
+        if free >= reserve:
+            return True
+        state["rrd_stopped"] = 1
+        state["live"].rec.disconnect()  # the file is closed as it stands: complete, what came before
+        node.event("ground.rrd_stopped", f"ground.rrd closed: {free / 2**20:.1f} MB free in {out}, below twice "
+                   f"run.min_free_mb = {reserve / 2**20:g} MB; the ground station logs nothing more", level=40,
+                   free_mb=round(free / 2**20, 1))
+        return False
 
     def arrive(key: str) -> Any:
         def on_msg(msg: Any) -> None:
             live = state["live"]
             if live is not None:
-                live.handlers[key](msg)
+                if space_left():
+                    live.handlers[key](msg)
+                else:
+                    state["rrd_stopped"] += 1
                 return
             if len(backlog) >= BACKLOG_MAX:  # oldest first: what a late viewer misses least
                 backlog.popleft()
@@ -80,7 +110,7 @@ def setup(node: ServiceNode) -> None:
         if opener.ident is None:  # the executor never ran: open now, to log what arrived
             opener.start()
         opener.join(60.0)
-        if state["error"] is None and "opened" in state:
+        if state["error"] is None and "opened" in state and not state["rrd_stopped"]:
             go_live()  # what is still in the backlog, when the executor stopped before it ran
             state["live"].rec.flush(timeout_sec=5.0)
             state["live"].rec.disconnect()
@@ -90,4 +120,5 @@ def setup(node: ServiceNode) -> None:
     rrd = str(Path(node.cfg["run"]["out"] or ".") / "ground.rrd")
     node.on_params(lambda: {"viewer": g["viewer"], "rrd": rrd,
                             "where": state["live"].where if state["live"] is not None else "opening",
-                            "logged": dict(counts), "backlog": len(backlog), "dropped": state["dropped"]})
+                            "logged": dict(counts), "backlog": len(backlog), "dropped": state["dropped"],
+                            "dropped_for_disk": max(state["rrd_stopped"] - 1, 0)})

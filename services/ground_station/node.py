@@ -25,7 +25,8 @@ from protocol.service_api import ServiceNode
 from services.ground_station.timelines import KEYS
 
 BACKLOG_MAX = 50_000  # messages held while Rerun opens (a few seconds of a fast lockstep run)
-SPACE_CHECK_S = 1.0  # (s) how often the free space of the run's folder is looked at
+SPACE_CHECK_S = 1.0  # (s) how often the free space of the run's folder is looked at,
+SPACE_CHECK_EVERY = 100  # or after this many messages (a fast lockstep run logs MBs in a second)
 
 
 def setup(node: ServiceNode) -> None:
@@ -37,16 +38,20 @@ def setup(node: ServiceNode) -> None:
     # (run.min_free_mb; the recorder stops at the reserve itself). Only without a live viewer: Rerun
     # cannot drop one sink of a stream, and the operator's view goes first.
     reserve = 2 * float(node.cfg["run"]["min_free_mb"]) * 2**20 if node.cfg["ground"]["viewer"] == "none" else 0.0
-    next_check = [time.monotonic()]
+    next_check = [time.monotonic(), 0]  # (time, messages) until the next look
 
-    def space_left() -> bool:
-        """False once ground.rrd was closed for the disk (checked every SPACE_CHECK_S)."""
+    def space_left(now_too: bool = False) -> bool:
+        """False once ground.rrd was closed for the disk (looked at every SPACE_CHECK_S or SPACE_CHECK_EVERY
+        messages, or now)."""
         if state["rrd_stopped"]:
             return False
-        now = time.monotonic()
-        if reserve <= 0 or now < next_check[0]:
+        if reserve <= 0:
             return True
-        next_check[0] = now + SPACE_CHECK_S
+        now = time.monotonic()
+        next_check[1] -= 1
+        if not now_too and now < next_check[0] and next_check[1] > 0:
+            return True
+        next_check[0], next_check[1] = now + SPACE_CHECK_S, SPACE_CHECK_EVERY
         st = os.statvfs(out)
         free = st.f_bavail * st.f_frsize
         if free >= reserve:
@@ -95,8 +100,11 @@ def setup(node: ServiceNode) -> None:
         live = state["opened"]
         entries = list(backlog)
         backlog.clear()
-        live.log_many(entries)
         state["live"] = live
+        if space_left(now_too=True):  # (a backlog of a fast run can be MBs of ground.rrd)
+            live.log_many(entries)
+        else:
+            state["rrd_stopped"] += len(entries)
         if state["dropped"]:
             node.log.warning("ground station: %d messages dropped while Rerun opened (backlog bound %d)",
                              state["dropped"], BACKLOG_MAX)

@@ -22,7 +22,7 @@ def test_a_death_elsewhere_ends_the_wait_for_an_ack_and_names_the_dead_service()
     cfg["zenoh"]["endpoint"] = ep = endpoint()
     deaths: list[str | None] = [None, None, "vehicle-plant"]
 
-    def dead() -> str | None:
+    def dead(released: frozenset[str]) -> str | None:
         return deaths.pop(0) if len(deaths) > 1 else deaths[0]
 
     with zenoh_router(ep):
@@ -46,7 +46,7 @@ def test_an_ack_ends_the_wait() -> None:
     with zenoh_router(ep):
         bus = ZenohBus(zenoh_config(cfg), domain=0)
         try:
-            stepper = ZenohStepper(bus, timeout=30.0, dead=lambda: None)
+            stepper = ZenohStepper(bus, timeout=30.0, dead=lambda _released: None)
 
             def on_step(key: str, payload: bytes, att: bytes | None) -> None:
                 step = codec.decode(m.LockstepStep, payload)
@@ -58,3 +58,48 @@ def test_an_ack_ends_the_wait() -> None:
         finally:
             bus.close()
     assert ack.service == "controller" and ack.step == 3
+
+
+def test_a_participant_that_acknowledged_its_stop_may_exit_while_the_next_gets_its_own() -> None:
+    """The end of a run: each participant gets a stop step in turn. The plant acknowledges its own and
+    exits; the flow estimator's stop must not be taken for a step during which the plant died."""
+    cfg = defaults()
+    cfg["zenoh"]["endpoint"] = ep = endpoint()
+    exited: set[str] = set()
+
+    def dead(released: frozenset[str]) -> str | None:
+        return next((n for n in sorted(exited) if n not in released), None)
+
+    with zenoh_router(ep):
+        bus = ZenohBus(zenoh_config(cfg), domain=0)
+        try:
+            stepper = ZenohStepper(bus, timeout=30.0, dead=dead)
+
+            def answer(name: str, exits: bool) -> None:
+                def on_step(key: str, payload: bytes, att: bytes | None) -> None:
+                    step = codec.decode(m.LockstepStep, payload)
+                    bus.put(ACK_KEY + name, codec.encode(m.LockstepAck(service=name, step=step.step)))
+                    if exits and step.stop:
+                        exited.add(name)  # its process ends at once
+                bus.subscribe(STEP_KEY + name, on_step)
+
+            answer("vehicle-plant", exits=True)
+            stepper.step("vehicle-plant", m.LockstepStep(step=9, time_ns=10**9, services=["vehicle-plant"], stop=True))
+            assert exited == {"vehicle-plant"}
+
+            def late_ack(key: str, payload: bytes, att: bytes | None) -> None:
+                step = codec.decode(m.LockstepStep, payload)
+                time.sleep(0.2)  # (it acknowledges after a few of the stepper's 50 ms looks at the deaths)
+                bus.put(ACK_KEY + "flow-estimator", codec.encode(m.LockstepAck(service="flow-estimator",
+                                                                               step=step.step)))
+
+            bus.subscribe(STEP_KEY + "flow-estimator", late_ack)
+            ack = stepper.step("flow-estimator", m.LockstepStep(step=10, time_ns=10**9,
+                                                               services=["flow-estimator"], stop=True))
+            # A death before the stop still ends a wait.
+            exited.add("controller")
+            with pytest.raises(LockstepError, match="controller died during step 11"):
+                stepper.step("moving-deck", m.LockstepStep(step=11, time_ns=10**9, services=["moving-deck"]))
+        finally:
+            bus.close()
+    assert ack.service == "flow-estimator" and ack.step == 10

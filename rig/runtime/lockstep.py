@@ -84,12 +84,16 @@ class Participant:
 class ZenohStepper:
     """Sends steps over the bus and waits for acknowledgements."""
 
-    def __init__(self, bus: Any, timeout: float, dead: Callable[[], str | None] | None = None) -> None:
+    def __init__(self, bus: Any, timeout: float,
+                 dead: Callable[[frozenset[str]], str | None] | None = None) -> None:
         self.bus = bus
         self.timeout = timeout
-        # Which participant's process has ended, if any: a step waits on the others' data too (the
-        # oracle estimator on the plant's odometry), so any death ends the wait, not only the stepped one's.
+        # Which participant's process has ended, if any, other than those given: a step waits on the
+        # others' data too (the oracle estimator on the plant's odometry), so any death ends the wait,
+        # not only the stepped one's. A participant that acknowledged its stop step (the end of the run)
+        # may exit while the next one gets its own: that is no death.
         self.dead = dead
+        self.released: set[str] = set()
         self._acks: dict[str, Any] = {}
         self._ack_ns: dict[str, int] = {}
         self._cv = threading.Condition()
@@ -125,12 +129,14 @@ class ZenohStepper:
                 ack = self._acks.get(name)
                 if ack is not None and ack.step == step.step:
                     del self._acks[name]
+                    if step.stop:
+                        self.released.add(name)
                     return ack
                 now = time.monotonic()
                 if now > deadline:
                     raise LockstepError(f"{name} did not acknowledge step {step.step} "
                                         f"(t = {step.time_ns / 1e9:.6f} s) within {self.timeout} s")
-                gone = self.dead() if self.dead is not None else None
+                gone = self.dead(frozenset(self.released)) if self.dead is not None else None
                 if gone is not None:
                     waiting = "" if gone == name else f", while {name} was stepped"
                     raise LockstepError(f"{gone} died during step {step.step} "

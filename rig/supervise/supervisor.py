@@ -217,9 +217,12 @@ class Supervisor:
                     raise RunFailed(f"services not up after {timeout} s: {', '.join(missing)}")
                 self._alive_cv.wait(min(left, 0.05))
 
-    def dead_participant(self) -> str | None:
-        """The first lockstep participant whose process has ended (None while all run)."""
+    def dead_participant(self, released: frozenset[str] = frozenset()) -> str | None:
+        """The first lockstep participant whose process has ended (None while all run), of those not
+        released (done: they acknowledged their stop step)."""
         for name in self.participants:
+            if name in released:
+                continue
             p = self.procs.get(name)
             if p is not None and p.popen.poll() is not None:
                 return name

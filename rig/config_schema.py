@@ -186,8 +186,9 @@ SCHEMA: dict[str, Any] = {
         "gc_idle_ms": F(2.0, "Real time, gc = idle: the executor collects when its next action is at least "
                         "this far away (ms) and young objects have accumulated.", min=0.0),
         "runaway_s": F(5.0, "Real time: a thread of a service at a real-time policy (fifo, rr) that runs this "
-                       "long (s of CPU) without sleeping ends its process (RLIMIT_RTTIME: SIGXCPU, every "
-                       "thread's traceback in the service's log), and the supervisor restarts the service; "
+                       "long (s of CPU) without sleeping (RLIMIT_RTTIME), or one callback of its executor that "
+                       "uses this much CPU (a Python loop that never returns), ends its process: SIGXCPU, "
+                       "every thread's traceback in the service's log; the supervisor restarts the service. "
                        "0 = no limit. Set once the service is up.", min=0.0),
     },
     "links": Key("tables", [], "Link shaping: one table per shaped topic (and optionally subscriber).",

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -14,6 +15,8 @@ import textwrap
 import threading
 import time
 from pathlib import Path
+
+import pytest
 
 from protocol import codec
 from protocol import messages as m
@@ -81,10 +84,51 @@ def test_only_a_thread_that_never_sleeps_ends_its_process() -> None:
     print(f"runaway ended after {took:.2f} s (limit {limit} s, process start included)")
 
 
-def test_a_runaway_service_is_ended_and_restarted_while_the_vehicle_hovers(tmp_path: Path) -> None:
-    """The flow estimator's thread runs away at SCHED_FIFO 60 (tests/runaway_wrapper.py). The controller,
-    above it, keeps flying (a failsafe on stale flow is allowed, it is what the flow's loss calls for);
-    the estimator ends by SIGXCPU after realtime.runaway_s, its standby takes over, the hover resumes."""
+@pytest.mark.parametrize("spins", [True, False], ids=["spins", "waits"])
+def test_the_watch_counts_a_callback_s_cpu_not_its_wait(spins: bool) -> None:
+    """RunawayWatch: a callback that has run 0.4 s on the CPU is seen at 0.1 s of CPU or more (a share of
+    a quarter of a CPU is enough); one that waits as long has used next to none."""
+    from rig.runtime.realtime import RunawayWatch
+
+    busy = {"since": 0, "ident": 0}
+    watch = RunawayWatch(lambda: (busy["since"], busy["ident"]), 0.1)
+    started, done = threading.Event(), threading.Event()
+
+    def callback() -> None:
+        busy["since"], busy["ident"] = time.monotonic_ns(), threading.get_ident()
+        started.set()
+        if spins:
+            while not done.is_set():
+                pass
+        else:
+            done.wait()
+        busy["since"] = 0
+
+    th = threading.Thread(target=callback)
+    assert watch.look() == 0  # no callback
+    th.start()
+    started.wait()
+    assert watch.look() == 0  # first seen: counted from here
+    time.sleep(0.4)  # (the callback's length)
+    used = watch.look()
+    done.set()
+    th.join()
+    print(f"{'spinning' if spins else 'waiting'} callback: {used / 1e9:.3f} s of CPU seen in 0.4 s")
+    if spins:
+        assert used >= watch.limit_ns, used
+    else:
+        assert used < 0.02e9, used
+    assert watch.look() == 0  # done
+
+
+@pytest.mark.parametrize("kind", ["native", "python"])
+def test_a_runaway_service_is_ended_and_restarted_while_the_vehicle_hovers(tmp_path: Path, kind: str) -> None:
+    """The flow estimator runs away at SCHED_FIFO 60 (tests/runaway_wrapper.py): a thread stuck in a native
+    call that holds the interpreter lock (RLIMIT_RTTIME's case), or a callback looping in Python while
+    Zenoh's threads keep taking the lock from it (RunawayWatch's case: each hand-off is a sleep, which
+    RLIMIT_RTTIME counts as one). The controller, above it, keeps flying (a failsafe on stale flow is
+    allowed, it is what the flow's loss calls for); the estimator ends by SIGXCPU after
+    realtime.runaway_s, its standby takes over, the hover resumes."""
     limit = 1.0
     trigger = tmp_path / "run-away-now"
     wrapper = json.dumps([sys.executable, str(ROOT / "tests" / "runaway_wrapper.py"), str(trigger)])
@@ -119,7 +163,8 @@ def test_a_runaway_service_is_ended_and_restarted_while_the_vehicle_hovers(tmp_p
         sub = rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), on_status)
         old = rig.pids()["flow-estimator"]
         t_trigger = time.monotonic()
-        trigger.touch()
+        (tmp_path / "kind").write_text(kind)
+        os.replace(tmp_path / "kind", trigger)  # (whole, as the wrapper reads it)
         deadline = t_trigger + 60.0
         while rig.pids().get("flow-estimator") in (old, None) and time.monotonic() < deadline:
             time.sleep(0.1)  # processes.json, rewritten by the supervisor at the restart
@@ -151,5 +196,8 @@ def test_a_runaway_service_is_ended_and_restarted_while_the_vehicle_hovers(tmp_p
     assert {kv.key: kv.value for kv in events[1].data}["standby"] == "True", events[1]
     est_log = (out / "logs" / "flow-estimator.log").read_text()
     assert "runaway guard: a thread that runs 1 s without sleeping" in est_log, est_log[-2000:]
-    assert "in runaway" in est_log and "runaway_wrapper.py" in est_log, est_log[-3000:]
+    assert ("in python_runaway" if kind == "python" else "in runaway") in est_log, est_log[-3000:]
+    assert "runaway_wrapper.py" in est_log, est_log[-3000:]
+    if kind == "python":
+        assert "realtime: runaway: a callback has used" in est_log, est_log[-3000:]
     assert summary(out)["run"]["ok"], summary(out)["run"]

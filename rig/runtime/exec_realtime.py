@@ -45,6 +45,10 @@ class RealtimeExecutor:
         self.running = False  # run() is on: a due message may be delivered on the receiving thread
         self._timers_started = False  # the first run() put them on the heap
         self.timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # fired - due, ns
+        # The callback that runs under exec_lock (RunawayWatch): since when (rig clock, ns; 0: none), on
+        # which thread (threading.get_ident()).
+        self.busy_since = 0
+        self.busy_thread = 0
 
     # ---------------------------------------------------------------- the heap
     def push(self, due: int, action: RealtimeAction) -> None:
@@ -111,8 +115,12 @@ class RealtimeExecutor:
             # Due already (an unshaped link): run the callback here, under the executor lock, rather
             # than waking the executor thread (one thread hop less on every message).
             with self.exec_lock:
+                self.busy_since, self.busy_thread = now, threading.get_ident()
                 node._now = max(node._now, now)
-                self._dispatch(key, payload, meta)
+                try:
+                    self._dispatch(key, payload, meta)
+                finally:
+                    self.busy_since = 0
             return
         self.push(max(decision.due, now), Incoming(key, payload, meta))
 
@@ -163,22 +171,26 @@ class RealtimeExecutor:
             with self._cv:
                 _due, _rank, _n, action = heapq.heappop(self._heap)
             with self.exec_lock:
+                self.busy_since, self.busy_thread = now_ns(), threading.get_ident()
                 node._now = max(node._now, due)
-                match action:
-                    case TimerTick(tm):
-                        fired = now_ns()
-                        self.timer_lateness.append(fired - due)
-                        if node._rt_trace is not None:
-                            node._traced("timer", str(node._timers.index(tm))).append((due, fired))
-                        tm.callback()
-                        tm.advance()
-                        self._push_timer(tm)
-                    case Incoming(key, payload, meta):
-                        self._dispatch(key, payload, meta)
-                    case Drain():
-                        self._drain()
-                    case Call(fn):
-                        fn()
+                try:
+                    match action:
+                        case TimerTick(tm):
+                            fired = now_ns()
+                            self.timer_lateness.append(fired - due)
+                            if node._rt_trace is not None:
+                                node._traced("timer", str(node._timers.index(tm))).append((due, fired))
+                            tm.callback()
+                            tm.advance()
+                            self._push_timer(tm)
+                        case Incoming(key, payload, meta):
+                            self._dispatch(key, payload, meta)
+                        case Drain():
+                            self._drain()
+                        case Call(fn):
+                            fn()
+                finally:
+                    self.busy_since = 0
 
     def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
         """Deliver and/or run a command; a publisher that is not the topic's declared one is judged

@@ -506,6 +506,12 @@ class Node:
             raise RuntimeError(f"{self.name} runs in real time, not in lockstep")
         return self._ls
 
+    def callback_busy(self) -> tuple[int, int]:
+        """Real time: since when (rig clock, ns) the callback that runs now began (0 while none runs), and
+        its thread's ident."""
+        rt = self._rt
+        return (rt.busy_since, rt.busy_thread) if rt is not None else (0, 0)
+
     def _realtime_exec(self) -> RealtimeExecutor:
         if self._rt is None:
             raise RuntimeError(f"{self.name} runs in lockstep, not in real time")

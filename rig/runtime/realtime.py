@@ -29,6 +29,7 @@ import os
 import resource
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,54 @@ def runaway_guard(seconds: float) -> dict[str, Any]:
         return {"applied": False, "seconds": seconds, "error": f"RLIMIT_RTTIME refused: {exc}"}
     faulthandler.register(signal.SIGXCPU, file=sys.stderr, all_threads=True, chain=True)
     return {"applied": True, "seconds": seconds, "error": "", "rlimit_rttime_us": [soft, hard]}
+
+
+class RunawayWatch:
+    """The other half of the runaway guard: a callback of the node's executor that has used `seconds` of
+    CPU (a Python loop that never returns). RLIMIT_RTTIME does not see it when other threads of the
+    process keep asking for the interpreter lock (Zenoh's, delivering inputs): the looping thread then
+    waits at every hand-off, and each wait is a sleep. This watch, a thread of its own, looks at the
+    callback that runs (Node.callback_busy: since when, on which thread) every quarter second and reads
+    that thread's CPU clock; past `seconds` of CPU in one callback it ends the process as RLIMIT_RTTIME
+    does: SIGXCPU, every thread's traceback in the log (faulthandler). A callback that waits uses no CPU
+    and is left alone. A native call that holds the lock keeps this thread out too: that one is
+    RLIMIT_RTTIME's."""
+
+    def __init__(self, busy: Any, seconds: float) -> None:
+        self.busy = busy  # () -> (since ns, thread ident); since = 0 while no callback runs
+        self.limit_ns = int(seconds * 1e9)
+        self._seen = (0, 0)
+        self._cpu0 = 0
+
+    def look(self) -> int:
+        """CPU (ns) that the running callback has used since this watch first saw it; 0 without one."""
+        since, ident = self.busy()
+        if not since:
+            self._seen = (0, 0)
+            return 0
+        try:
+            cpu = time.clock_gettime_ns(time.pthread_getcpuclockid(ident))
+        except (OSError, ValueError, OverflowError):  # the thread ended in between
+            return 0
+        if (since, ident) != self._seen:
+            self._seen, self._cpu0 = (since, ident), cpu
+            return 0
+        return cpu - self._cpu0
+
+    def start(self, stop: Any) -> threading.Thread:
+        def watch() -> None:
+            period = min(0.25, self.limit_ns / 4e9)
+            while not stop.wait(period):
+                used = self.look()
+                if used >= self.limit_ns:
+                    log.error("realtime: runaway: a callback has used %.1f s of CPU (realtime.runaway_s %.1f s): "
+                              "ending the process", used / 1e9, self.limit_ns / 1e9)
+                    os.kill(os.getpid(), signal.SIGXCPU)
+                    return
+
+        t = threading.Thread(target=watch, daemon=True, name="runaway-watch")
+        t.start()
+        return t
 
 
 def set_affinity(text: str) -> dict[str, Any]:

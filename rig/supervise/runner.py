@@ -149,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
                 applied.schedule()
             node.idle_hook = applied.keep_gc_off_the_hot_path()
             applied.guard_runaway()
+            guard = applied.static.get("runaway") or {}
+            if guard.get("applied") and not lockstep:
+                rt_settings.RunawayWatch(node.callback_busy, float(guard["seconds"])).start(stop)
             node.process_info = applied.report
         node.start()  # the liveliness token last: "up" is up as configured
         log.info("%s set up in %.3f s%s", args.service, time.monotonic() - t_start,

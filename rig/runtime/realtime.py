@@ -425,8 +425,9 @@ class Applied:
             return
         r = self.static["runaway"] = runaway_guard(float(self.rt.get("runaway_s", 5.0)))
         if r["applied"]:
-            log.info("realtime: runaway guard: a thread that runs %g s without sleeping ends the process "
-                     "(SIGXCPU: every thread's traceback in this log; SIGKILL %g s later); kernel throttling %s",
+            log.info("realtime: runaway guard: a thread that runs %g s without sleeping, or a callback that uses "
+                     "as much CPU, ends the process (SIGXCPU: every thread's traceback in this log; SIGKILL %g s "
+                     "later); kernel throttling %s",
                      r["seconds"], RUNAWAY_GRACE_S, rt_throttling())
         elif r["seconds"]:
             log.warning("realtime fallback: %s", r["error"])

@@ -48,8 +48,8 @@ def exit_text(code: int | None) -> str:
     except ValueError:
         name = f"signal {-code}"
     if -code == signal.SIGXCPU:
-        return (f"code {code} ({name}: a thread ran realtime.runaway_s at a real-time policy without sleeping; "
-                "its traceback is in the log)")
+        return (f"code {code} ({name}: at a real-time policy, a thread ran realtime.runaway_s without sleeping "
+                "or a callback used that much CPU; the tracebacks are in the log)")
     return f"code {code} ({name})"
 
 

@@ -105,21 +105,17 @@ EXIT_RECORDING_STOPPED = 4  # the run went to its end, the landing did not fail,
 
 def _short_of_space(cfg: dict[str, Any], out: Path) -> str:
     """Why a run would start with too little space for its recording (run.min_free_mb), or ""."""
-    import os
-
+    from rig.record.disk_space import free_bytes
     from rig.services import needed
 
     need = float(cfg["run"]["min_free_mb"])
     if need <= 0 or not needed(cfg, "recorder"):
         return ""
-    probe = out
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    st = os.statvfs(probe)
-    free = st.f_bavail * st.f_frsize / 2**20
+    free = free_bytes(out) / 2**20
     if free >= need:
         return ""
-    return (f"{free:.1f} MB free in {probe}, and the recorder stops below run.min_free_mb = {need:g} MB: "
+    return (f"{free:.1f} MB free in the file system of {out}, and the recorder stops below "
+            f"run.min_free_mb = {need:g} MB: "
             "free some space, record elsewhere (--out), or lower run.min_free_mb")
 
 

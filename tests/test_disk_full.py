@@ -23,7 +23,8 @@ from protocol import messages as m
 from protocol.topics import CONTROLLER_STATUS, EVENTS, VEHICLE_ODOM
 from rig.config import defaults
 from rig.record.analysis import messages
-from rig.record.recorder import STOPPED_METADATA, McapRecorder
+from rig.record.disk_space import STOPPED_METADATA, free_bytes
+from rig.record.recorder import McapRecorder
 from rig.runtime import wire
 from rig.runtime.ros2_graph import zenoh_key
 from tests.conftest import ROOT, RigProcess, run_rig, summary
@@ -51,7 +52,7 @@ def test_below_the_reserve_the_recorder_finishes_its_file_and_drops_the_rest(tmp
         rec.write("rig/flow", *_payload(i), (10 + i) * 100_000_000)
     rec.tick()
     assert rec.stopped is None  # the machine's disk has more than the default 100 MB
-    rec.min_free = rec.free_bytes() + 2**30  # as if the disk were 1 GB short of the reserve
+    rec.min_free = free_bytes(tmp_path) + 2**30  # as if the disk were 1 GB short of the reserve
     rec.tick()
     assert rec.stopped is not None and rec.stopped["file_finished"], rec.stopped
     assert "disk full" in rec.stopped["reason"] and "run.min_free_mb" in rec.stopped["reason"], rec.stopped

@@ -38,7 +38,6 @@ import ctypes
 import heapq
 import json
 import logging
-import os
 import threading
 import time
 from collections import deque
@@ -54,6 +53,7 @@ from protocol.stamps import to_time
 from protocol.topics import ALL, EVENTS, RECORDER_FLUSH, REJECTED, topic_for
 from rig.record import rosbag2_metadata
 from rig.record.channel_names import channel_name
+from rig.record.disk_space import STOPPED_METADATA, free_bytes
 from rig.record.mcap_tools import ChunkedWriter
 from rig.runtime import clock, wire
 from rig.runtime.transport import key_matches
@@ -69,7 +69,6 @@ MMAP_THRESHOLD = 64 * 1024  # below an image payload (320x240 mono8: 77 kB)
 TRIM_SECONDS = 5.0
 REJECTED = REJECTED
 DETAIL_CHARS = 300  # of the decoder's message kept in a Rejected record
-STOPPED_METADATA = "recorder.stopped"  # the MCAP metadata record of a recording stopped early (a full disk)
 
 
 class HeapKeeper:
@@ -282,10 +281,6 @@ class McapRecorder:
         if upto is not None:
             self._release(upto)
 
-    def free_bytes(self) -> int:
-        st = os.statvfs(self.path.parent)
-        return st.f_bavail * st.f_frsize
-
     def tick(self) -> None:
         """Close the open chunk once it is chunk_seconds old (called a few times a second); stop at
         run.min_free_mb."""
@@ -294,7 +289,7 @@ class McapRecorder:
                 return
             try:
                 if self.min_free > 0:
-                    free = self.free_bytes()
+                    free = free_bytes(self.path.parent)
                     if free < self.min_free:
                         self._stop(f"disk full: {free / 2**20:.1f} MB free in {self.path.parent}, below "
                                    f"run.min_free_mb = {self.min_free / 2**20:g}", free_mb=round(free / 2**20, 1))
@@ -329,23 +324,23 @@ class McapRecorder:
         except OSError as exc:
             self.stopped["file_finished"] = False
             self.stopped["reason"] += f"; finishing the file failed too ({exc})"
-            with contextlib.suppress(OSError):
-                self._file.close()
-        self._closed = True
-        self._held.clear()
-        self._held_bytes = 0
+        self._end_recording()
         log.error("%s (%s)", ev.text, self.path)
 
     def _stop_after_error(self, exc: OSError) -> None:
         """A write failed (the disk filled faster than the reserve, an I/O error): stop recording, and leave
         the file as its complete chunks (lock held). The service goes on."""
         self.stopped = {"reason": f"write failed: {exc}", "at_ns": clock.now_ns(), "file_finished": False}
+        self._end_recording()
+        log.error("recording stopped: %s (%s: `rig mcap recover` keeps its complete chunks)", exc, self.path)
+
+    def _end_recording(self) -> None:
+        """After a stop: nothing held, nothing more written, the file closed (lock held)."""
         self._closed = True
         self._held.clear()
         self._held_bytes = 0
-        with contextlib.suppress(OSError):
+        with contextlib.suppress(OSError):  # (closed already when it was finished)
             self._file.close()
-        log.error("recording stopped: %s (%s: `rig mcap recover` keeps its complete chunks)", exc, self.path)
 
     def wait_for(self, expected: dict[tuple[str, str], int], timeout: float) -> list[str]:
         """Wait until every (topic, src) has reached its expected seq; return what is missing."""
@@ -370,8 +365,9 @@ class McapRecorder:
             if self._closed:
                 return
             try:
-                if self.min_free > 0 and self.free_bytes() < self.min_free:
-                    self._stop(f"disk full at the end: {self.free_bytes() / 2**20:.1f} MB free in "
+                free = free_bytes(self.path.parent) if self.min_free > 0 else self.min_free
+                if free < self.min_free:
+                    self._stop(f"disk full at the end: {free / 2**20:.1f} MB free in "
                                f"{self.path.parent}, below run.min_free_mb = {self.min_free / 2**20:g}")
                     return
                 self._closed = True

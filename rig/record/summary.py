@@ -18,6 +18,7 @@ from rig.record.analysis import (
     relative_position,
     stamp_s,
 )
+from rig.record.disk_space import STOPPED_METADATA
 from rig.runtime.validation import content_reason, limits_from_config
 
 
@@ -123,7 +124,6 @@ def recording_state(mcap_path: Path, epoch: float) -> dict[str, Any]:
     from mcap.reader import make_reader
     from mcap.writer import MCAP0_MAGIC
 
-    from rig.record.recorder import STOPPED_METADATA
 
     try:
         with open(mcap_path, "rb") as f:

@@ -48,7 +48,7 @@ def main() -> int:
         shutil.rmtree(out)
     out.mkdir(parents=True)
     rig = RigRun(run, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "3600",
-                 "--set", "controller.failsafe.auto_resume=true", "--set", "run.startup_timeout=8",
+                 "--set", "controller.failsafe.auto_resume=true",
                  "--set", 'controller.failsafe.behaviour="hold"', "--set", "scenario.stop_after_touchdown=-1",
                  "--set", "vehicle.initial_position=[0.0, 0.0, -3.0]",
                  *[a for s in (*SERVICES, "recorder") for a in ("--set", f"services.{s}.max_restarts=100")])
@@ -59,7 +59,6 @@ def main() -> int:
         tokens, phases = TokenWatch(rig.session()), PhaseWatch(rig.session())
         if phases.wait({"hover"}, 0.0, 60.0) is None:
             raise RuntimeError("the rig never hovered")
-        time.sleep(max(0.0, 9.0 - (time.monotonic() - phases.log[0][0])))  # past run.startup_timeout
         for rnd in range(args.rounds):
             for sig in (signal.SIGKILL, signal.SIGSTOP):
                 for name in SERVICES:

@@ -106,7 +106,9 @@ SCHEMA: dict[str, Any] = {
                              "reported at once; this bounds one that hangs). Seven Python processes importing at "
                              "once on a slow or busy 2-core machine took more than 20 s.", min=0.1),
         "liveliness_grace": F(1.0, "Real time: a service whose liveliness token is gone this long while its "
-                              "process runs is killed and handled by its restart policy (s).", min=0.0),
+                              "process runs is killed and handled by its restart policy (s); judged from the "
+                              "token's first coming, or run.startup_timeout after the start if it never came.",
+                              min=0.0),
         "epoch_ns": I(0, "Set by the supervisor in real time: the Unix time (ns) of scenario time 0, "
                       "shared by every service; 0 in lockstep.", min=0),
         "clock_offset_ns": I(0, "Set by the supervisor in real time: wall clock minus monotonic clock (ns) at its "

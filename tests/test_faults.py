@@ -236,17 +236,16 @@ def test_sigstop_is_caught_by_the_liveliness_watch(tmp_path: Path) -> None:
     supervisor kills it run.liveliness_grace later and restarts it; meanwhile the plant's command
     timeout levels the vehicle and descends slowly."""
     out = tmp_path / "stop"
-    # The supervisor leaves a service run.startup_timeout after its start before it judges its token.
+    # The supervisor judges a service by its token from the token's first coming (the default
+    # run.startup_timeout, 60 s, bounds only a service whose token never came).
     # 4 m up: the plant's descent (0.49 m/s^2 from 0.5 s after the freeze) reaches the deck from 2 m
     # after 3.4 s, as long as lease + grace + restart take (3.5 s once: touchdown, no hover to recover).
-    rig = RigProcess(out, *HOVER, *RESUME, "--set", "flow.mode=oracle", "--set", "run.startup_timeout=8",
+    rig = RigProcess(out, *HOVER, *RESUME, "--set", "flow.mode=oracle",
                      "--set", "vehicle.initial_position=[0.0, 0.0, -4.0]")
     try:
         rig.wait_ready()
-        t_ready = time.monotonic()  # the controller, started last, was spawned before
         tokens, phases = TokenWatch(rig.session()), PhaseWatch(rig.session())
         assert phases.wait({"hover"}, 0.0, 30.0) is not None
-        time.sleep(max(0.0, t_ready + 9.0 - time.monotonic()))  # past the start-up grace: the rule is about time
         t_stop_ns = time.time_ns()
         f = inject(rig.pids, tokens, phases, "controller", signal.SIGSTOP, recover={"hover"})
         tokens.close()
@@ -344,8 +343,7 @@ def test_link_cut_of_2s_between_namespaces(topology, router, tmp_path: Path) -> 
     out = tmp_path / "cut"
     cfg = rig_config(topology, tmp_path / "rig.toml")
     rig = rig_up(topology, cfg, out, "--clock", "realtime", "--duration", "90", "--set", "scenario.land_at=-1",
-                 "--set", "controller.failsafe.auto_resume=true", "--set", "vehicle.initial_position=[0.0, 0.0, -2.5]",
-                 "--set", "run.startup_timeout=8")
+                 "--set", "controller.failsafe.auto_resume=true", "--set", "vehicle.initial_position=[0.0, 0.0, -2.5]")
     # The ground namespace's end of the control link (10.77.2.1): cut there, the control namespace keeps
     # its routes (a default route through a link set down would be gone when it comes back).
     addrs = subprocess.run(["ip", "-n", topology.ground, "-o", "-4", "addr", "show"], capture_output=True, text=True,
@@ -354,9 +352,6 @@ def test_link_cut_of_2s_between_namespaces(topology, router, tmp_path: Path) -> 
     try:
         t_hover = _status_after(out / "rig.mcap", 0, {"hover"}, 60.0)
         assert t_hover is not None, "never hovered"
-        t_flying = time.monotonic()  # the controller, started last, was spawned before its first hover
-        # past run.startup_timeout, after which the supervisor judges the liveliness tokens: the rule is about time
-        time.sleep(max(0.0, t_flying + 9.0 - time.monotonic()))
         pid_before = json.loads((out / "processes.json").read_text())["services"]["controller"]
         t_cut_ns = time.time_ns()
         _ip("-n", topology.ground, "link", "set", link, "down")

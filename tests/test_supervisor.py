@@ -99,6 +99,49 @@ def test_kill9_of_a_service_is_detected_and_restarted_and_publishes_again(tmp_pa
     assert {kv.key: kv.value for kv in events[1].data}["standby"] == "True"
 
 
+def test_a_service_frozen_in_its_first_minute_is_killed_and_restarted(tmp_path: Path) -> None:
+    """A process whose token came and went is hung, whenever that happens: the supervisor does not wait
+    for run.startup_timeout (60 s) to pass since its start, which is longer than a whole landing. The
+    victim is the ground station, a sink: the control chain flies on through the freeze."""
+    import itertools
+
+    from protocol.stamps import to_ns
+    from rig.tools.faults import TokenWatch, event_data, inject, recorded_events
+
+    out = tmp_path / "run"
+    rig = RigProcess(out, *HOVER, "--set", "flow.mode=oracle")
+    try:
+        rig.wait_ready()
+        tokens = TokenWatch(rig.session())
+        assert tokens.wait_present("ground-station", 30.0)
+        t_start = time.monotonic()
+        f = inject(rig.pids, tokens, None, "ground-station", signal.SIGSTOP, back_timeout=30.0)
+        tokens.close()
+        print(f.as_dict())
+        # Bounds for a machine 3x slower than the development one and busy: the token goes after one lease
+        # (zenoh.lease_ms, 2 s), the kill follows run.liveliness_grace (1 s) later; the old rule waited
+        # until 60 s after the start.
+        assert f.token_gone_s is not None, f.as_dict()
+        assert f.new_pid is not None and f.token_back_s is not None, f.as_dict()
+        assert not pid_alive(f.old_pid)
+        assert time.monotonic() - t_start < 45.0
+    finally:
+        log = rig.close()
+    assert rig.proc.returncode == 0, log[-3000:]
+    events = recorded_events(out / "rig.mcap")
+    codes = [(e.code, event_data(e).get("service")) for e in events if e.code.startswith("service.")]
+    assert codes == [("service.unresponsive", "ground-station"), ("service.died", "ground-station"),
+                     ("service.restarted", "ground-station")], codes
+    status = sorted(to_ns(s.header.stamp) for s in messages(out / "rig.mcap", CONTROLLER_STATUS))
+    t_fault = f.wall_ns
+    around = [t for t in status if t_fault - 10**9 <= t <= t_fault + round((f.token_back_s + 1.0) * 1e9)]
+    gap = max(b - a for a, b in itertools.pairwise(around)) / 1e9
+    print(f"longest gap in the controller's statuses around the freeze: {gap:.3f} s")
+    assert gap < 1.0, gap  # 15 Hz: a frozen sink does not hold the chain back
+    phases = {s.phase for s in messages(out / "rig.mcap", CONTROLLER_STATUS) if to_ns(s.header.stamp) >= t_fault}
+    assert phases == {"hover"}, phases
+
+
 def test_ctrl_c_leaves_no_process_and_a_finalized_mcap(tmp_path: Path) -> None:
     rig = RigProcess(tmp_path / "run", *HOVER)
     rig.wait_ready()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -88,6 +89,10 @@ class Supervisor:
                                key=lambda n: (interface(n).start_stage, rank.get(n, -1)))
         self.lockstep = cfg["run"]["clock"] == "lockstep"
         self._alive: set[str] = set()
+        # When each name's token last came (monotonic): a process whose token came after its start is
+        # up, and judged by it from then on. (Zenoh reports a key's first token and its last one's end:
+        # a new process whose token overlaps its predecessor's brings no put, and keeps the start-up rule.)
+        self._alive_put: dict[str, float] = {}
         self._answered: set[tuple[str, int]] = set()
         self._alive_cv = threading.Condition()
         # Real time: a standby per service (services.NAME.standby), promoted at a restart.
@@ -187,6 +192,8 @@ class Supervisor:
         self._on_token(self._standby_ready, sample_key, put)
 
     def _on_alive(self, sample_key: str, put: bool) -> None:
+        if put:
+            self._alive_put[sample_key.rsplit("/", 1)[-1]] = time.monotonic()
         self._on_token(self._alive, sample_key, put)
 
     def _on_token(self, names: set[str], sample_key: str, put: bool) -> None:
@@ -432,8 +439,10 @@ class Supervisor:
                     self._handle_exit(p)
                     continue
                 # A live process whose liveliness token vanished is hung (or cut off): kill it so
-                # that the restart policy applies.
-                if p.name not in self._alive and now - p.started > float(self.cfg["run"]["startup_timeout"]):
+                # that the restart policy applies. Judged from its token's first coming, or, if that
+                # was not seen, once run.startup_timeout after its start has passed.
+                up = self._alive_put.get(p.name, -math.inf) >= p.started
+                if p.name not in self._alive and (up or now - p.started > float(self.cfg["run"]["startup_timeout"])):
                     since = lost.setdefault(p.name, now)
                     if now - since > grace:
                         self.event("service.unresponsive", f"{p.name} lost its liveliness token for "

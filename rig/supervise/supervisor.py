@@ -66,6 +66,7 @@ class Proc:
     restarts: int = 0
     started: float = field(default_factory=time.monotonic)
     standby: bool = False  # a pre-started process waiting for its go (rig.supervise.runner --standby)
+    up: bool = False  # real time: its liveliness token has come since its start (the supervisor judges it by it)
 
 
 class Supervisor:
@@ -91,7 +92,7 @@ class Supervisor:
         self._alive: set[str] = set()
         # When each name's token last came (monotonic): a process whose token came after its start is
         # up, and judged by it from then on. (Zenoh reports a key's first token and its last one's end:
-        # a new process whose token overlaps its predecessor's brings no put, and keeps the start-up rule.)
+        # a new process whose token overlaps its predecessor's brings no put.)
         self._alive_put: dict[str, float] = {}
         self._answered: set[tuple[str, int]] = set()
         self._alive_cv = threading.Condition()
@@ -422,6 +423,7 @@ class Supervisor:
         deadline = time.monotonic() + float(self.cfg["run"]["duration"])
         lost: dict[str, float] = {}
         grace = float(self.cfg["run"]["liveliness_grace"])
+        settle = (int(self.cfg["zenoh"]["lease_ms"]) or 10_000) / 1e3 + 1.0  # (0: Zenoh's default lease, 10 s)
         watch = self._start_topic_watch()
         departure = clock.wall_departure_ns()
         while not self.stop.is_set() and not stop_requested.is_set():
@@ -439,10 +441,13 @@ class Supervisor:
                     self._handle_exit(p)
                     continue
                 # A live process whose liveliness token vanished is hung (or cut off): kill it so
-                # that the restart policy applies. Judged from its token's first coming, or, if that
-                # was not seen, once run.startup_timeout after its start has passed.
-                up = self._alive_put.get(p.name, -math.inf) >= p.started
-                if p.name not in self._alive and (up or now - p.started > float(self.cfg["run"]["startup_timeout"])):
+                # that the restart policy applies. Judged once its token has come (a put after its
+                # start, or a token there one lease after its start: a dead predecessor's is gone by
+                # then), else once run.startup_timeout after its start has passed.
+                if not p.up and p.name in self._alive and (
+                        self._alive_put.get(p.name, -math.inf) >= p.started or now - p.started > settle):
+                    p.up = True
+                if p.name not in self._alive and (p.up or now - p.started > float(self.cfg["run"]["startup_timeout"])):
                     since = lost.setdefault(p.name, now)
                     if now - since > grace:
                         self.event("service.unresponsive", f"{p.name} lost its liveliness token for "

@@ -444,8 +444,8 @@ class Supervisor:
                 # that the restart policy applies. Judged once its token has come (a put after its
                 # start, or a token there one lease after its start: a dead predecessor's is gone by
                 # then), else once run.startup_timeout after its start has passed.
-                if not p.up and p.name in self._alive and (
-                        self._alive_put.get(p.name, -math.inf) >= p.started or now - p.started > settle):
+                if not p.up and (self._alive_put.get(p.name, -math.inf) >= p.started
+                                 or (p.name in self._alive and now - p.started > settle)):
                     p.up = True
                 if p.name not in self._alive and (p.up or now - p.started > float(self.cfg["run"]["startup_timeout"])):
                     since = lost.setdefault(p.name, now)

@@ -204,3 +204,60 @@ def test_a_lockstep_landing_on_a_disk_that_fills_lands_and_says_where_the_record
     odom = list(messages(out / "rig.mcap", VEHICLE_ODOM))
     last = odom[-1].header.stamp.sec + odom[-1].header.stamp.nanosec / 1e9
     assert abs(last - rec["stopped_s"]) < 1.0, (last, rec)  # the recording's last odometry
+
+
+def test_a_write_refused_under_a_real_time_hover_is_in_the_summary_and_the_exit_status(tmp_path: Path) -> None:
+    """The disk refuses the recorder's writes before run.min_free_mb is reached (another process filled it;
+    here RLIMIT_FSIZE, set by prlimit as the recorder's command prefix: writes past 400 kB fail with EFBIG).
+    rig.mcap is left without its summary section, so the file cannot say that it stopped: the supervisor
+    has the recorder's event. The vehicle flies on; the summary and the exit status say the recording is
+    incomplete (before, `"complete": null` and exit 0)."""
+    from rig.record.mcap_tools import recover
+
+    out = tmp_path / "run"
+    rig = RigProcess(out, "--clock", "realtime", "--set", "flow.mode=oracle", "--set", "scenario.land_at=-1",
+                     "--duration", "40", "--set", 'services.recorder.command=["prlimit", "--fsize=400000", "--"]')
+    statuses: list[tuple[float, str]] = []
+    stopped: list[tuple[float, m.Event]] = []
+    lock = threading.Lock()
+
+    def on_status(sample: object) -> None:
+        st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        with lock:
+            statuses.append((time.monotonic(), st.phase))
+
+    def on_event(sample: object) -> None:
+        ev = codec.decode(m.Event, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        if ev.code == "recorder.stopped":
+            stopped.append((time.monotonic(), ev))
+
+    try:
+        rig.wait_ready()
+        subs = [rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), on_status),
+                rig.session().declare_subscriber(zenoh_key(EVENTS), on_event)]
+        deadline = time.monotonic() + 60.0  # 400 kB of oracle traffic: seconds
+        while not stopped and time.monotonic() < deadline and rig.proc.poll() is None:
+            time.sleep(0.1)  # (polling what a callback appends)
+        assert stopped, "the recorder never stopped"
+        t_stop, ev = stopped[0]
+        while time.monotonic() < t_stop + 3.0 and rig.proc.poll() is None:
+            time.sleep(0.1)  # the rig goes on, unrecorded
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        log = rig.close()
+    assert rig.proc.returncode == EXIT_RECORDING_STOPPED, log[-3000:]
+    data = {kv.key: kv.value for kv in ev.data}
+    assert data["file_finished"] == "False" and "File too large" in data["reason"], data
+    with lock:
+        after = [p for t, p in statuses if t > t_stop]
+    assert len(after) > 15 and set(after) == {"hover"}, (len(after), set(after))  # 15 Hz for 3 s
+    s = summary(out)
+    rec = s["recording"]
+    assert rec["complete"] is False and rec["file_finished"] is False and "File too large" in rec["reason"], rec
+    assert 0.0 < rec["stopped_s"] < 40.0, rec
+    assert s["run"]["ok"] is False and s["run"]["errors"] == [], s["run"]
+    assert [p for p in s["run"]["problems"] if p.startswith("recording stopped")], s["run"]["problems"]
+    assert "died" not in log and "Traceback" not in log, log[-3000:]
+    # What was written before the refusal: its complete chunks.
+    assert recover(out / "rig.mcap", tmp_path / "fixed.mcap") > 0

@@ -428,7 +428,7 @@ def setup(node: Any) -> None:
             told[0] = True
             node.event("recorder.stopped", f"recording stopped: {rec.stopped['reason']}; the rig goes on, "
                        "unrecorded", level=40, file=path.name,
-                       file_finished=rec.stopped["file_finished"])
+                       file_finished=rec.stopped["file_finished"], reason=rec.stopped["reason"])
 
     node.timer("tick", tick)
     node.on_shutdown(close)

@@ -24,7 +24,7 @@ from typing import Any
 
 from protocol import codec
 from protocol import messages as m
-from protocol.stamps import to_time
+from protocol.stamps import to_ns, to_time
 from protocol.topics import ALIVE, COMMAND_RESULT, EVENTS, GROUND_COMMAND, READY, RECORDER_FLUSH, STANDBY
 from rig.config import dumps
 from rig.runtime import clock, wire
@@ -104,6 +104,8 @@ class Supervisor:
         # Topics a caller reads back after the run: read with the summary's, in one pass, into messages.
         self.read_back: tuple[str, ...] = ()
         self.messages: dict[str, list[Any]] = {}
+        # The recorder's recorder.stopped event, if it sent one (rig.record.recorder: a full disk, a failed write).
+        self.recorder_stopped: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ events
     def event(self, code: str, text: str, level: int = 20, t_ns: int | None = None, **data: Any) -> None:
@@ -188,6 +190,21 @@ class Supervisor:
             if not self._pids_unwritten:
                 log.warning("could not write %s (%s): it lists the pids of an earlier moment", path, exc)
             self._pids_unwritten = True
+
+    def _on_recorder_event(self, key: str, payload: bytes, att: bytes | None) -> None:
+        """The recorder's own `recorder.stopped` event: the summary's word for a recording whose file could
+        not be finished (a write that failed), which the file itself cannot give."""
+        gid = wire.publisher_id(att)
+        if gid is None or gid[:3] != wire.RIG_GID or self.recorder_stopped is not None:
+            return
+        try:
+            ev = codec.decode(m.Event, payload)
+        except codec.DecodeError:
+            return
+        if ev.code == "recorder.stopped" and ev.source == "recorder":
+            data = {kv.key: kv.value for kv in ev.data}
+            self.recorder_stopped = {"stamp_ns": to_ns(ev.header.stamp), "reason": data.get("reason", ev.text),
+                                     "file_finished": data.get("file_finished") == "True"}
 
     def _on_standby(self, sample_key: str, put: bool) -> None:
         self._on_token(self._standby_ready, sample_key, put)
@@ -276,6 +293,13 @@ class Supervisor:
 
                 self.messages = messages_of(mcap, {*SUMMARY_TOPICS, *self.read_back})
             summary = summarize(mcap, self.cfg, self.messages or None)
+            stopped = self.recorder_stopped
+            if stopped is not None and (summary.get("recording") or {}).get("complete") is not False:
+                # A write failed: the file has no summary section to say so (its complete chunks: rig mcap recover).
+                summary["recording"] = {
+                    "complete": False, "stopped_s": stopped["stamp_ns"] / 1e9 - self.cfg["run"]["epoch_ns"] / 1e9,
+                    "reason": stopped["reason"], "source": "the recorder's recorder.stopped event",
+                    "file_finished": stopped["file_finished"]}
         except Exception as exc:  # a broken recording must still leave a summary saying so
             log.exception("summary failed")
             summary = {"error": f"summary failed: {exc}"}
@@ -319,6 +343,7 @@ class Supervisor:
             # wait for scouting results at open (scouting/delay, 500 ms) would be dead time.
             zconf.insert_json5("scouting/delay", "0")
         self.bus = ZenohBus(zconf, domain=ros2_domain(self.cfg))
+        self.bus.subscribe(EVENTS, self._on_recorder_event)
         rt = self.cfg.get("realtime") or {}
         if not self.lockstep and rt.get("enabled", True):
             from rig.runtime import realtime

@@ -31,7 +31,7 @@ from rig.runtime import clock, wire
 from rig.runtime.gc_batch import batched_collection, run_threshold
 from rig.runtime.lockstep import LockstepError, Master, ZenohStepper
 from rig.services import SUPERVISOR, interface, interfaces, lockstep_order, needed, stop_order
-from rig.supervise import forked, inprocess, process_identity, standbys
+from rig.supervise import event_sender, forked, inprocess, process_identity, standbys
 
 log = logging.getLogger("rig.supervisor")
 WALL_STEP_NS = 100_000_000  # a wall clock that moves this far against the rig clock is reported (clock.wall_step)
@@ -79,6 +79,7 @@ class Supervisor:
         self.failed: list[str] = []
         self.events_seq = 0
         self.bus: Any = None
+        self._sender: event_sender.Sender | None = None  # real time: the supervisor's puts (rig.supervise.event_sender)
         self.stop_reason = ""
         self._stops_ignored: set[str] = set()  # real time: publishers whose stop request was ignored
         self.result: Any = None
@@ -116,7 +117,8 @@ class Supervisor:
         stamp = t_ns if t_ns is not None else (0 if self.lockstep else clock.now_ns())
         ev = m.Event(header=m.Header(stamp=to_time(stamp)), source="supervisor", level=level, code=code,
                      text=text, data=[m.KeyValue(key=k, value=str(v)) for k, v in data.items()])
-        self.bus.put(EVENTS, codec.encode(ev), wire.attach(SUPERVISOR, EVENTS, self.events_seq, stamp))
+        out = self._sender or self.bus
+        out.put(EVENTS, codec.encode(ev), wire.attach(SUPERVISOR, EVENTS, self.events_seq, stamp))
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, *, standby: bool = False) -> Proc:
@@ -344,6 +346,8 @@ class Supervisor:
             zconf.insert_json5("scouting/delay", "0")
         self.bus = ZenohBus(zconf, domain=ros2_domain(self.cfg))
         self.bus.subscribe(EVENTS, self._on_recorder_event)
+        if not self.lockstep:  # (lockstep: nothing is forwarded while the supervisor puts)
+            self._sender = event_sender.Sender(self.bus)
         rt = self.cfg.get("realtime") or {}
         if not self.lockstep and rt.get("enabled", True):
             from rig.runtime import realtime
@@ -384,6 +388,10 @@ class Supervisor:
             else:
                 self._run_realtime()
         finally:
+            if self._sender is not None:  # its events reach the recorder before the recorder stops
+                if not self._sender.close(float(self.cfg["run"]["stop_timeout"])):
+                    log.warning("%d events not sent at the stop", self._sender.backlog())
+                self._sender = None
             self._stop_all()
             self.bus.close()
             if self._rt_priority:
@@ -553,7 +561,8 @@ class Supervisor:
         now = clock.now_ns()
         res = m.CommandResult(header=m.Header(stamp=to_time(now)), id=cmd.id, source="supervisor", accepted=ok,
                               message=text)
-        self.bus.put(COMMAND_RESULT, codec.encode(res), wire.attach(SUPERVISOR, COMMAND_RESULT, self.events_seq, now))
+        out = self._sender or self.bus
+        out.put(COMMAND_RESULT, codec.encode(res), wire.attach(SUPERVISOR, COMMAND_RESULT, self.events_seq, now))
         self.event("link.changed" if ok else "command.refused", text, level=20 if ok else 30)
 
     def _handle_exit(self, p: Proc) -> None:

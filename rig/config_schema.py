@@ -192,6 +192,10 @@ SCHEMA: dict[str, Any] = {
                        "uses this much CPU (a Python loop that never returns), ends its process: SIGXCPU, "
                        "every thread's traceback in the service's log; the supervisor restarts the service. "
                        "0 = no limit. Set once the service is up.", min=0.0),
+        "timer_stall_ms": F(50.0, "Real time: a timer tick later than this and than one period (the process "
+                            "stalled: a busy machine, a paused VM) is not run; the timer rejoins its grid after "
+                            "the inputs that came meanwhile, instead of running every missed tick at once with "
+                            "its old inputs. 0 = every missed tick runs (ms).", min=0.0),
     },
     "links": Key("tables", [], "Link shaping: one table per shaped topic (and optionally subscriber).",
                  schema=LINK),

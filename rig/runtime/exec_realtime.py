@@ -1,7 +1,11 @@
 """The real-time executor: a node's timers on the rig clock (rig.runtime.clock: never steps) and its
 inputs through its links.
 
-Timers are drift-free, aligned to multiples of their period. A message from the topic's own
+Timers are drift-free, aligned to multiples of their period. A tick that comes a whole period and
+realtime.timer_stall_ms late (the process or the executor stalled: a busy machine, a paused VM) is
+not run: the timer rejoins its
+grid after the inputs that came meanwhile, and never runs the missed ticks afterwards (as rcl's
+timers skip missed periods). A message from the topic's own
 publisher passes this node's link shaper and is delivered when due: at once on the receiving
 thread when the link is unshaped (under the executor lock), else from the executor's heap.
 Other publishers' messages are classified and queued on the receiving thread (rig.runtime.admission)
@@ -21,7 +25,7 @@ from rig.runtime import wire
 from rig.runtime.actions import DRAIN, Call, Drain, Incoming, RealtimeAction, TimerTick
 from rig.runtime.admission import NO_HEADER, cdr_header_ok
 from rig.runtime.clock import now_ns
-from rig.runtime.timers import AnyTimer
+from rig.runtime.timers import AnyTimer, Timer
 
 if TYPE_CHECKING:
     from rig.runtime.node import Node
@@ -29,6 +33,10 @@ if TYPE_CHECKING:
 SPIN_S = 0.0004  # busy-wait at most this long before an action is due
 DRAIN_BATCH = 8  # queued payloads decoded per executor action (rig.runtime.admission), between the others
 LATENCY_SAMPLES = 4096  # timer lateness: the most recent ones
+# After a stall the timer's next tick is at least this long (or one period) away: the receiving threads
+# deliver what came during the stall first. Catch-up ticks ran first, with the node's old inputs: a
+# controller stopped for 1 s saw its flow 0.4 s old and went to its failsafe (tests/test_stall.py).
+STALL_SETTLE_NS = 20_000_000
 
 # Ranks at one instant: inputs and calls before timers.
 RANK_INPUT, RANK_TIMER = 0, 1
@@ -45,6 +53,11 @@ class RealtimeExecutor:
         self.running = False  # run() is on: a due message may be delivered on the receiving thread
         self._timers_started = False  # the first run() put them on the heap
         self.timer_lateness: deque[int] = deque(maxlen=LATENCY_SAMPLES)  # fired - due, ns
+        self.timer_skipped = 0  # ticks not run because they came a whole period late (a stall)
+        rt = node.cfg.get("realtime") or {}
+        self.stall_ns = round(float(rt.get("timer_stall_ms", 50.0)) * 1e6)  # 0: every missed tick runs
+        self.stalls = 0  # times a timer rejoined its grid after one
+        self._stall_logged = -(2**62)
         # The callback that runs under exec_lock (RunawayWatch): since when (rig clock, ns; 0: none), on
         # which thread (threading.get_ident()).
         self.busy_since = 0
@@ -177,7 +190,12 @@ class RealtimeExecutor:
                     match action:
                         case TimerTick(tm):
                             fired = now_ns()
-                            self.timer_lateness.append(fired - due)
+                            late = fired - due
+                            self.timer_lateness.append(late)
+                            if (self.stall_ns and late >= self.stall_ns and isinstance(tm, Timer)
+                                    and late * tm.period.denominator >= tm.period.numerator):
+                                self._rejoin(tm, fired)
+                                continue
                             if node._rt_trace is not None:
                                 node._traced("timer", str(node._timers.index(tm))).append((due, fired))
                             tm.callback()
@@ -191,6 +209,26 @@ class RealtimeExecutor:
                             fn()
                 finally:
                     self.busy_since = 0
+
+    def _rejoin(self, tm: Timer, now: int) -> None:
+        """A tick a whole period late, not run: the timer goes on at its first grid tick STALL_SETTLE_NS
+        (at most one period) after now; the ticks it missed are counted."""
+        k = tm.k
+        tm.start_at(now + min(int(tm.period), STALL_SETTLE_NS))
+        skipped = tm.k - k
+        self.timer_skipped += skipped
+        self.stalls += 1
+        if now - self._stall_logged > 1_000_000_000:  # (a machine that stalls often: once a second)
+            self._stall_logged = now
+            self.node.log.warning("timer %d (%.4g Hz): %d ticks not run after a stall of %.3f s, on its grid "
+                                  "again (%d ticks in %d stalls so far)", self.node._timers.index(tm),
+                                  1e9 / float(tm.period), skipped, (now - self._due_of(k, tm)) / 1e9,
+                                  self.timer_skipped, self.stalls)
+        self._push_timer(tm)
+
+    @staticmethod
+    def _due_of(k: int, tm: Timer) -> int:
+        return tm.phase_ns + k * tm.period.numerator // tm.period.denominator
 
     def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
         """Deliver and/or run a command; a publisher that is not the topic's declared one is judged

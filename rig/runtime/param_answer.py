@@ -46,6 +46,7 @@ def answer(node: Node, params: str, payload: bytes | None) -> bytes:
                           "publish_lag": percentiles_us(list(s.publish_lag_ns))}
                       for k, s in list(node._stats.items())},
             "timer_lateness": percentiles_us(list(node._rt.timer_lateness) if node._rt else []),
+            "timer_skipped": {"ticks": node._rt.timer_skipped, "stalls": node._rt.stalls} if node._rt else {},
             "links": node.links.statuses(),
             "process": node.process_info() if node.process_info else {}}
     return json.dumps(info).encode()

@@ -274,8 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     up = sub.add_parser("up", help="start the whole rig from one config and run the scenario",
                         epilog="exit status: 0 ok; 1 the run failed (a service, the start-up, too little free "
                                "space: run.min_free_mb); 2 a bad config; 3 a failed landing (hard, or the vehicle "
-                               "left the deck again); 4 the recording stopped early on a full disk while the rig "
-                               "flew on (summary.json: recording.complete false)")
+                               "left the deck again); 4 the recording stopped early (a full disk, a refused write) "
+                               "while the rig flew on (summary.json: recording.complete false)")
     add_config_args(up)
     up.add_argument("--out", help="output folder (default: a new folder under runs/)")
     up.add_argument("--duration", type=float, help="run length in seconds (run.duration)")

@@ -132,43 +132,59 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
         shutil.rmtree(mnt, ignore_errors=True)
 
 
+class RecorderStopWatch:
+    """The controller's phases (monotonic time of arrival) and the recorder's recorder.stopped events of a
+    running rig, from a Zenoh session on it."""
+
+    def __init__(self, rig: RigProcess) -> None:
+        self.statuses: list[tuple[float, str]] = []
+        self.stopped: list[tuple[float, m.Event]] = []
+        self._lock = threading.Lock()
+        self._subs = [rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), self._on_status),
+                      rig.session().declare_subscriber(zenoh_key(EVENTS), self._on_event)]
+
+    def _on_status(self, sample: object) -> None:
+        st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        with self._lock:
+            self.statuses.append((time.monotonic(), st.phase))
+
+    def _on_event(self, sample: object) -> None:
+        ev = codec.decode(m.Event, sample.payload.to_bytes())  # type: ignore[attr-defined]
+        if ev.code == "recorder.stopped":
+            with self._lock:
+                self.stopped.append((time.monotonic(), ev))
+
+    def fly_past_the_stop(self, rig: RigProcess, timeout: float, then: float) -> tuple[float, m.Event]:
+        """Wait for the recorder's stop (at most `timeout` s), then `then` s more: the rig goes on, unrecorded."""
+        deadline = time.monotonic() + timeout
+        while not self.stopped and time.monotonic() < deadline and rig.proc.poll() is None:
+            time.sleep(0.1)  # (polling what a callback appends)
+        assert self.stopped, "the recorder never stopped"
+        t_stop, ev = self.stopped[0]
+        while time.monotonic() < t_stop + then and rig.proc.poll() is None:
+            time.sleep(0.1)
+        for sub in self._subs:
+            sub.undeclare()
+        return t_stop, ev
+
+    def phases_after(self, t: float) -> list[str]:
+        with self._lock:
+            return [p for ts, p in self.statuses if ts > t]
+
+
 def test_a_disk_that_fills_under_a_real_time_hover_stops_the_recording_and_the_vehicle_flies_on(
         small_disk: Path) -> None:
     out = small_disk / "run"
     rig = RigProcess(out, "--clock", "realtime", "--set", "scenario.land_at=-1", "--duration", "40",
                      "--set", "run.min_free_mb=5")
-    statuses: list[tuple[float, str]] = []
-    stopped: list[float] = []
-    lock = threading.Lock()
-
-    def on_status(sample: object) -> None:
-        st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())  # type: ignore[attr-defined]
-        with lock:
-            statuses.append((time.monotonic(), st.phase))
-
-    def on_event(sample: object) -> None:
-        ev = codec.decode(m.Event, sample.payload.to_bytes())  # type: ignore[attr-defined]
-        if ev.code == "recorder.stopped":
-            stopped.append(time.monotonic())
-
     try:
         rig.wait_ready()
-        subs = [rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), on_status),
-                rig.session().declare_subscriber(zenoh_key(EVENTS), on_event)]
-        deadline = time.monotonic() + 120.0  # the images fill 20 MB in about 10 s here
-        while not stopped and time.monotonic() < deadline and rig.proc.poll() is None:
-            time.sleep(0.1)
-        assert stopped, "the recorder never stopped: " + rig.proc.stdout.read() if rig.proc.poll() else "no stop"
-        t_stop = stopped[0]
-        while time.monotonic() < t_stop + 5.0 and rig.proc.poll() is None:
-            time.sleep(0.1)  # the rig goes on, unrecorded
-        for sub in subs:
-            sub.undeclare()
+        watch = RecorderStopWatch(rig)
+        t_stop, _ev = watch.fly_past_the_stop(rig, 120.0, 5.0)  # the images fill 20 MB in about 10 s here
     finally:
         log = rig.close()
     assert rig.proc.returncode == EXIT_RECORDING_STOPPED, log[-3000:]
-    with lock:
-        after = [p for t, p in statuses if t > t_stop]
+    after = watch.phases_after(t_stop)
     assert len(after) > 30 and set(after) == {"hover"}, (len(after), set(after))  # 15 Hz for 5 s
     s = summary(out)
     assert s["recording"]["complete"] is False and "disk full" in s["recording"]["reason"], s["recording"]
@@ -217,40 +233,16 @@ def test_a_write_refused_under_a_real_time_hover_is_in_the_summary_and_the_exit_
     out = tmp_path / "run"
     rig = RigProcess(out, "--clock", "realtime", "--set", "flow.mode=oracle", "--set", "scenario.land_at=-1",
                      "--duration", "40", "--set", 'services.recorder.command=["prlimit", "--fsize=400000", "--"]')
-    statuses: list[tuple[float, str]] = []
-    stopped: list[tuple[float, m.Event]] = []
-    lock = threading.Lock()
-
-    def on_status(sample: object) -> None:
-        st = codec.decode(m.ControllerStatus, sample.payload.to_bytes())  # type: ignore[attr-defined]
-        with lock:
-            statuses.append((time.monotonic(), st.phase))
-
-    def on_event(sample: object) -> None:
-        ev = codec.decode(m.Event, sample.payload.to_bytes())  # type: ignore[attr-defined]
-        if ev.code == "recorder.stopped":
-            stopped.append((time.monotonic(), ev))
-
     try:
         rig.wait_ready()
-        subs = [rig.session().declare_subscriber(zenoh_key(CONTROLLER_STATUS), on_status),
-                rig.session().declare_subscriber(zenoh_key(EVENTS), on_event)]
-        deadline = time.monotonic() + 60.0  # 400 kB of oracle traffic: seconds
-        while not stopped and time.monotonic() < deadline and rig.proc.poll() is None:
-            time.sleep(0.1)  # (polling what a callback appends)
-        assert stopped, "the recorder never stopped"
-        t_stop, ev = stopped[0]
-        while time.monotonic() < t_stop + 3.0 and rig.proc.poll() is None:
-            time.sleep(0.1)  # the rig goes on, unrecorded
-        for sub in subs:
-            sub.undeclare()
+        watch = RecorderStopWatch(rig)
+        t_stop, ev = watch.fly_past_the_stop(rig, 60.0, 3.0)  # 400 kB of oracle traffic: seconds
     finally:
         log = rig.close()
     assert rig.proc.returncode == EXIT_RECORDING_STOPPED, log[-3000:]
     data = {kv.key: kv.value for kv in ev.data}
     assert data["file_finished"] == "False" and "File too large" in data["reason"], data
-    with lock:
-        after = [p for t, p in statuses if t > t_stop]
+    after = watch.phases_after(t_stop)
     assert len(after) > 15 and set(after) == {"hover"}, (len(after), set(after))  # 15 Hz for 3 s
     s = summary(out)
     rec = s["recording"]

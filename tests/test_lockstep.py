@@ -138,7 +138,9 @@ def test_step_trace_accounts_for_the_wall_time_and_changes_no_byte(tmp_path: Pat
     assert ctl["steps"] >= 55  # 15 Hz for 4 s, one step each
     for phase in ("master put", "transit", "hand-off to service", "service work", "ack put", "ack transit",
                   "hand-off to master", "master work"):
-        assert ctl[phase]["median_us"] > 0 and ctl[phase]["sum_ms"] > 0, phase
+        # Every phase timed; none negative (a message that arrives before its put returns ends the put
+        # there: the median transit was -10.7 us in a CI run before).
+        assert ctl[phase]["median_us"] >= 0 and ctl[phase]["sum_ms"] > 0, phase
     # The phases follow one another: together they are the lockstep loop's wall time, less the
     # registration and the stop steps.
     total_s = sum(prof["total_ms"].values()) / 1e3
@@ -147,3 +149,16 @@ def test_step_trace_accounts_for_the_wall_time_and_changes_no_byte(tmp_path: Pat
     ip = json.loads((inproc / "lockstep_profile.json").read_text())
     assert set(ip["total_ms"]) == {"service work", "master work"}
     assert ip["services"]["vehicle-plant"]["service work"]["sum_ms"] > 0
+
+
+def test_a_message_that_arrives_before_its_put_returns_ends_the_put_there() -> None:
+    from rig.runtime.lockstep_profile import _phases
+
+    # master: name, step, put0, put1, ack_in, resume; service: step, received, began, ended, acked
+    in_order = _phases(["c", 1, 100, 130, 400, 420], [1, 150, 160, 300, 330])
+    keys = ("master put", "transit", "ack put", "ack transit")
+    assert [in_order[k] for k in keys] == [30, 20, 30, 70]
+    early = _phases(["c", 1, 100, 130, 320, 340], [1, 120, 160, 300, 330])  # both arrivals before the puts return
+    assert [early[k] for k in keys] == [20, 0, 20, 0]
+    for ph, row in ((in_order, 420), (early, 340)):
+        assert min(ph.values()) >= 0 and sum(ph.values()) == row - 100  # in sequence: put0 -> resume

@@ -7,6 +7,10 @@ clock, so one host only. Joined per (service, step), each step splits into phase
     master put -> transit -> hand-off to the service's thread -> service work -> ack put
     -> ack transit -> hand-off to the master's thread; and the master's own work up to its next put.
 
+A message can arrive before its put has returned to its sender (the receiver woke on the other core
+while the sender was descheduled): a put then ends at the arrival, and the rest of it counts as
+transit, so that no phase is negative and the phases still add up.
+
 In-process runs have no transport: their steps are all work (and the master's own work).
 """
 
@@ -26,8 +30,9 @@ def _phases(m_row: list[Any], s_row: list[int] | None) -> dict[str, int]:
     _n, received, began, ended, acked = s_row if s_row is not None else (0, 0, put0, ack_in, ack_in)
     if not received:  # in-process: the master calls the node
         return {"service work": ended - began}
-    return {"master put": put1 - put0, "transit": received - put1, "hand-off to service": began - received,
-            "service work": ended - began, "ack put": acked - ended, "ack transit": ack_in - acked,
+    put_end, ack_end = min(put1, received), min(acked, ack_in)
+    return {"master put": put_end - put0, "transit": received - put_end, "hand-off to service": began - received,
+            "service work": ended - began, "ack put": ack_end - ended, "ack transit": ack_in - ack_end,
             "hand-off to master": resume - ack_in}
 
 

@@ -43,6 +43,7 @@ class ParamAnswer(TypedDict, total=False):
     publications: list[str]
     stats: dict[str, TopicCounters]
     timer_lateness: Percentiles
+    timer_skipped: dict[str, int]  # real time: "ticks" not run after a stall, in "stalls" (realtime.timer_stall_ms)
     links: list[dict[str, Any]]
     process: dict[str, Any]  # rig.runtime.realtime's report
 

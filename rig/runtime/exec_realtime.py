@@ -3,13 +3,13 @@ inputs through its links.
 
 Timers are drift-free, aligned to multiples of their period. A tick that comes a whole period and
 realtime.timer_stall_ms late (the process or the executor stalled: a busy machine, a paused VM) is
-not run: the timer rejoins its
-grid after the inputs that came meanwhile, and never runs the missed ticks afterwards (as rcl's
-timers skip missed periods). A message from the topic's own
-publisher passes this node's link shaper and is delivered when due: at once on the receiving
-thread when the link is unshaped (under the executor lock), else from the executor's heap.
-Other publishers' messages are classified and queued on the receiving thread (rig.runtime.admission)
-and drained in small batches between the other actions.
+not run: the timer rejoins its grid after the inputs that came meanwhile, and never runs the missed
+ticks afterwards (as rcl's timers skip missed periods).
+
+A message from the topic's own publisher passes this node's link shaper and is delivered when due: at
+once on the receiving thread when the link is unshaped (under the executor lock), else from the
+executor's heap. Other publishers' messages are classified and queued on the receiving thread
+(rig.runtime.admission) and drained in small batches between the other actions.
 """
 
 from __future__ import annotations

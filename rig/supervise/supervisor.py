@@ -196,8 +196,10 @@ class Supervisor:
     def _on_recorder_event(self, key: str, payload: bytes, att: bytes | None) -> None:
         """The recorder's own `recorder.stopped` event: the summary's word for a recording whose file could
         not be finished (a write that failed), which the file itself cannot give."""
-        gid = wire.publisher_id(att)
-        if gid is None or gid[:3] != wire.RIG_GID or self.recorder_stopped is not None:
+        gid, meta = wire.publisher_id(att), wire.unpack(att, key)
+        if gid is None or gid[:3] != wire.RIG_GID or meta is None or meta.src != "recorder":
+            return  # (the recorder's own publication only: anyone on the network can put an event)
+        if self.recorder_stopped is not None:
             return
         try:
             ev = codec.decode(m.Event, payload)

@@ -222,13 +222,9 @@ class RealtimeExecutor:
             self._stall_logged = now
             self.node.log.warning("timer %d (%.4g Hz): %d ticks not run after a stall of %.3f s, on its grid "
                                   "again (%d ticks in %d stalls so far)", self.node._timers.index(tm),
-                                  1e9 / float(tm.period), skipped, (now - self._due_of(k, tm)) / 1e9,
+                                  1e9 / float(tm.period), skipped, (now - tm.due(k)) / 1e9,
                                   self.timer_skipped, self.stalls)
         self._push_timer(tm)
-
-    @staticmethod
-    def _due_of(k: int, tm: Timer) -> int:
-        return tm.phase_ns + k * tm.period.numerator // tm.period.denominator
 
     def _dispatch(self, key: str, payload: bytes, meta: wire.Meta | None) -> None:
         """Deliver and/or run a command; a publisher that is not the topic's declared one is judged

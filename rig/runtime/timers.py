@@ -16,18 +16,21 @@ class Timer:
     k: int = 0
     next_ns: int = 0
 
+    def due(self, k: int) -> int:
+        """Tick k's time: phase + floor(k * period), in integers (Fraction arithmetic cost a few µs a tick)."""
+        period = self.period
+        return self.phase_ns + k * period.numerator // period.denominator
+
     def start_at(self, t_ns: int) -> None:
         """First tick at or after t_ns on the grid phase + k * period."""
         num, den = self.period.numerator, self.period.denominator
         k = -((self.phase_ns - t_ns) * den // num)  # ceil((t - phase) / period), in integers
         self.k = max(k, 0)
-        self.next_ns = self.phase_ns + self.k * num // den
+        self.next_ns = self.due(self.k)
 
     def advance(self) -> None:
-        # floor(k * period) in integers: Fraction arithmetic cost a few µs a tick.
         self.k += 1
-        period = self.period
-        self.next_ns = self.phase_ns + self.k * period.numerator // period.denominator
+        self.next_ns = self.due(self.k)
 
 
 SCHEDULE_DONE = 2**62  # next_ns of an exhausted ScheduleTimer: never due
